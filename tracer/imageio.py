@@ -1,0 +1,121 @@
+"""Multi-channel images: the channel layout shared by our tracer and the references.
+
+A frame is a ``dict`` from channel name to a (rows, cols) array:
+
+- ``R, G, B``: linear radiance;
+- ``Z``: distance from the eye to the first hit along the pixel-centre ray, +inf on a miss;
+- ``P.X, P.Y, P.Z``: world hit point (0 on a miss);
+- ``N.X, N.Y, N.Z``: outward world unit normal (0 on a miss);
+- ``id``: index of the top-level object, -1 on a miss;
+- ``lit.K``: light K's shadow transmittance at the primary hit (1 lit, 0 shadowed).
+
+Files are written atomically (temporary file, then rename), so a failed write
+never leaves half an image behind.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .errors import RenderError, UsageError
+
+__all__ = ["CHANNEL_ORDER", "ordered_channels", "write_image", "read_exr", "stack_rgb", "linear_to_srgb"]
+
+CHANNEL_ORDER = ["R", "G", "B", "Z", "P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "id"]
+
+
+def ordered_channels(frame: dict) -> list[str]:
+    """Channel names of ``frame`` in the canonical order (lit.K last, by K)."""
+    known = [c for c in CHANNEL_ORDER if c in frame]
+    lits = sorted((c for c in frame if c.startswith("lit.")), key=lambda c: int(c.split(".")[1]))
+    rest = sorted(c for c in frame if c not in known and c not in lits)
+    return known + lits + rest
+
+
+def stack_rgb(frame: dict) -> np.ndarray:
+    """(rows, cols, 3) float64 RGB of a frame."""
+    return np.stack([frame["R"], frame["G"], frame["B"]], axis=-1).astype(float)
+
+
+def linear_to_srgb(x: np.ndarray) -> np.ndarray:
+    """The sRGB transfer function on linear values clipped to [0, 1]."""
+    x = np.clip(x, 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+
+
+def _atomic_target(path: Path):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    return Path(tmp)
+
+
+def write_image(path: str | os.PathLike, frame: dict, *, metadata: dict | None = None) -> Path:
+    """Write a frame as multi-channel float32 OpenEXR, or as 8-bit sRGB PNG.
+
+    Parameters
+    ----------
+    path : str or Path
+        ``.exr`` keeps every channel; ``.png`` keeps sRGB-encoded R, G, B.
+    frame : dict of str to (rows, cols) array
+    metadata : dict, optional
+        String attributes stored in the EXR header (provenance).
+    """
+    import OpenImageIO as oiio
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".exr", ".png"):
+        raise UsageError(f"{path}: output must end in .exr or .png")
+    if suffix == ".png":
+        rgb = linear_to_srgb(stack_rgb(frame))
+        data = np.round(rgb * 255.0).astype(np.uint8)
+        names = ["R", "G", "B"]
+        spec = oiio.ImageSpec(data.shape[1], data.shape[0], 3, oiio.UINT8)
+    else:
+        names = ordered_channels(frame)
+        data = np.stack([np.asarray(frame[c], np.float32) for c in names], axis=-1)
+        spec = oiio.ImageSpec(data.shape[1], data.shape[0], len(names), oiio.FLOAT)
+        spec.attribute("compression", "zip")
+    spec.channelnames = tuple(names)
+    for k, v in (metadata or {}).items():
+        spec.attribute(f"raycheck:{k}", str(v))
+    tmp = _atomic_target(path)
+    try:
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None or not out.open(str(tmp), spec):
+            raise RenderError(f"{path}: cannot write image ({oiio.geterror()})")
+        ok = out.write_image(np.ascontiguousarray(data))
+        out.close()
+        if not ok:
+            raise RenderError(f"{path}: cannot write image ({out.geterror()})")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def read_exr(path: str | os.PathLike) -> dict:
+    """Read a multi-channel EXR into a frame (float32 arrays; ``id`` as int)."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise UsageError(f"{path}: cannot read image ({oiio.geterror()})")
+    try:
+        spec = inp.spec()
+        data = inp.read_image(format=oiio.FLOAT)
+    finally:
+        inp.close()
+    if data is None:
+        raise UsageError(f"{path}: cannot read image pixels")
+    data = np.asarray(data).reshape(spec.height, spec.width, spec.nchannels)
+    frame = {name: data[..., i] for i, name in enumerate(spec.channelnames)}
+    if "id" in frame:
+        frame["id"] = np.round(frame["id"]).astype(np.int64)
+    return frame
