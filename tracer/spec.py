@@ -332,11 +332,13 @@ class Tagged:
         if self.tag not in value:
             raise ctx.fail(_join(path, self.tag), f"missing required field (one of {', '.join(self.variants)})")
         tag = Str(tuple(self.variants)).validate(value[self.tag], _join(path, self.tag), ctx)
-        return self.variants[tag].validate(value, path, ctx)
+        rest = {k: v for k, v in value.items() if k != self.tag}
+        return {self.tag: tag, **self.variants[tag].validate(rest, path, ctx)}
 
     def schema(self) -> dict:
         return {"oneOf": [
-            {**v.schema(), "properties": {**v.schema()["properties"], self.tag: {"const": k}}}
+            {**v.schema(), "properties": {**v.schema()["properties"], self.tag: {"const": k}},
+             "required": [self.tag] + v.schema().get("required", [])}
             for k, v in self.variants.items()
         ]}
 

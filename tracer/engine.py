@@ -1,0 +1,348 @@
+"""Intersection engine: rays against the whole scene.
+
+The scene is compiled once into per-object runtimes (camera-relative
+transforms in the working precision, world bounding boxes, CSG trees). Rays
+are structure-of-arrays: origins (n, 3) and directions (n, 3), never
+normalised, so t means the same in world and object space.
+
+Intersection runs in two phases (as in pbrt):
+
+1. :meth:`Engine.intersect` finds, per ray, the nearest t and which object,
+   leaf and surface part it belongs to -- no normals, no hit records;
+2. :meth:`Engine.surface` computes the hit point and outward normal only for
+   the winners.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import transforms as tf
+from .csg import TList, combine_all, first_hit
+from .scene import Node, Scene
+from .shapes import Shape, make_shape, slab
+
+__all__ = ["Engine", "Hits", "ObjectStats", "intersect_rays", "object_tlists"]
+
+INF = np.inf
+
+
+@dataclass
+class Hits:
+    """Nearest hits of a batch of rays (structure of arrays).
+
+    Attributes
+    ----------
+    t : (n,) float, inf on a miss
+    obj : (n,) int, top-level object index, -1 on a miss
+    leaf : (n,) int, leaf primitive index, -1 on a miss
+    part : (n,) int, surface part of that leaf, -1 on a miss
+    sign : (n,) int8, +1 or -1 (a CSG-subtracted surface faces the other way)
+    """
+
+    t: np.ndarray
+    obj: np.ndarray
+    leaf: np.ndarray
+    part: np.ndarray
+    sign: np.ndarray
+
+    @property
+    def hit(self) -> np.ndarray:
+        return self.obj >= 0
+
+
+@dataclass
+class ObjectStats:
+    """Extent bookkeeping for one top-level object (the seed's cost model)."""
+
+    rays: int = 0  # N: rays tested against the extent (or the primitive, extents off)
+    extent_hits: int = 0  # f N: rays that hit the extent
+    primitive_tests: int = 0
+    t_extent: float = 0.0  # seconds spent in extent tests
+    t_primitive: float = 0.0  # seconds spent in primitive tests
+
+    def summary(self) -> dict:
+        f = self.extent_hits / self.rays if self.rays else 0.0
+        per_box = self.t_extent / self.rays if self.rays else 0.0
+        per_prim = self.t_primitive / self.primitive_tests if self.primitive_tests else 0.0
+        m = per_prim / per_box if per_box > 0 else 0.0
+        predicted = m / (1.0 + f * m) if m > 0 else 0.0
+        return {"N": self.rays, "f": f, "m": m, "predicted_speedup": predicted,
+                "t_extent_s": self.t_extent, "t_primitive_s": self.t_primitive,
+                "primitive_tests": self.primitive_tests}
+
+
+@dataclass
+class _Leaf:
+    node: Node
+    shape: Shape
+    object_from_world: np.ndarray  # (4, 4), camera-relative world
+    index: int
+
+
+@dataclass
+class _Csg:
+    op: str
+    children: list
+
+
+@dataclass
+class _Object:
+    index: int
+    node: Node
+    tree: object  # _Leaf or _Csg
+    lo: np.ndarray
+    hi: np.ndarray
+    bounded: bool
+    leaves: list = field(default_factory=list)
+    stats: ObjectStats = field(default_factory=ObjectStats)
+
+
+class Engine:
+    """A compiled scene that answers ray queries.
+
+    Parameters
+    ----------
+    scene : Scene
+    precision : {'float64', 'float32'}, optional
+        Working precision; defaults to the scene's ``render.precision``.
+    extents : bool, optional
+        Bounding-box culling; defaults to the scene's ``render.extents``.
+
+    Notes
+    -----
+    Coordinates are camera-relative (the eye is the origin) in both
+    precisions, so float32 never sees large world coordinates (catalogue R8).
+    Use :meth:`to_local` / :meth:`to_world` at the boundary.
+    """
+
+    def __init__(self, scene: Scene, *, precision: str | None = None, extents: bool | None = None):
+        self.scene = scene
+        self.dtype = np.dtype(precision or scene.render.precision)
+        self.extents = scene.render.extents if extents is None else extents
+        self.shift = np.asarray(scene.camera.eye, float)
+        local_from_world = tf.translate(-self.shift)
+        self.leaves: list[_Leaf] = []
+        self.objects: list[_Object] = []
+        for i, node in enumerate(scene.objects):
+            tree = self._compile(node, local_from_world)
+            lo, hi = self._bounds(node, local_from_world)
+            bounded = bool(np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)))
+            ob = _Object(i, node, tree, lo.astype(self.dtype), hi.astype(self.dtype), bounded)
+            ob.leaves = [l for l in self.leaves if l.index in {x.leaf_index for x in node.leaves()}]
+            self.objects.append(ob)
+        self._material_table()
+
+    # ---- compilation -------------------------------------------------------------
+
+    def _compile(self, node: Node, local_from_world: np.ndarray):
+        if node.is_csg:
+            return _Csg(node.shape, [self._compile(c, local_from_world) for c in node.children])
+        local_from_object = local_from_world @ node.world_from_object
+        leaf = _Leaf(node, make_shape(node), tf.inverse(local_from_object), node.leaf_index)
+        self.leaves.append(leaf)
+        return leaf
+
+    def _bounds(self, node: Node, local_from_world: np.ndarray):
+        if not node.is_csg:
+            lo, hi = make_shape(node).bounds() if node.shape != "mesh" else (
+                node.params["vertices"].min(0), node.params["vertices"].max(0))
+            return tf.aabb_of_box(local_from_world @ node.world_from_object, lo, hi)
+        boxes = [self._bounds(c, local_from_world) for c in node.children]
+        if node.shape == "union":
+            return np.min([b[0] for b in boxes], 0), np.max([b[1] for b in boxes], 0)
+        if node.shape == "intersection":
+            return np.max([b[0] for b in boxes], 0), np.min([b[1] for b in boxes], 0)
+        return boxes[0]  # difference: inside the first operand
+
+    def _material_table(self):
+        mats = [leaf.node.material for leaf in sorted(self.leaves, key=lambda l: l.index)]
+        self.mat_color = np.array([m.color for m in mats], float).reshape(-1, 3)
+        for name in ("ambient", "diffuse", "specular", "shininess", "reflect", "transmit", "ior"):
+            setattr(self, "mat_" + name, np.array([getattr(m, name) for m in mats], float))
+
+    # ---- coordinates -------------------------------------------------------------
+
+    def to_local(self, points: np.ndarray) -> np.ndarray:
+        """World points (n, 3) float64 to the engine's camera-relative frame and dtype."""
+        return (np.asarray(points, float) - self.shift).astype(self.dtype)
+
+    def to_world(self, points: np.ndarray) -> np.ndarray:
+        return np.asarray(points, float) + self.shift
+
+    # ---- phase 1: nearest hit ----------------------------------------------------
+
+    def intersect(self, o: np.ndarray, d: np.ndarray, *, t_min=0.0, t_max=INF,
+                  objects: list[int] | None = None) -> Hits:
+        """Nearest hit with t_min < t < t_max for each ray.
+
+        Parameters
+        ----------
+        o, d : (n, 3) engine dtype, camera-relative
+        t_min, t_max : float or (n,) array
+        objects : list of int, optional
+            Restrict to these top-level objects.
+        """
+        n = len(o)
+        best = np.broadcast_to(np.asarray(t_max, self.dtype), (n,)).copy()
+        t_min_arr = np.broadcast_to(np.asarray(t_min, self.dtype), (n,))
+        out = Hits(best, np.full(n, -1, np.int64), np.full(n, -1, np.int64), np.full(n, -1, np.int64),
+                   np.ones(n, np.int8))
+        if n == 0:
+            return out
+        obs = self.objects if objects is None else [self.objects[i] for i in objects]
+        for ob in obs:
+            st = ob.stats
+            t0 = time.perf_counter()
+            if self.extents and ob.bounded:
+                tn, tfar, _, _ = slab(o, d, ob.lo, ob.hi)
+                # Cull rays that miss the box, or whose box entry lies beyond the
+                # nearest hit found so far (the object cannot be nearer).
+                idx = np.nonzero((tn <= tfar) & (tfar > t_min_arr) & (tn < best))[0]
+                st.extent_hits += int(np.count_nonzero((tn <= tfar) & (tfar > t_min_arr)))
+            else:
+                idx = np.arange(n)
+                st.extent_hits += n
+            t1 = time.perf_counter()
+            st.rays += n
+            st.t_extent += t1 - t0
+            if len(idx) == 0:
+                continue
+            t, leaf, part, sign = self._object_hit(ob, o[idx], d[idx], t_min_arr[idx])
+            st.primitive_tests += len(idx)
+            st.t_primitive += time.perf_counter() - t1
+            better = t < best[idx]
+            if better.any():
+                j = idx[better]
+                best[j] = t[better]
+                out.obj[j] = ob.index
+                out.leaf[j] = leaf[better]
+                out.part[j] = part[better]
+                out.sign[j] = sign[better]
+        out.t = np.where(out.obj >= 0, best, INF)
+        return out
+
+    def _object_hit(self, ob: _Object, o, d, t_min):
+        if isinstance(ob.tree, _Leaf):
+            leaf = ob.tree
+            o_obj = tf.transform_points(leaf.object_from_world, o)
+            d_obj = tf.transform_vectors(leaf.object_from_world, d)
+            t, part = leaf.shape.hit(o_obj, d_obj, t_min)
+            return t, np.full(len(t), leaf.index), part, np.ones(len(t), np.int8)
+        return first_hit(self.tlist(ob.tree, o, d), t_min[:, None])
+
+    def tlist(self, tree, o, d) -> TList:
+        """The t-list of a compiled CSG tree (or leaf) for rays o, d."""
+        if isinstance(tree, _Leaf):
+            o_obj = tf.transform_points(tree.object_from_world, o)
+            d_obj = tf.transform_vectors(tree.object_from_world, d)
+            t, part = tree.shape.intervals(o_obj, d_obj)
+            return TList.from_intervals(t, part, tree.index)
+        return combine_all(tree.op, [self.tlist(c, o, d) for c in tree.children])
+
+    # ---- phase 2: hit records for the winners ------------------------------------
+
+    def surface(self, hits: Hits, o: np.ndarray, d: np.ndarray):
+        """Hit points and outward unit normals of hit rays.
+
+        Returns
+        -------
+        p : (n, 3) camera-relative hit points (0 on a miss)
+        n_out : (n, 3) outward unit world normals, CSG sign applied (0 on a miss)
+        """
+        n = len(o)
+        p = np.zeros((n, 3), self.dtype)
+        n_out = np.zeros((n, 3), self.dtype)
+        hit = hits.leaf >= 0
+        if not hit.any():
+            return p, n_out
+        p[hit] = o[hit] + hits.t[hit, None] * d[hit]
+        for li in np.unique(hits.leaf[hit]):
+            leaf = self.leaves_by_index[li]
+            j = np.nonzero(hits.leaf == li)[0]
+            # The normal is evaluated at the object-space hit o' + t d' (no round trip
+            # through world space), then taken back by M^-T.
+            o_obj = tf.transform_points(leaf.object_from_world, o[j])
+            d_obj = tf.transform_vectors(leaf.object_from_world, d[j])
+            p_obj = o_obj + hits.t[j, None] * d_obj
+            n_obj = leaf.shape.normal(p_obj, hits.part[j])
+            n_w = tf.transform_normals(leaf.object_from_world, n_obj.astype(self.dtype))
+            n_out[j] = n_w * hits.sign[j, None].astype(self.dtype)
+        return p, n_out
+
+    @property
+    def leaves_by_index(self) -> dict[int, _Leaf]:
+        if not hasattr(self, "_leaf_map"):
+            self._leaf_map = {l.index: l for l in self.leaves}
+        return self._leaf_map
+
+    # ---- shadow queries ----------------------------------------------------------
+
+    def occluded(self, o: np.ndarray, d: np.ndarray, *, t_max, objects: list[int] | None = None) -> np.ndarray:
+        """Any hit with 0 < t < t_max along o + t d: (n,) bool (binary shadow feelers)."""
+        n = len(o)
+        blocked = np.zeros(n, bool)
+        active = np.arange(n)
+        t_max = np.broadcast_to(np.asarray(t_max, self.dtype), (n,))
+        obs = self.objects if objects is None else [self.objects[i] for i in objects]
+        for ob in obs:
+            if len(active) == 0:
+                break
+            h = self.intersect(o[active], d[active], t_min=0.0, t_max=t_max[active], objects=[ob.index])
+            hit = h.obj >= 0
+            blocked[active[hit]] = True
+            active = active[~hit]
+        return blocked
+
+    def object_stats(self) -> list[dict]:
+        return [{"object": ob.index, "name": ob.node.name, **ob.stats.summary()} for ob in self.objects]
+
+
+def _as_rays(engine: Engine, origins, directions):
+    o = engine.to_local(np.asarray(origins, float).reshape(-1, 3))
+    d = np.asarray(directions, float).reshape(-1, 3).astype(engine.dtype)
+    return o, d
+
+
+def intersect_rays(scene: Scene, origins, directions, *, t_min: float = 0.0, precision: str | None = None,
+                   extents: bool | None = None) -> dict:
+    """Nearest hits of world rays against a scene.
+
+    Parameters
+    ----------
+    scene : Scene
+    origins, directions : (n, 3) float64
+        World rays ``o + t d``; d is used as given (not normalised).
+    t_min : float
+        Only hits with t > t_min count.
+
+    Returns
+    -------
+    dict
+        ``t`` (n,) float64, inf on a miss; ``hit`` (n,) bool; ``id`` (n,) int64
+        top-level object, -1 on a miss; ``leaf`` (n,) int64; ``P`` (n, 3) world
+        hit points; ``N`` (n, 3) outward unit normals (0 on a miss).
+    """
+    eng = Engine(scene, precision=precision, extents=extents)
+    o, d = _as_rays(eng, origins, directions)
+    h = eng.intersect(o, d, t_min=t_min)
+    p, n = eng.surface(h, o, d)
+    hit = h.obj >= 0
+    P = np.where(hit[:, None], eng.to_world(p), 0.0)
+    return {"t": h.t.astype(float), "hit": hit, "id": h.obj, "leaf": h.leaf, "P": P, "N": n.astype(float)}
+
+
+def object_tlists(scene: Scene, origins, directions, object_index: int, *, precision: str | None = None) -> list:
+    """Entry/exit t-lists of one top-level object along world rays.
+
+    Returns
+    -------
+    list of (k, 2) float64 arrays, one per ray.
+    """
+    eng = Engine(scene, precision=precision, extents=False)
+    o, d = _as_rays(eng, origins, directions)
+    tl = eng.tlist(eng.objects[object_index].tree, o, d)
+    return [tl.intervals(i).astype(float) for i in range(len(o))]

@@ -1,0 +1,198 @@
+"""Rendering a scene into a frame: camera rays, chunks, AOVs, statistics."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .engine import Engine
+from .errors import RenderError, UsageError
+from .plan import AOV_GROUPS, Plan, make_plan
+from .scene import Scene
+from .shading import Integrator, PrimaryInfo
+
+__all__ = ["render", "primary_rays", "RenderStats", "CHUNK_RAYS"]
+
+# Rays traced together. Large enough to amortise numpy's per-call overhead,
+# small enough that 1920x1080 at 4x4 samples stays far below 2 GB.
+CHUNK_RAYS = 1 << 16
+
+
+@dataclass
+class RenderStats:
+    """What a render did: rays of every kind, extents, timings and the plan."""
+
+    rays: dict = field(default_factory=dict)
+    objects: list = field(default_factory=list)
+    seconds: float = 0.0
+    pixels: int = 0
+    samples: int = 1
+    plan: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        total = sum(self.rays.values())
+        return {"rays": dict(self.rays), "rays_total": total, "seconds": self.seconds,
+                "rays_per_second": total / self.seconds if self.seconds > 0 else 0.0,
+                "pixels": self.pixels, "samples": self.samples, "extents": self.objects, "plan": self.plan}
+
+
+def primary_rays(scene: Scene, *, rows: np.ndarray | None = None, samples: int = 1):
+    """World-space primary rays, row-major, row 0 at the top of the image.
+
+    Parameters
+    ----------
+    rows : (r,) int, optional
+        Image rows to generate (all by default).
+    samples : int
+        k: a k x k grid of sub-pixel positions at ((a + 0.5)/k, (b + 0.5)/k).
+
+    Returns
+    -------
+    origins : (m, 3) float64, all equal to the eye
+    directions : (m, 3) float64, unnormalised (t = 1 on the image plane)
+        m = len(rows) * N_C * k * k, ordered row, column, sub-row, sub-column.
+    """
+    cam = scene.camera
+    nc, nr = cam.resolution
+    rows = np.arange(nr) if rows is None else np.asarray(rows)
+    sub = (np.arange(samples) + 0.5) / samples
+    rr, cc, sy, sx = np.meshgrid(rows, np.arange(nc), sub, sub, indexing="ij")
+    d = cam.directions((cc + sx).ravel().astype(float), (rr + sy).ravel().astype(float))
+    o = np.broadcast_to(np.asarray(cam.eye, float), d.shape)
+    return o, d
+
+
+def _parse_aovs(aovs) -> tuple[str, ...]:
+    if aovs is None:
+        return ()
+    if isinstance(aovs, str):
+        aovs = [a.strip() for a in aovs.split(",") if a.strip()]
+    out = []
+    for a in aovs:
+        if a == "all":
+            out.extend(AOV_GROUPS)
+        elif a in AOV_GROUPS:
+            out.append(a)
+        else:
+            raise UsageError(f"unknown AOV {a!r}; pass a comma-separated list of {', '.join(AOV_GROUPS)} or all")
+    return tuple(dict.fromkeys(out))
+
+
+def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | None = None,
+           precision: str | None = None, extents: bool | None = None, progress: bool = False,
+           stats: RenderStats | None = None) -> dict:
+    """Render a scene.
+
+    Parameters
+    ----------
+    scene : Scene
+    samples : int, optional
+        Overrides ``render.samples`` (k x k rays per pixel, box filter).
+    aovs : str or sequence of str, optional
+        AOV groups: ``Z``, ``P``, ``N``, ``id``, ``lit`` or ``all``.
+    plan : Plan, optional
+        Defaults to :func:`tracer.plan.make_plan` (stages the scene needs).
+    progress : bool
+        Print progress to stderr.
+    stats : RenderStats, optional
+        Filled with ray counts, extent statistics and timings.
+
+    Returns
+    -------
+    dict of str to (N_R, N_C) arrays
+        ``R, G, B`` float64 and the requested AOV channels (see tracer.imageio).
+
+    Raises
+    ------
+    RenderError
+        If any output channel holds NaN (never written out).
+    """
+    aov_groups = _parse_aovs(aovs)
+    k = int(samples or scene.render.samples)
+    if not 1 <= k <= 64:
+        raise UsageError("samples must be between 1 and 64")
+    plan = plan or make_plan(scene, aovs=aov_groups)
+    if aov_groups and plan.aovs != aov_groups:
+        plan.aovs = aov_groups
+    eng = Engine(scene, precision=precision, extents=extents)
+    integ = Integrator(eng, plan)
+    nc, nr = scene.camera.resolution
+    n_lights = len(scene.lights)
+    rgb = np.zeros((nr, nc, 3))
+    frame_aov = {}
+    if aov_groups:
+        frame_aov = {"Z": np.full((nr, nc), np.inf), "P": np.zeros((nr, nc, 3)), "N": np.zeros((nr, nc, 3)),
+                     "id": np.full((nr, nc), -1, np.int64), "lit": np.zeros((nr, nc, n_lights))}
+    rows_per_chunk = max(1, CHUNK_RAYS // (nc * k * k))
+    t0 = time.perf_counter()
+    last = t0
+    eye = np.asarray(scene.camera.eye, float)
+    for r0 in range(0, nr, rows_per_chunk):
+        rows = np.arange(r0, min(nr, r0 + rows_per_chunk))
+        o, d = primary_rays(scene, rows=rows, samples=k)
+        o_l, d_l = eng.to_local(o), d.astype(eng.dtype)
+        info = PrimaryInfo(len(o), n_lights, eng.dtype) if (aov_groups and k == 1) else None
+        col = integ.radiance(o_l, d_l, 1, primary=info)
+        rgb[rows] = col.reshape(len(rows), nc, k * k, 3).mean(axis=2)
+        if aov_groups:
+            if info is None:
+                # The AOVs belong to the pixel-centre ray, which a k x k grid
+                # with even k does not contain: trace it separately.
+                oc, dc = primary_rays(scene, rows=rows, samples=1)
+                info = PrimaryInfo(len(oc), n_lights, eng.dtype)
+                integ.radiance(eng.to_local(oc), dc.astype(eng.dtype), 1, primary=info, kind="aov")
+                d_centre = dc
+            else:
+                d_centre = d
+            _fill_aovs(frame_aov, rows, nc, info, eng, eye, d_centre)
+        now = time.perf_counter()
+        if progress and (now - last > 1.0 or rows[-1] == nr - 1):
+            last = now
+            done = (rows[-1] + 1) / nr
+            print(f"\rrendering {100 * done:5.1f}%  {now - t0:6.1f} s", end="" if done < 1 else "\n",
+                  file=sys.stderr, flush=True)
+    elapsed = time.perf_counter() - t0
+    frame = {"R": rgb[..., 0], "G": rgb[..., 1], "B": rgb[..., 2]}
+    if aov_groups:
+        if "Z" in aov_groups:
+            frame["Z"] = frame_aov["Z"]
+        if "P" in aov_groups:
+            frame.update({f"P.{a}": frame_aov["P"][..., i] for i, a in enumerate("XYZ")})
+        if "N" in aov_groups:
+            frame.update({f"N.{a}": frame_aov["N"][..., i] for i, a in enumerate("XYZ")})
+        if "id" in aov_groups:
+            frame["id"] = frame_aov["id"]
+        if "lit" in aov_groups:
+            frame.update({f"lit.{i}": frame_aov["lit"][..., i] for i in range(n_lights)})
+    for name, arr in frame.items():
+        bad = np.isnan(arr) if name == "Z" else ~np.isfinite(arr)
+        if np.any(bad):
+            r, c = np.argwhere(bad)[0]
+            raise RenderError(f"{scene.source}: channel {name} is not finite at row {r}, column {c}; "
+                              "nothing was written (please report this scene)")
+    if stats is not None:
+        stats.rays = dict(integ.rays)
+        stats.objects = eng.object_stats()
+        stats.seconds = elapsed
+        stats.pixels = nc * nr
+        stats.samples = k
+        stats.plan = plan.as_dict()
+    return frame
+
+
+def _fill_aovs(out, rows, nc, info: PrimaryInfo, eng: Engine, eye, d_world):
+    h = info.hits
+    hit = h.obj >= 0
+    shape = (len(rows), nc)
+    dl = np.linalg.norm(d_world, axis=1)
+    z = np.where(hit, h.t.astype(float) * dl, np.inf)
+    out["Z"][rows] = z.reshape(shape)
+    p = np.where(hit[:, None], eng.to_world(info.p.astype(float)), 0.0)
+    out["P"][rows] = p.reshape(shape + (3,))
+    out["N"][rows] = np.where(hit[:, None], info.n_out.astype(float), 0.0).reshape(shape + (3,))
+    out["id"][rows] = h.obj.reshape(shape)
+    out["lit"][rows] = np.where(hit[:, None], info.lit, 0.0).reshape(shape + (info.lit.shape[1],))

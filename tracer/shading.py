@@ -1,0 +1,285 @@
+"""Whitted shading with POV-Ray 3.7's classic model: the light tree.
+
+For a batch of rays at one depth of the light tree:
+
+    I = a C k_a ambient_light
+      + sum over lights the feeler reaches of
+            [ k_d max(N.L, 0) a C Lc  +  k_s max(R.L, 0)^n Lc ]
+      + k_r I(reflected ray)
+      + k_t I(refracted ray)
+
+with a = 1 - k_t, C the pigment colour, Lc the light colour (over d^2 for
+inverse-square lights) times the feeler's transmittance, N the normal facing
+the ray and R the ray direction mirrored about N. POV-Ray's rules are kept
+where they change pixels (docs/shading.md, and the notes' sections 3-5):
+
+- a light is skipped where N.L < 1e-10 (no diffuse, no highlight);
+- a ray deeper than ``max_depth`` returns black, not the background;
+- a refraction with ior 1 continues straight *without* using up depth;
+- on total internal reflection the mirror ray is added unfiltered and the
+  material's own reflection term is skipped;
+- feelers ignore refraction; with ``transparent_shadows`` each surface they
+  cross multiplies the light by its transmit, otherwise any hit blocks.
+
+Each depth is one vectorised pass; children are traced as new batches.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from .engine import Engine, Hits
+from .offsets import feeler_t_max, offset_distance, spawn_ray
+from .plan import Plan
+
+__all__ = ["Integrator", "PrimaryInfo"]
+
+NL_MIN = 1e-10  # POV-Ray's EPSILON for the N.L test
+MAX_SHADOW_CROSSINGS = 64  # filtered shadows: surfaces a feeler may cross
+MAX_CONTINUATIONS = 64  # ior = 1 pass-throughs along one path
+
+
+class PrimaryInfo:
+    """Geometry at the primary hits, for AOVs (filled by the depth-1 pass)."""
+
+    def __init__(self, n: int, n_lights: int, dtype):
+        self.hits: Hits | None = None
+        self.p = np.zeros((n, 3), dtype)
+        self.n_out = np.zeros((n, 3), dtype)
+        self.lit = np.zeros((n, n_lights))
+
+
+def _dot(a, b):
+    return np.einsum("ij,ij->i", a, b)
+
+
+class Integrator:
+    """Traces batches of rays through the light tree of one scene.
+
+    Parameters
+    ----------
+    engine : Engine
+    plan : Plan
+    """
+
+    def __init__(self, engine: Engine, plan: Plan):
+        self.engine = engine
+        self.plan = plan
+        self.scene = engine.scene
+        rs = self.scene.render
+        self.max_depth = rs.max_depth
+        self.background = np.asarray(rs.background, float)
+        self.ambient_light = np.asarray(rs.ambient_light, float)
+        self.transparent_shadows = rs.transparent_shadows
+        self.lights = [(engine.to_local(np.asarray(l.position)[None])[0], np.asarray(l.color, float),
+                        l.falloff == "inverse_square") for l in self.scene.lights]
+        self.rays = Counter()
+
+    # ---- shadow feelers ----------------------------------------------------------
+
+    def _transmittance(self, o, d):
+        """Light reaching along feelers o + t d, t in (0, 1): (n,) in [0, 1]."""
+        eng = self.engine
+        t_max = feeler_t_max(eng.dtype)
+        self.rays["shadow"] += len(o)
+        if not self.transparent_shadows:
+            return np.where(eng.occluded(o, d, t_max=t_max), 0.0, 1.0)
+        s = np.ones(len(o))
+        active = np.arange(len(o))
+        target = o + d  # the light
+        for _ in range(MAX_SHADOW_CROSSINGS):
+            if len(active) == 0:
+                break
+            h = eng.intersect(o[active], d[active], t_min=0.0, t_max=t_max)
+            hit = h.obj >= 0
+            k = np.zeros(len(active))
+            k[hit] = eng.mat_transmit[h.leaf[hit]]
+            s[active[hit]] *= k[hit]
+            go = hit & (k > 0)
+            if not go.any():
+                break
+            # Restart past the surface just crossed, towards the same light.
+            sub = np.nonzero(go)[0]
+            hs = Hits(h.t[sub], h.obj[sub], h.leaf[sub], h.part[sub], h.sign[sub])
+            oo, dd = o[active[sub]], d[active[sub]]
+            p, n_out = eng.surface(hs, oo, dd)
+            o_new = spawn_ray(p, n_out, dd, delta=offset_distance(p, hs.t, dd))
+            active = active[sub]
+            o = o.copy()
+            d = d.copy()
+            o[active] = o_new
+            d[active] = target[active] - o_new
+            self.rays["shadow"] += len(active)
+        return s
+
+    # ---- the light tree ----------------------------------------------------------
+
+    def radiance(self, o, d, depth: int, *, kind: str = "primary", primary: PrimaryInfo | None = None,
+                 record: list | None = None, continuations: int = 0) -> np.ndarray:
+        """Colour (n, 3) float64 arriving along rays o + t d at light-tree depth ``depth``.
+
+        Parameters
+        ----------
+        o, d : (n, 3) engine dtype, camera-relative
+        depth : int
+            1 for primary rays; rays deeper than max_depth return black.
+        primary : PrimaryInfo, optional
+            Filled with hit geometry and per-light transmittance (AOVs).
+        record : list of dict, optional
+            One node per ray; filled with the light tree (``raycheck probe``).
+        """
+        eng = self.engine
+        n = len(o)
+        color = np.zeros((n, 3))
+        if n == 0:
+            return color
+        if depth > self.max_depth:
+            if record is not None:
+                for node in record:
+                    node.update(note="depth limit: black", color=[0.0, 0.0, 0.0])
+            return color
+        self.rays[kind] += n
+        # Stage 1: nearest hits; misses see the background.
+        hits = eng.intersect(o, d, t_min=0.0)
+        hit = hits.obj >= 0
+        color[~hit] = self.background
+        idx = np.nonzero(hit)[0]
+        if primary is not None:
+            primary.hits = hits
+        if len(idx) == 0:
+            self._record_misses(record, hit, color)
+            return color
+        h = Hits(hits.t[idx], hits.obj[idx], hits.leaf[idx], hits.part[idx], hits.sign[idx])
+        oo, dd = o[idx], d[idx]
+        # Stage 2: hit records for the winners only.
+        p, n_out = eng.surface(h, oo, dd)
+        if primary is not None:
+            primary.p[idx] = p
+            primary.n_out[idx] = n_out
+        D = (dd / np.linalg.norm(dd, axis=1, keepdims=True)).astype(float)
+        n64 = n_out.astype(float)
+        cos_out = _dot(n64, D)
+        N = np.where((cos_out > 0)[:, None], -n64, n64)  # facing the ray
+        leaf = h.leaf
+        C = eng.mat_color[leaf]
+        ka, kd, ks = eng.mat_ambient[leaf], eng.mat_diffuse[leaf], eng.mat_specular[leaf]
+        shin, kr, kt, ior = eng.mat_shininess[leaf], eng.mat_reflect[leaf], eng.mat_transmit[leaf], eng.mat_ior[leaf]
+        alpha = 1.0 - kt
+        # Stage 3: ambient.
+        I = (alpha * ka)[:, None] * C * self.ambient_light
+        delta = offset_distance(p, h.t, dd)
+        Dn = D - 2.0 * _dot(D, N)[:, None] * N  # mirror direction, unit
+        locals_ = [] if record is not None else None
+        # Stage 4: each light, through its shadow feeler.
+        for k, (q, lc, inv_sq) in enumerate(self.lights):
+            L = (q.astype(float) - p.astype(float))
+            dist = np.linalg.norm(L, axis=1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                Lh = L / dist[:, None]
+            nl = _dot(N, Lh)
+            facing = nl >= NL_MIN
+            need = facing & ((kd > 0) | (ks > 0)) if self.plan.shade_only_lit_terms else facing.copy()
+            if primary is not None and "lit" in self.plan.aovs:
+                need = facing.copy()
+            s = np.zeros(len(idx))
+            s[facing] = 1.0
+            if self.plan.feel_lights[k] and need.any():
+                j = np.nonzero(need)[0]
+                Lj = Lh[j].astype(eng.dtype)
+                origin = spawn_ray(p[j], n_out[j], Lj, delta=delta[j])
+                s[j] = self._transmittance(origin, q[None, :] - origin)
+            if primary is not None:
+                primary.lit[idx, k] = np.where(facing, s, 0.0)
+            lcs = lc[None, :] * s[:, None]
+            if inv_sq:
+                lcs = lcs / (dist * dist)[:, None]
+            diff = np.where(facing, kd * nl, 0.0)[:, None] * alpha[:, None] * C * lcs
+            c = _dot(Dn, Lh)
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore", under="ignore"):
+                spec_w = np.where(facing & (c > 0) & (ks > 0), ks * np.power(np.maximum(c, 0.0), shin), 0.0)
+            spec = spec_w[:, None] * lcs
+            I += diff + spec
+            if locals_ is not None:
+                locals_.append((k, s, diff, spec))
+        child_records = {}
+        # Stage 5: refraction (and total internal reflection), then reflection.
+        tir = np.zeros(len(idx), bool)
+        if self.plan.refraction:
+            tr = np.nonzero(kt > 0)[0]
+            if len(tr):
+                entering = cos_out[tr] < 0
+                eta = np.where(entering, 1.0 / ior[tr], ior[tr])
+                straight = ior[tr] == 1.0
+                cc = -_dot(D[tr], N[tr])
+                kk = 1.0 + eta * eta * (cc * cc - 1.0)
+                tir_here = (kk < 0) & ~straight
+                tir[tr] = tir_here
+                T = eta[:, None] * D[tr] + (eta * cc - np.sqrt(np.maximum(kk, 0.0)))[:, None] * N[tr]
+                T = np.where(straight[:, None], D[tr], T)
+                go = ~tir_here
+                if continuations >= MAX_CONTINUATIONS:
+                    go &= ~straight
+                for sel, same_depth, label in ((go & straight, True, "continuation"), (go & ~straight, False,
+                                                                                        "refraction")):
+                    j = tr[sel]
+                    if len(j) == 0:
+                        continue
+                    dirs = T[sel].astype(eng.dtype)
+                    org = spawn_ray(p[j], n_out[j], dirs, delta=delta[j])
+                    rec = self._child_records(record, idx[j], label, child_records)
+                    col = self.radiance(org, dirs, depth if same_depth else depth + 1, kind=label, record=rec,
+                                        continuations=continuations + (1 if same_depth else 0))
+                    I[j] += kt[j, None] * col
+                j = tr[tir_here]
+                if len(j):
+                    dirs = Dn[j].astype(eng.dtype)
+                    org = spawn_ray(p[j], n_out[j], dirs, delta=delta[j])
+                    rec = self._child_records(record, idx[j], "total internal reflection", child_records)
+                    I[j] += self.radiance(org, dirs, depth + 1, kind="tir", record=rec)
+        if self.plan.reflection:
+            j = np.nonzero((kr > 0) & ~tir)[0]
+            if len(j):
+                dirs = Dn[j].astype(eng.dtype)
+                org = spawn_ray(p[j], n_out[j], dirs, delta=delta[j])
+                rec = self._child_records(record, idx[j], "reflection", child_records)
+                I[j] += kr[j, None] * self.radiance(org, dirs, depth + 1, kind="reflection", record=rec)
+        color[idx] = I
+        if record is not None:
+            self._record(record, idx, h, p, n_out, N, locals_, color, ka, alpha, C, kr, kt)
+            self._record_misses(record, hit, color)
+        return color
+
+    # ---- light-tree records (probe) ----------------------------------------------
+
+    def _child_records(self, record, rows, label, store):
+        if record is None:
+            return None
+        out = []
+        for r in rows:
+            node = {"kind": label, "children": []}
+            record[r].setdefault("children", []).append(node)
+            out.append(node)
+        return out
+
+    def _record_misses(self, record, hit, color):
+        if record is None:
+            return
+        for r in np.nonzero(~hit)[0]:
+            record[r].update(hit=None, color=color[r].tolist(), note="miss: background")
+
+    def _record(self, record, idx, h, p, n_out, N, locals_, color, ka, alpha, C, kr, kt):
+        eng = self.engine
+        for a, r in enumerate(idx):
+            node = record[r]
+            node["hit"] = {"t": float(h.t[a]), "point": eng.to_world(p[a][None].astype(float))[0].tolist(),
+                           "normal": n_out[a].astype(float).tolist(), "object": int(h.obj[a]),
+                           "object_name": eng.objects[int(h.obj[a])].node.name, "leaf": int(h.leaf[a])}
+            node["ambient"] = (alpha[a] * ka[a] * C[a] * self.ambient_light).tolist()
+            node["lights"] = [{"light": k, "transmittance": float(s[a]), "diffuse": diff[a].tolist(),
+                               "specular": spec[a].tolist()} for k, s, diff, spec in locals_]
+            node["reflect"] = float(kr[a])
+            node["transmit"] = float(kt[a])
+            node["color"] = color[r].tolist()
+            node.setdefault("children", [])

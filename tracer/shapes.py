@@ -1,0 +1,481 @@
+"""Generic primitives in object space, vectorised over rays.
+
+Every primitive answers three questions for a batch of object-space rays
+``o + t d`` (``o``, ``d`` of shape (n, 3); ``d`` is *not* normalised, so t is
+the world ray's parameter too):
+
+1. :meth:`Shape.candidates` -- every t where the ray crosses the surface, with
+   the surface *part* that was crossed (cube face, cylinder side/base/cap,
+   triangle index). Invalid slots hold ``inf`` and part ``-1``.
+2. :meth:`Shape.intervals` -- the sorted entry/exit t-list of a solid (for CSG).
+3. :meth:`Shape.normal` -- the outward object-space normal at hit points
+   (phase two: computed only for the winning hit).
+
+Phase one (candidates) is cheap and has no per-hit records; the engine keeps
+only the nearest and asks for a normal once.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["Shape", "Sphere", "Cube", "TaperedCylinder", "Torus", "Plane", "Mesh", "make_shape",
+           "solve_quadratic", "slab"]
+
+INF = np.inf
+
+
+def solve_quadratic(a, b, c):
+    """Roots of ``a t^2 + 2 b t + c = 0``, stable against cancellation.
+
+    Uses ``q = -(b + sign(b) sqrt(b^2 - a c))`` and the roots ``q / a`` and
+    ``c / q`` (Numerical Recipes 5.6); ``a = 0`` falls out as the linear root.
+
+    Returns
+    -------
+    t0, t1 : (n,) arrays, t0 <= t1; ``inf`` where there is no real root.
+    """
+    disc = b * b - a * c
+    return _roots_from_disc(a, b, c, disc)
+
+
+def _roots_from_disc(a, b, c, disc):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        real = disc >= 0
+        sq = np.sqrt(np.where(real, disc, 0))
+        q = -(b + np.where(b >= 0, sq, -sq))
+        r0 = q / a
+        r1 = c / q
+        # q = 0 only when b = 0 and the discriminant is 0: a double root at
+        # sqrt(-c/a) = 0 (c = 0 too) -- the ray touches the surface at t = 0.
+        r1 = np.where(q == 0, r0, r1)
+        t0 = np.fmin(r0, r1)
+        t1 = np.fmax(r0, r1)
+        bad0 = ~real | ~np.isfinite(t0)
+        bad1 = ~real | ~np.isfinite(t1)
+        t0 = np.where(bad0, INF, t0)
+        t1 = np.where(bad1, INF, t1)
+    # A linear equation (a = 0) leaves one root; keep it first.
+    swap = ~np.isfinite(t0) & np.isfinite(t1)
+    return np.where(swap, t1, t0), np.where(swap, INF, t1)
+
+
+def slab(o, d, lo, hi):
+    """Entry and exit t of rays against the axis-aligned box [lo, hi].
+
+    Robust where a direction component is zero (catalogue S05): that axis
+    constrains nothing when ``lo <= o <= hi`` and empties the slab otherwise,
+    so no ``0 * inf`` NaN can reach the result. The exit is widened by a few
+    ulps so rounding never turns a true hit into a miss (S07, Ize 2013).
+
+    Parameters
+    ----------
+    o, d : (n, 3) float
+    lo, hi : (3,) float
+
+    Returns
+    -------
+    t_near, t_far : (n,) float; the box is hit where ``t_near <= t_far``.
+    near_axis, far_axis : (n,) int, the axis that bounds each end.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / d
+        ta = (lo - o) * inv
+        tb = (hi - o) * inv
+    t_lo = np.fmin(ta, tb)
+    t_hi = np.fmax(ta, tb)
+    zero = d == 0
+    if zero.any():
+        inside = (o >= lo) & (o <= hi)
+        t_lo = np.where(zero, np.where(inside, -INF, INF), t_lo)
+        t_hi = np.where(zero, np.where(inside, INF, -INF), t_hi)
+    near_axis = np.argmax(t_lo, axis=1)
+    far_axis = np.argmin(t_hi, axis=1)
+    rows = np.arange(len(o))
+    t_near = t_lo[rows, near_axis]
+    t_far = t_hi[rows, far_axis]
+    eps = np.finfo(t_far.dtype).eps
+    t_far = t_far + np.abs(t_far) * (4 * eps)
+    return t_near, t_far, near_axis, far_axis
+
+
+class Shape:
+    """Base class; subclasses fill in candidates and normal."""
+
+    kind = "shape"
+    convex = True  # a convex solid: one interval per ray
+    solid = True  # has an inside (may be a CSG operand)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Object-space bounding box (lo, hi), each (3,)."""
+        return np.full(3, -1.0), np.full(3, 1.0)
+
+    def candidates(self, o, d):
+        raise NotImplementedError
+
+    def normal(self, p, part):
+        raise NotImplementedError
+
+    def hit(self, o, d, t_min):
+        """Nearest crossing with t > t_min: (t (n,), part (n,)); inf/-1 on a miss."""
+        t, part = self.candidates(o, d)
+        t = np.where(t > np.reshape(t_min, (-1, 1)), t, INF)
+        k = np.argmin(t, axis=1)
+        rows = np.arange(len(t))
+        tk = t[rows, k]
+        return tk, np.where(np.isfinite(tk), part[rows, k], -1)
+
+    def intervals(self, o, d):
+        """Entry/exit t-list: (t (n, 2m), part (n, 2m)), padded with inf/-1."""
+        t, part = self.candidates(o, d)
+        if self.convex:
+            # A convex solid is entered once and left once: first and last crossing.
+            rows = np.arange(len(t))
+            k0 = np.argmin(t, axis=1)
+            tf = np.where(np.isfinite(t), t, -INF)
+            k1 = np.argmax(tf, axis=1)
+            t0, t1 = t[rows, k0], tf[rows, k1]
+            miss = ~np.isfinite(t0)
+            t1 = np.where(miss, INF, t1)
+            return np.stack([t0, t1], 1), np.stack([np.where(miss, -1, part[rows, k0]),
+                                                    np.where(miss, -1, part[rows, k1])], 1)
+        return _pair_sorted(t, part)
+
+
+def _pair_sorted(t, part):
+    # Sort the crossings, merge duplicates (a ray through a shared mesh edge is
+    # reported by both triangles) and pair them into entry/exit intervals.
+    order = np.argsort(t, axis=1, kind="stable")
+    t = np.take_along_axis(t, order, 1)
+    part = np.take_along_axis(part, order, 1)
+    if t.shape[1] > 1:
+        eps = np.finfo(t.dtype).eps
+        with np.errstate(invalid="ignore"):
+            dup = np.zeros_like(t, dtype=bool)
+            dup[:, 1:] = np.isfinite(t[:, 1:]) & (t[:, 1:] - t[:, :-1] <= 4 * eps * np.abs(t[:, 1:]))
+        if dup.any():
+            t = np.where(dup, INF, t)
+            order = np.argsort(t, axis=1, kind="stable")
+            t = np.take_along_axis(t, order, 1)
+            part = np.take_along_axis(part, order, 1)
+    count = np.isfinite(t).sum(1)
+    # An odd count means a tangent crossing was lost or doubled; drop the last
+    # crossing so that the parity stays even (catalogue S19).
+    odd = count % 2 == 1
+    if odd.any():
+        rows = np.nonzero(odd)[0]
+        t[rows, count[rows] - 1] = INF
+        count = count - odd
+    m = int(count.max()) if len(count) else 0
+    m += m % 2
+    m = max(m, 2)
+    if t.shape[1] < m:
+        pad = m - t.shape[1]
+        t = np.concatenate([t, np.full((len(t), pad), INF, t.dtype)], 1)
+        part = np.concatenate([part, np.full((len(t), pad), -1, part.dtype)], 1)
+    t = t[:, :m]
+    part = np.where(np.isfinite(t), part[:, :m], -1)
+    return t, part
+
+
+class Sphere(Shape):
+    kind = "sphere"
+
+    def candidates(self, o, d):
+        a = np.einsum("ij,ij->i", d, d)
+        b = np.einsum("ij,ij->i", o, d)
+        c = np.einsum("ij,ij->i", o, o) - 1.0
+        # Discriminant from the closest-approach point (Haines et al., RTG ch. 7):
+        # b^2 - a c = a (1 - |o - (b/a) d|^2) loses no digits far from the sphere.
+        f = o - (b / a)[:, None] * d
+        disc = a * (1.0 - np.einsum("ij,ij->i", f, f))
+        t0, t1 = _roots_from_disc(a, b, c, disc)
+        part = np.zeros((len(o), 2), np.int32)
+        return np.stack([t0, t1], 1), np.where(np.isfinite(np.stack([t0, t1], 1)), part, -1)
+
+    def normal(self, p, part):
+        return p
+
+
+# The seed's cube faces: 0 top y=1, 1 bottom y=-1, 2 right x=1, 3 left x=-1, 4 front z=1, 5 back z=-1.
+_FACE_OF = {(1, 1): 0, (1, -1): 1, (0, 1): 2, (0, -1): 3, (2, 1): 4, (2, -1): 5}
+_FACE_NORMALS = np.array([[0, 1, 0], [0, -1, 0], [1, 0, 0], [-1, 0, 0], [0, 0, 1], [0, 0, -1]], float)
+_AXIS_SIDE_TO_FACE = np.array([[3, 2], [1, 0], [5, 4]])  # [axis][side (0 low, 1 high)]
+
+
+class Cube(Shape):
+    kind = "cube"
+
+    def candidates(self, o, d):
+        lo = np.full(3, -1.0, o.dtype)
+        hi = np.full(3, 1.0, o.dtype)
+        t_near, t_far, ax_n, ax_f = slab(o, d, lo, hi)
+        rows = np.arange(len(o))
+        dn = d[rows, ax_n]
+        df = d[rows, ax_f]
+        # Entering through the low face when moving up that axis, and vice versa.
+        face_n = _AXIS_SIDE_TO_FACE[ax_n, (dn < 0).astype(int)]
+        face_f = _AXIS_SIDE_TO_FACE[ax_f, (df > 0).astype(int)]
+        hit = (t_near <= t_far) & np.isfinite(t_near) & np.isfinite(t_far)
+        t = np.stack([np.where(hit, t_near, INF), np.where(hit, t_far, INF)], 1)
+        part = np.stack([np.where(hit, face_n, -1), np.where(hit, face_f, -1)], 1).astype(np.int32)
+        return t, part
+
+    def normal(self, p, part):
+        return _FACE_NORMALS[part].astype(p.dtype)
+
+
+class TaperedCylinder(Shape):
+    """Radius 1 at z = 0, radius s at z = 1; part 0 side, 1 base (z=0), 2 cap (z=1)."""
+
+    kind = "tapered_cylinder"
+
+    def __init__(self, s: float = 1.0, open: bool = False):
+        self.s = float(s)
+        self.open = bool(open)
+        self.convex = not self.open
+        self.solid = not self.open
+
+    def bounds(self):
+        r = max(1.0, self.s)
+        return np.array([-r, -r, 0.0]), np.array([r, r, 1.0])
+
+    def candidates(self, o, d):
+        s = self.s
+        sx, sy, sz = o[:, 0], o[:, 1], o[:, 2]
+        dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+        # Side: the seed's A t^2 + 2 B t + C = 0 with e = (s-1) dz, F = 1 + (s-1) Sz.
+        e = (s - 1.0) * dz
+        F = 1.0 + (s - 1.0) * sz
+        A = dx * dx + dy * dy - e * e
+        B = sx * dx + sy * dy - F * e
+        C = sx * sx + sy * sy - F * F
+        t0, t1 = solve_quadratic(A, B, C)
+        cols = [t0, t1]
+        parts = [0, 0]
+        with np.errstate(invalid="ignore"):
+            for k in range(2):
+                z = sz + dz * cols[k]
+                cols[k] = np.where((z >= 0) & (z <= 1) & np.isfinite(cols[k]), cols[k], INF)
+        if not self.open:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                for zc, rad, part in ((0.0, 1.0, 1), (1.0, s, 2)):
+                    tc = (zc - sz) / dz
+                    x = sx + dx * tc
+                    y = sy + dy * tc
+                    ok = np.isfinite(tc) & (x * x + y * y <= rad * rad) & (rad > 0)
+                    cols.append(np.where(ok, tc, INF))
+                    parts.append(part)
+        t = np.stack(cols, 1)
+        part = np.where(np.isfinite(t), np.array(parts, np.int32)[None, :], -1).astype(np.int32)
+        return t, part
+
+    def normal(self, p, part):
+        s = self.s
+        z = p[:, 2]
+        side = np.stack([p[:, 0], p[:, 1], -(s - 1.0) * (1.0 + (s - 1.0) * z)], 1)
+        # The cone's apex has no gradient; fall back to the axis there (S13).
+        degenerate = ~np.any(side != 0, axis=1)
+        side = np.where(degenerate[:, None], np.array([0.0, 0.0, 1.0], p.dtype), side)
+        base = np.broadcast_to(np.array([0.0, 0.0, -1.0], p.dtype), p.shape)
+        cap = np.broadcast_to(np.array([0.0, 0.0, 1.0], p.dtype), p.shape)
+        return np.where((part == 1)[:, None], base, np.where((part == 2)[:, None], cap, side))
+
+
+class Torus(Shape):
+    """Around the y axis: (sqrt(x^2 + z^2) - R)^2 + y^2 = r^2."""
+
+    kind = "torus"
+    convex = False
+
+    def __init__(self, major_radius: float = 1.0, minor_radius: float = 0.25):
+        self.R = float(major_radius)
+        self.r = float(minor_radius)
+
+    def bounds(self):
+        R, r = self.R, self.r
+        return np.array([-(R + r), -r, -(R + r)]), np.array([R + r, r, R + r])
+
+    def candidates(self, o, d):
+        n = len(o)
+        out = np.full((n, 4), INF, o.dtype)
+        R, r = self.R, self.r
+        # Only rays that reach the bounding sphere can hit; the rest stay inf.
+        dl = np.sqrt(np.einsum("ij,ij->i", d, d))
+        dn = d / dl[:, None]
+        # Move the origin to the point of closest approach before forming the
+        # quartic (catalogue R2): coefficients stay of unit size far away.
+        t_shift = -np.einsum("ij,ij->i", o, dn)
+        oc = o + t_shift[:, None] * dn
+        near = np.einsum("ij,ij->i", oc, oc) <= (R + r) ** 2 * (1 + 1e-9)
+        idx = np.nonzero(near)[0]
+        if len(idx) == 0:
+            return out, np.full((n, 4), -1, np.int32)
+        ocn = oc[idx].astype(np.float64)
+        dd = dn[idx].astype(np.float64)
+        k = np.einsum("ij,ij->i", ocn, ocn) + R * R - r * r
+        a = np.einsum("ij,ij->i", ocn, dd)
+        dxz = dd[:, 0] ** 2 + dd[:, 2] ** 2
+        oxz = ocn[:, 0] * dd[:, 0] + ocn[:, 2] * dd[:, 2]
+        pxz = ocn[:, 0] ** 2 + ocn[:, 2] ** 2
+        c3 = 4 * a
+        c2 = 4 * a * a + 2 * k - 4 * R * R * dxz
+        c1 = 4 * a * k - 8 * R * R * oxz
+        c0 = k * k - 4 * R * R * pxz
+        roots = _quartic_roots(c3, c2, c1, c0)
+        # Convert back: the shift along the unit direction, then the length of d.
+        t = (roots + t_shift[idx, None].astype(np.float64)) / dl[idx, None].astype(np.float64)
+        out[idx] = t.astype(o.dtype)
+        return out, np.where(np.isfinite(out), 0, -1).astype(np.int32)
+
+    def normal(self, p, part):
+        rho = np.sqrt(p[:, 0] ** 2 + p[:, 2] ** 2)
+        rho = np.where(rho == 0, 1.0, rho)
+        ring = np.stack([self.R * p[:, 0] / rho, np.zeros_like(rho), self.R * p[:, 2] / rho], 1)
+        return p - ring
+
+
+def _quartic_roots(c3, c2, c1, c0):
+    """Real roots of the monic quartic t^4 + c3 t^3 + c2 t^2 + c1 t + c0, (m, 4), inf-padded.
+
+    Eigenvalues of the companion matrix, then two Newton steps on the
+    polynomial itself to polish them (POV-Ray PR #358 polishes likewise).
+    """
+    m = len(c0)
+    comp = np.zeros((m, 4, 4))
+    comp[:, 0, :] = -np.stack([c3, c2, c1, c0], 1)
+    comp[:, 1, 0] = comp[:, 2, 1] = comp[:, 3, 2] = 1.0
+    ev = np.linalg.eigvals(comp)
+    scale = 1.0 + np.abs(ev)
+    real = np.abs(ev.imag) <= 1e-7 * scale
+    t = np.where(real, ev.real, np.nan)
+    cs = [np.ones(m), c3, c2, c1, c0]
+    for _ in range(2):
+        f = ((((t + c3[:, None]) * t + c2[:, None]) * t + c1[:, None]) * t) + c0[:, None]
+        df = ((4 * t + 3 * c3[:, None]) * t + 2 * c2[:, None]) * t + c1[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = np.where(df != 0, f / df, 0.0)
+        # Accept a Newton step only when it stays small (near a double root it may not).
+        t = np.where(np.abs(step) < 1e-3 * scale, t - step, t)
+    del cs
+    return np.where(np.isfinite(t), t, INF)
+
+
+class Plane(Shape):
+    """y = 0, normal +y; the half-space y < 0 is the inside."""
+
+    kind = "plane"
+    convex = True
+
+    def bounds(self):
+        return np.array([-INF, 0.0, -INF]), np.array([INF, 0.0, INF])
+
+    def candidates(self, o, d):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = -o[:, 1] / d[:, 1]
+        t = np.where(np.isfinite(t), t, INF)
+        return t[:, None], np.where(np.isfinite(t), 0, -1).astype(np.int32)[:, None]
+
+    def intervals(self, o, d):
+        t = self.candidates(o, d)[0][:, 0]
+        oy, dy = o[:, 1], d[:, 1]
+        hit = np.isfinite(t)
+        # Rising rays are inside before the crossing, falling rays after it;
+        # parallel rays are inside everywhere or nowhere.
+        t0 = np.where(hit, np.where(dy > 0, -INF, t), np.where(oy < 0, -INF, INF))
+        t1 = np.where(hit, np.where(dy > 0, t, INF), INF)
+        p0 = np.where(hit & (dy < 0), 0, -1)
+        p1 = np.where(hit & (dy > 0), 0, -1)
+        return np.stack([t0, t1], 1), np.stack([p0, p1], 1).astype(np.int32)
+
+    def normal(self, p, part):
+        return np.broadcast_to(np.array([0.0, 1.0, 0.0], p.dtype), p.shape).copy()
+
+
+class Mesh(Shape):
+    """Triangles, intersected watertight (Woop, Benthin and Wald 2013)."""
+
+    kind = "mesh"
+    convex = False
+
+    def __init__(self, vertices, faces):
+        self.vertices = np.asarray(vertices, float)
+        self.faces = np.asarray(faces, np.int64)
+        tri = self.vertices[self.faces]
+        self.v0, self.v1, self.v2 = tri[:, 0], tri[:, 1], tri[:, 2]
+        n = np.cross(self.v1 - self.v0, self.v2 - self.v0)
+        self.face_normals = n
+
+    def bounds(self):
+        return self.vertices.min(0), self.vertices.max(0)
+
+    def candidates(self, o, d):
+        n = len(o)
+        k = len(self.faces)
+        dt = o.dtype
+        # Per ray: the dominant axis becomes z, winding kept by swapping x and y.
+        kz = np.argmax(np.abs(d), axis=1)
+        kx = (kz + 1) % 3
+        ky = (kx + 1) % 3
+        rows = np.arange(n)
+        dz = d[rows, kz]
+        swap = dz < 0
+        kx, ky = np.where(swap, ky, kx), np.where(swap, kx, ky)
+        sx = d[rows, kx] / dz
+        sy = d[rows, ky] / dz
+        sz = 1.0 / dz
+        best_t = []
+        best_part = []
+        chunk = max(1, min(k, 2_000_000 // max(n, 1)))
+        for start in range(0, k, chunk):
+            sl = slice(start, min(k, start + chunk))
+            tri = [v[sl].astype(dt) for v in (self.v0, self.v1, self.v2)]
+            comps = []
+            for v in tri:
+                rel = v[None, :, :] - o[:, None, :]  # (n, c, 3)
+                vx = np.take_along_axis(rel, kx[:, None, None].repeat(rel.shape[1], 1), 2)[..., 0]
+                vy = np.take_along_axis(rel, ky[:, None, None].repeat(rel.shape[1], 1), 2)[..., 0]
+                vz = np.take_along_axis(rel, kz[:, None, None].repeat(rel.shape[1], 1), 2)[..., 0]
+                comps.append((vx - sx[:, None] * vz, vy - sy[:, None] * vz, sz[:, None] * vz))
+            (ax, ay, az), (bx, by, bz), (cx, cy, cz) = comps
+            u = cx * by - cy * bx
+            v = ax * cy - ay * cx
+            w = bx * ay - by * ax
+            inside = ((u >= 0) & (v >= 0) & (w >= 0)) | ((u <= 0) & (v <= 0) & (w <= 0))
+            det = u + v + w
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = (u * az + v * bz + w * cz) / det
+            ok = inside & (det != 0) & np.isfinite(t)
+            best_t.append(np.where(ok, t, INF))
+            best_part.append(np.where(ok, np.arange(sl.start, sl.stop)[None, :], -1))
+        t = np.concatenate(best_t, 1)
+        part = np.concatenate(best_part, 1).astype(np.int32)
+        # Keep only columns that some ray uses; a mesh usually has few hits per ray.
+        hits = np.isfinite(t)
+        m = int(hits.sum(1).max()) if n else 0
+        if m < t.shape[1]:
+            order = np.argsort(~hits, axis=1, kind="stable")[:, :max(m, 1)]
+            t = np.take_along_axis(t, order, 1)
+            part = np.take_along_axis(part, order, 1)
+        return t, part
+
+    def normal(self, p, part):
+        return self.face_normals[part].astype(p.dtype)
+
+
+def make_shape(node) -> Shape:
+    """The object-space primitive of a leaf :class:`~tracer.scene.Node`."""
+    kind = node.shape
+    if kind == "sphere":
+        return Sphere()
+    if kind == "cube":
+        return Cube()
+    if kind == "tapered_cylinder":
+        return TaperedCylinder(node.params["s"], node.params["open"])
+    if kind == "torus":
+        return Torus(node.params["major_radius"], node.params["minor_radius"])
+    if kind == "plane":
+        return Plane()
+    if kind == "mesh":
+        return Mesh(node.params["vertices"], node.params["faces"])
+    raise ValueError(f"not a primitive: {kind!r}")
