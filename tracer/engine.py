@@ -81,6 +81,7 @@ class _Leaf:
     shape: Shape
     object_from_world: np.ndarray  # (4, 4), camera-relative world
     index: int
+    stretch: float  # largest singular value of world_from_object: object to world lengths
 
 
 @dataclass
@@ -142,7 +143,8 @@ class Engine:
         if node.is_csg:
             return _Csg(node.shape, [self._compile(c, local_from_world) for c in node.children])
         local_from_object = local_from_world @ node.world_from_object
-        leaf = _Leaf(node, make_shape(node), tf.inverse(local_from_object), node.leaf_index)
+        leaf = _Leaf(node, make_shape(node), tf.inverse(local_from_object), node.leaf_index,
+                     float(np.linalg.norm(node.world_from_object[:3, :3], 2)))
         self.leaves.append(leaf)
         return leaf
 
@@ -252,13 +254,15 @@ class Engine:
         -------
         p : (n, 3) camera-relative hit points (0 on a miss)
         n_out : (n, 3) outward unit world normals, CSG sign applied (0 on a miss)
+        err : (n,) measured distance of each hit point from its surface, world units
         """
         n = len(o)
         p = np.zeros((n, 3), self.dtype)
         n_out = np.zeros((n, 3), self.dtype)
+        err = np.zeros(n, self.dtype)
         hit = hits.leaf >= 0
         if not hit.any():
-            return p, n_out
+            return p, n_out, err
         p[hit] = o[hit] + hits.t[hit, None] * d[hit]
         for li in np.unique(hits.leaf[hit]):
             leaf = self.leaves_by_index[li]
@@ -271,7 +275,8 @@ class Engine:
             n_obj = leaf.shape.normal(p_obj, hits.part[j])
             n_w = tf.transform_normals(leaf.object_from_world, n_obj.astype(self.dtype))
             n_out[j] = n_w * hits.sign[j, None].astype(self.dtype)
-        return p, n_out
+            err[j] = leaf.shape.residual(p_obj, hits.part[j]) * leaf.stretch
+        return p, n_out, err
 
     @property
     def leaves_by_index(self) -> dict[int, _Leaf]:
@@ -329,10 +334,11 @@ def intersect_rays(scene: Scene, origins, directions, *, t_min: float = 0.0, pre
     eng = Engine(scene, precision=precision, extents=extents)
     o, d = _as_rays(eng, origins, directions)
     h = eng.intersect(o, d, t_min=t_min)
-    p, n = eng.surface(h, o, d)
+    p, n, err = eng.surface(h, o, d)
     hit = h.obj >= 0
     P = np.where(hit[:, None], eng.to_world(p), 0.0)
-    return {"t": h.t.astype(float), "hit": hit, "id": h.obj, "leaf": h.leaf, "P": P, "N": n.astype(float)}
+    return {"t": h.t.astype(float), "hit": hit, "id": h.obj, "leaf": h.leaf, "P": P, "N": n.astype(float),
+            "err": err.astype(float)}
 
 
 def object_tlists(scene: Scene, origins, directions, object_index: int, *, precision: str | None = None) -> list:

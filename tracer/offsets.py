@@ -7,7 +7,11 @@ S03). Instead the origin moves off the surface along the *geometric* normal,
 to the side the new ray leaves on, by a bound on the hit point's rounding
 error (pbrt's error-bound offset, PBR 3rd ed. 3.9.5; no absolute epsilon):
 
-    delta = OFFSET_ULPS * eps * (max_i |p_i| + t * max_i |d_i|)
+    delta = OFFSET_ULPS * eps * (max_i |p_i| + t * max_i |d_i|) + 4 * err
+
+where ``err`` is the hit point's measured distance from its surface (the
+primitive's residual, carried to world space): ill-conditioned places such
+as a cone's apex get a proportionally larger offset.
 
 where ``p = o + t d`` is the hit point in the tracer's camera-relative
 coordinates. A shadow feeler from the offset origin towards the light is
@@ -29,11 +33,20 @@ OFFSET_ULPS = 128
 FEELER_END_ULPS = 16
 
 
-def offset_distance(p: np.ndarray, t: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """Offset length (n,) for hit points p (n, 3) at parameter t (n,) along d (n, 3)."""
+def offset_distance(p: np.ndarray, t: np.ndarray, d: np.ndarray, err: np.ndarray | None = None) -> np.ndarray:
+    """Offset length (n,) for hit points p (n, 3) at parameter t (n,) along d (n, 3).
+
+    ``err`` (n,) is the measured distance of each hit point from its surface
+    (:meth:`Engine.surface`); where a surface is badly conditioned (a cone near
+    its apex, a grazing torus hit) it exceeds the rounding bound, and the
+    offset grows to four times it.
+    """
     eps = np.finfo(p.dtype).eps
     mag = np.max(np.abs(p), axis=1) + np.abs(t) * np.max(np.abs(d), axis=1)
-    return (OFFSET_ULPS * eps) * mag + np.finfo(p.dtype).tiny
+    delta = (OFFSET_ULPS * eps) * mag + np.finfo(p.dtype).tiny
+    if err is not None:
+        delta = delta + 4.0 * err
+    return delta
 
 
 def spawn_ray(p: np.ndarray, n_geo: np.ndarray, d_new: np.ndarray, *, delta: np.ndarray) -> np.ndarray:

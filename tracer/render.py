@@ -150,10 +150,13 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
                 d_centre = d
             _fill_aovs(frame_aov, rows, nc, info, eng, eye, d_centre)
         now = time.perf_counter()
-        if progress and (now - last > 1.0 or rows[-1] == nr - 1):
+        tty = sys.stderr.isatty()
+        if progress and (now - last > (0.5 if tty else 5.0) or (tty and rows[-1] == nr - 1)):
             last = now
             done = (rows[-1] + 1) / nr
-            print(f"\rrendering {100 * done:5.1f}%  {now - t0:6.1f} s", end="" if done < 1 else "\n",
+            end = "" if (tty and done < 1) else "\n"
+            lead = "\r" if tty else ""
+            print(f"{lead}rendering {100 * done:5.1f}%  {now - t0:6.1f} s", end=end,
                   file=sys.stderr, flush=True)
     elapsed = time.perf_counter() - t0
     frame = {"R": rgb[..., 0], "G": rgb[..., 1], "B": rgb[..., 2]}

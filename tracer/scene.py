@@ -385,7 +385,7 @@ class _Builder:
                                                  f"(condition number above {LIMITS['condition_number']:g}); "
                                                  "use scales of a similar size")
         mat = self.material(o["material"], path, inherited)
-        name = o["name"] or f"{shape}{path[path.index('['):] if '[' in path else ''}"
+        name = o["name"] or path
         if shape in CSG_OPS:
             children = [self.node(c, f"{path}.children[{i}]", world, mat, depth + 1)
                         for i, c in enumerate(o["children"])]

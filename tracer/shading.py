@@ -104,8 +104,8 @@ class Integrator:
             sub = np.nonzero(go)[0]
             hs = Hits(h.t[sub], h.obj[sub], h.leaf[sub], h.part[sub], h.sign[sub])
             oo, dd = o[active[sub]], d[active[sub]]
-            p, n_out = eng.surface(hs, oo, dd)
-            o_new = spawn_ray(p, n_out, dd, delta=offset_distance(p, hs.t, dd))
+            p, n_out, err = eng.surface(hs, oo, dd)
+            o_new = spawn_ray(p, n_out, dd, delta=offset_distance(p, hs.t, dd, err))
             active = active[sub]
             o = o.copy()
             d = d.copy()
@@ -154,7 +154,7 @@ class Integrator:
         h = Hits(hits.t[idx], hits.obj[idx], hits.leaf[idx], hits.part[idx], hits.sign[idx])
         oo, dd = o[idx], d[idx]
         # Stage 2: hit records for the winners only.
-        p, n_out = eng.surface(h, oo, dd)
+        p, n_out, err = eng.surface(h, oo, dd)
         if primary is not None:
             primary.p[idx] = p
             primary.n_out[idx] = n_out
@@ -169,7 +169,7 @@ class Integrator:
         alpha = 1.0 - kt
         # Stage 3: ambient.
         I = (alpha * ka)[:, None] * C * self.ambient_light
-        delta = offset_distance(p, h.t, dd)
+        delta = offset_distance(p, h.t, dd, err)
         Dn = D - 2.0 * _dot(D, N)[:, None] * N  # mirror direction, unit
         locals_ = [] if record is not None else None
         # Stage 4: each light, through its shadow feeler.
@@ -228,7 +228,7 @@ class Integrator:
                         continue
                     dirs = T[sel].astype(eng.dtype)
                     org = spawn_ray(p[j], n_out[j], dirs, delta=delta[j])
-                    rec = self._child_records(record, idx[j], label, child_records)
+                    rec = self._child_records(record, idx[j], label, child_records, org, dirs)
                     col = self.radiance(org, dirs, depth if same_depth else depth + 1, kind=label, record=rec,
                                         continuations=continuations + (1 if same_depth else 0))
                     I[j] += kt[j, None] * col
@@ -236,14 +236,14 @@ class Integrator:
                 if len(j):
                     dirs = Dn[j].astype(eng.dtype)
                     org = spawn_ray(p[j], n_out[j], dirs, delta=delta[j])
-                    rec = self._child_records(record, idx[j], "total internal reflection", child_records)
+                    rec = self._child_records(record, idx[j], "total internal reflection", child_records, org, dirs)
                     I[j] += self.radiance(org, dirs, depth + 1, kind="tir", record=rec)
         if self.plan.reflection:
             j = np.nonzero((kr > 0) & ~tir)[0]
             if len(j):
                 dirs = Dn[j].astype(eng.dtype)
                 org = spawn_ray(p[j], n_out[j], dirs, delta=delta[j])
-                rec = self._child_records(record, idx[j], "reflection", child_records)
+                rec = self._child_records(record, idx[j], "reflection", child_records, org, dirs)
                 I[j] += kr[j, None] * self.radiance(org, dirs, depth + 1, kind="reflection", record=rec)
         color[idx] = I
         if record is not None:
@@ -253,12 +253,15 @@ class Integrator:
 
     # ---- light-tree records (probe) ----------------------------------------------
 
-    def _child_records(self, record, rows, label, store):
+    def _child_records(self, record, rows, label, store, origins=None, directions=None):
         if record is None:
             return None
         out = []
-        for r in rows:
+        for a, r in enumerate(rows):
             node = {"kind": label, "children": []}
+            if origins is not None:
+                node["origin"] = self.engine.to_world(origins[a][None].astype(float))[0].tolist()
+                node["direction"] = directions[a].astype(float).tolist()
             record[r].setdefault("children", []).append(node)
             out.append(node)
         return out

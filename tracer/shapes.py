@@ -95,7 +95,7 @@ def slab(o, d, lo, hi):
     t_near = t_lo[rows, near_axis]
     t_far = t_hi[rows, far_axis]
     eps = np.finfo(t_far.dtype).eps
-    t_far = t_far + np.abs(t_far) * (4 * eps)
+    t_far = np.where(np.isfinite(t_far), t_far + np.abs(t_far) * (4 * eps), t_far)
     return t_near, t_far, near_axis, far_axis
 
 
@@ -115,6 +115,15 @@ class Shape:
 
     def normal(self, p, part):
         raise NotImplementedError
+
+    def residual(self, p, part):
+        """Distance (n,) of object-space hit points from the true surface.
+
+        A posteriori: how far rounding put each hit off its surface. The
+        offset policy moves spawned rays further than this (tracer.offsets).
+        Flat parts are exact to rounding and return 0.
+        """
+        return np.zeros(len(p), p.dtype)
 
     def hit(self, o, d, t_min):
         """Nearest crossing with t > t_min: (t (n,), part (n,)); inf/-1 on a miss."""
@@ -195,6 +204,9 @@ class Sphere(Shape):
 
     def normal(self, p, part):
         return p
+
+    def residual(self, p, part):
+        return np.abs(np.sqrt(np.einsum("ij,ij->i", p, p)) - 1.0)
 
 
 # The seed's cube faces: 0 top y=1, 1 bottom y=-1, 2 right x=1, 3 left x=-1, 4 front z=1, 5 back z=-1.
@@ -281,6 +293,11 @@ class TaperedCylinder(Shape):
         cap = np.broadcast_to(np.array([0.0, 0.0, 1.0], p.dtype), p.shape)
         return np.where((part == 1)[:, None], base, np.where((part == 2)[:, None], cap, side))
 
+    def residual(self, p, part):
+        slope = np.sqrt(1.0 + (self.s - 1.0) ** 2)
+        side = np.abs(np.hypot(p[:, 0], p[:, 1]) - (1.0 + (self.s - 1.0) * p[:, 2])) / slope
+        return np.where(part == 1, np.abs(p[:, 2]), np.where(part == 2, np.abs(p[:, 2] - 1.0), side))
+
 
 class Torus(Shape):
     """Around the y axis: (sqrt(x^2 + z^2) - R)^2 + y^2 = r^2."""
@@ -333,6 +350,9 @@ class Torus(Shape):
         rho = np.where(rho == 0, 1.0, rho)
         ring = np.stack([self.R * p[:, 0] / rho, np.zeros_like(rho), self.R * p[:, 2] / rho], 1)
         return p - ring
+
+    def residual(self, p, part):
+        return np.abs(np.hypot(np.hypot(p[:, 0], p[:, 2]) - self.R, p[:, 1]) - self.r)
 
 
 def _quartic_roots(c3, c2, c1, c0):

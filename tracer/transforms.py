@@ -83,14 +83,21 @@ def condition_number(m: np.ndarray) -> float:
     return float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
 
 
+def _apply(a: np.ndarray, v: np.ndarray) -> np.ndarray:
+    # Elementwise rather than a matrix product: BLAS picks kernels by batch
+    # size, and a ray must get the same bits alone as in any batch.
+    a = a.astype(v.dtype, copy=False)
+    return v[:, 0:1] * a[:, 0] + v[:, 1:2] * a[:, 1] + v[:, 2:3] * a[:, 2]
+
+
 def transform_points(m: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Apply ``m`` (4, 4) to points ``p`` (n, 3)."""
-    return p @ m[:3, :3].T.astype(p.dtype, copy=False) + m[:3, 3].astype(p.dtype, copy=False)
+    return _apply(m[:3, :3], p) + m[:3, 3].astype(p.dtype, copy=False)
 
 
 def transform_vectors(m: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Apply the linear part of ``m`` (4, 4) to directions ``v`` (n, 3)."""
-    return v @ m[:3, :3].T.astype(v.dtype, copy=False)
+    return _apply(m[:3, :3], v)
 
 
 def transform_normals(object_from_world: np.ndarray, n_obj: np.ndarray) -> np.ndarray:
@@ -98,8 +105,8 @@ def transform_normals(object_from_world: np.ndarray, n_obj: np.ndarray) -> np.nd
 
     ``object_from_world`` is M^-1; the normal transforms by its transpose.
     """
-    n = n_obj @ object_from_world[:3, :3].astype(n_obj.dtype, copy=False)
-    return n / np.linalg.norm(n, axis=-1, keepdims=True)
+    n = _apply(object_from_world[:3, :3].T, n_obj)
+    return n / np.sqrt(n[:, 0] ** 2 + n[:, 1] ** 2 + n[:, 2] ** 2)[:, None]
 
 
 def aabb_of_box(m: np.ndarray, lo, hi) -> tuple[np.ndarray, np.ndarray]:

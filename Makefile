@@ -1,0 +1,43 @@
+# raycheck: `make suite` runs the default conformance suite and writes its report;
+# `make test` runs the tests. Both set everything up on a fresh machine.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+REPORT ?= out/report
+
+.PHONY: test suite showcase stability bench lock clean setup
+
+setup: $(STAMP)
+
+$(STAMP): requirements.lock pyproject.toml scripts/install-system-deps
+	./scripts/install-system-deps
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q --require-hashes -r requirements.lock
+	$(BIN)/python -m pip install -q --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+suite: $(STAMP)
+	$(BIN)/raycheck suite --report $(REPORT) --json $(REPORT)/results.json --markdown $(REPORT)/summary.md
+
+showcase: $(STAMP)
+	$(BIN)/raycheck render scenes/showcase.yaml -o out/showcase.png --samples 3
+	@echo "showcase image: out/showcase.png"
+
+stability: $(STAMP)
+	$(BIN)/raycheck stability --report out/stability
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_tracer.py
+
+# Re-resolve the pinned, hashed dependency set after editing pyproject.toml.
+lock:
+	$(BIN)/python -m pip install -q uv && $(BIN)/uv pip compile pyproject.toml --extra test \
+	  --generate-hashes --python-version 3.11 -o requirements.lock
+
+clean:
+	rm -rf out .pytest_cache

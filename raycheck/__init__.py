@@ -1,0 +1,1 @@
+"""The raycheck command line: a thin layer over tracer, exporters, reference and reports."""

@@ -1,0 +1,321 @@
+"""``raycheck``: the command line.
+
+Every command is a few lines over the library. Errors from the exception
+family become one line on stderr and an exit status:
+
+    0 success, 1 failure (a gate failed, a render broke), 2 bad input or usage,
+    3 a reference a gate needs is missing (strict mode).
+
+Set ``RAYCHECK_DEBUG=1`` to see tracebacks of unexpected errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from tracer.errors import RaycheckError, UsageError
+
+__all__ = ["main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit status 2
+        raise UsageError(f"{self.prog}: {message} (see --help)")
+
+
+def _json_out(obj, path: str | None):
+    text = json.dumps(obj, indent=2, default=_json_default)
+    if path in (None, "-"):
+        print(text)
+    else:
+        _write_text(path, text + "\n")
+
+
+def _json_default(x):
+    import numpy as np
+
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def _write_text(path: str, text: str):
+    import tempfile
+
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=p.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, p)
+
+
+# ---- commands ------------------------------------------------------------------------
+
+
+def cmd_render(a) -> int:
+    from tracer import RenderStats, load_scene, render
+    from tracer.imageio import write_image
+
+    scene = load_scene(a.scene)
+    out = Path(a.output)
+    if out.suffix.lower() not in (".exr", ".png"):
+        raise UsageError(f"{out}: -o must end in .exr or .png")
+    stats = RenderStats()
+    aovs = a.aov if a.aov is not None else ("all" if out.suffix.lower() == ".exr" else None)
+    frame = render(scene, samples=a.samples, aovs=aovs, stats=stats, progress=not a.quiet)
+    write_image(out, frame, metadata={"scene": a.scene, "samples": stats.samples})
+    if a.stats:
+        _json_out(stats.as_dict(), a.stats)
+    if not a.quiet:
+        d = stats.as_dict()
+        print(f"wrote {out} ({scene.camera.resolution[0]}x{scene.camera.resolution[1]}, "
+              f"{d['rays_total']} rays in {d['seconds']:.2f} s)", file=sys.stderr)
+    return 0
+
+
+def cmd_probe(a) -> int:
+    from tracer import load_scene
+    from tracer.probe import pixel_ray, probe_ray
+
+    scene = load_scene(a.scene)
+    if a.pixel is not None:
+        row, col = a.pixel
+        nc, nr = scene.camera.resolution
+        if not (0 <= row < nr and 0 <= col < nc):
+            raise UsageError(f"--pixel {row} {col}: expected 0 <= ROW < {nr} and 0 <= COL < {nc}")
+        o, d = pixel_ray(scene, row, col)
+    else:
+        o, d = a.ray[:3], a.ray[3:]
+        if all(x == 0 for x in d):
+            raise UsageError("--ray: the direction must not be zero")
+    result = probe_ray(scene, o, d)
+    if a.json:
+        _json_out(result, None)
+        return 0
+    print(f"ray: origin {result['ray']['origin']} direction {result['ray']['direction']}")
+    for i, ob in enumerate(result["objects"]):
+        _print_tlist(ob, f"[{i}] ", 0)
+    h = result["hit"]
+    if h is None:
+        print("hit: none (background)")
+    else:
+        print(f"hit: object {h['object']} ({h['object_name']}) t = {h['t']:.10g} point {_v(h['point'])} "
+              f"normal {_v(h['normal'])}")
+    print("light tree:")
+    _print_tree(result["tree"], 1)
+    return 0
+
+
+def _v(x):
+    return "(" + ", ".join(f"{c:.6g}" for c in x) + ")"
+
+
+def _print_tlist(ob, prefix, depth):
+    iv = " ".join(f"({a:.6g}, {b:.6g})" for a, b in ob["intervals"]) or "empty"
+    print("  " * depth + f"{prefix}{ob['name']} [{ob['shape']}]: {iv}")
+    for c in ob.get("children", []):
+        _print_tlist(c, "- ", depth + 1)
+
+
+def _print_tree(node, depth):
+    pad = "  " * depth
+    col = _v(node.get("color", [0, 0, 0]))
+    if node.get("hit"):
+        h = node["hit"]
+        print(f"{pad}{node['kind']}: hits {h['object_name']} at t = {h['t']:.6g} -> colour {col}")
+        print(f"{pad}  ambient {_v(node['ambient'])}")
+        for l in node.get("lights", []):
+            print(f"{pad}  light {l['light']}: transmittance {l['transmittance']:.3g} diffuse {_v(l['diffuse'])} "
+                  f"specular {_v(l['specular'])}")
+    else:
+        print(f"{pad}{node['kind']}: {node.get('note', 'miss')} -> colour {col}")
+    for c in node.get("children", []):
+        _print_tree(c, depth + 1)
+
+
+def cmd_plan(a) -> int:
+    from tracer import load_scene, make_plan
+
+    scene = load_scene(a.scene)
+    plan = make_plan(scene, aovs=tuple(a.aov.split(",")) if a.aov else ())
+    if a.json:
+        _json_out(plan.as_dict(), None)
+    else:
+        print(plan.text())
+    return 0
+
+
+def cmd_schema(a) -> int:
+    from tracer.spec import json_schema, markdown_reference
+
+    if a.markdown:
+        print(markdown_reference())
+    else:
+        print(json.dumps(json_schema(), indent=2))
+    return 0
+
+
+def cmd_export(a) -> int:
+    from tracer import load_scene
+
+    scene = load_scene(a.scene)
+    if a.to == "povray":
+        from exporters.povray import to_sdl
+
+        exp = to_sdl(scene)
+        _write_text(a.output, exp.text)
+        mismatches = exp.mismatches
+    else:
+        from exporters.mitsuba import to_xml
+
+        xml, files = to_xml(scene)
+        out = Path(a.output)
+        for name, data in files.items():
+            (out.parent / name).parent.mkdir(parents=True, exist_ok=True)
+            (out.parent / name).write_bytes(data)
+        _write_text(a.output, xml)
+        from exporters.mitsuba import to_dict
+
+        mismatches = to_dict(scene).mismatches
+    for m in mismatches:
+        print(f"raycheck: export differs: {m}", file=sys.stderr)
+    return 0
+
+
+def cmd_reference(a) -> int:
+    from tracer import load_scene
+    from tracer.imageio import write_image
+    from reference.runner import reference_frame
+
+    scene = load_scene(a.scene)
+    frame, info = reference_frame(scene, renderer=a.renderer, oracle=a.oracle, samples=a.samples,
+                                  no_cache=a.no_cache)
+    write_image(a.output, frame, metadata={"renderer": a.renderer, **{k: v for k, v in info.items()
+                                                                      if isinstance(v, (str, int, float))}})
+    print(f"wrote {a.output} ({a.renderer}{' oracle' if a.oracle else ''}, "
+          f"{info.get('wall_time', 0):.2f} s)", file=sys.stderr)
+    return 0
+
+
+def cmd_suite(a) -> int:
+    from reports.suite import run_suite_cli
+
+    return run_suite_cli(a)
+
+
+def cmd_compare(a) -> int:
+    from reports.suite import run_compare_cli
+
+    return run_compare_cli(a)
+
+
+def cmd_stability(a) -> int:
+    from reports.stability import run_stability_cli
+
+    return run_stability_cli(a)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="raycheck", description="A ray tracer checked against POV-Ray and Mitsuba.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    r = sub.add_parser("render", help="render a scene to EXR (all AOVs) or PNG")
+    r.add_argument("scene")
+    r.add_argument("-o", "--output", required=True)
+    r.add_argument("--samples", type=int, help="k: k x k rays per pixel")
+    r.add_argument("--stats", help="write render statistics (JSON) to this file")
+    r.add_argument("--aov", help="comma-separated AOVs: Z,P,N,id,lit or all (default: all for EXR)")
+    r.add_argument("-q", "--quiet", action="store_true")
+    r.set_defaults(func=cmd_render)
+
+    pr = sub.add_parser("probe", help="explain one ray: t-lists, hit and light tree")
+    pr.add_argument("scene")
+    g = pr.add_mutually_exclusive_group(required=True)
+    g.add_argument("--pixel", type=int, nargs=2, metavar=("ROW", "COL"))
+    g.add_argument("--ray", type=float, nargs=6, metavar=("OX", "OY", "OZ", "DX", "DY", "DZ"))
+    pr.add_argument("--json", action="store_true")
+    pr.set_defaults(func=cmd_probe)
+
+    pl = sub.add_parser("plan", help="print what a render runs and what it leaves out")
+    pl.add_argument("scene")
+    pl.add_argument("--aov", help="AOVs that would be requested")
+    pl.add_argument("--json", action="store_true")
+    pl.set_defaults(func=cmd_plan)
+
+    sc = sub.add_parser("schema", help="print the scene-file JSON Schema")
+    sc.add_argument("--markdown", action="store_true", help="print the format reference page instead")
+    sc.set_defaults(func=cmd_schema)
+
+    ex = sub.add_parser("export", help="write a scene as POV-Ray SDL or Mitsuba 3 XML")
+    ex.add_argument("scene")
+    ex.add_argument("--to", choices=("povray", "mitsuba"), required=True)
+    ex.add_argument("-o", "--output", required=True)
+    ex.set_defaults(func=cmd_export)
+
+    rf = sub.add_parser("reference", help="render a scene, or its ray oracle, with a reference renderer")
+    rf.add_argument("scene")
+    rf.add_argument("--renderer", choices=("povray", "mitsuba"), required=True)
+    rf.add_argument("--oracle", action="store_true", help="ray-level oracle AOVs instead of a shaded render")
+    rf.add_argument("--samples", type=int, default=1)
+    rf.add_argument("--no-cache", action="store_true")
+    rf.add_argument("-o", "--output", required=True)
+    rf.set_defaults(func=cmd_reference)
+
+    su = sub.add_parser("suite", help="run a conformance suite")
+    su.add_argument("paths", nargs="*", help="scene files or folders (default: the built-in suite)")
+    su.add_argument("-k", dest="filter", help="only scenes whose name contains this")
+    su.add_argument("-j", dest="jobs", type=int, default=1)
+    su.add_argument("--report", help="write an HTML report into this folder")
+    su.add_argument("--json", help="write the results record (JSON)")
+    su.add_argument("--junit", help="write JUnit XML")
+    su.add_argument("--markdown", help="write a Markdown summary")
+    su.add_argument("--strict", action="store_true", help="a missing reference is a failure (exit 3)")
+    su.add_argument("--tracer", help="command with {scene} and {out} that renders a scene to EXR")
+    su.add_argument("--no-cache", action="store_true")
+    su.add_argument("-q", "--quiet", action="store_true")
+    su.set_defaults(func=cmd_suite)
+
+    co = sub.add_parser("compare", help="compare one scene with the references, full metric table")
+    co.add_argument("scene")
+    co.add_argument("--report")
+    co.add_argument("--json")
+    co.add_argument("--strict", action="store_true")
+    co.add_argument("--tracer")
+    co.add_argument("--no-cache", action="store_true")
+    co.set_defaults(func=cmd_compare)
+
+    st = sub.add_parser("stability", help="run the numerical-stability cases")
+    st.add_argument("--cases", help="comma-separated case ids, e.g. S01,S05")
+    st.add_argument("--precision", choices=("float64", "float32", "both"), default="both")
+    st.add_argument("--fast", action="store_true", help="few rays per case (the CI subset)")
+    st.add_argument("--json")
+    st.add_argument("--report")
+    st.set_defaults(func=cmd_stability)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = _parser().parse_args(argv)
+        return int(args.func(args) or 0)
+    except RaycheckError as e:
+        print(f"raycheck: {e}", file=sys.stderr)
+        return e.exit_status
+    except KeyboardInterrupt:
+        print("raycheck: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 1
+    except Exception as e:  # an unexpected failure: one line, unless debugging
+        if os.environ.get("RAYCHECK_DEBUG"):
+            raise
+        print(f"raycheck: internal error: {type(e).__name__}: {' '.join(str(e).split())} "
+              "(set RAYCHECK_DEBUG=1 for a traceback)", file=sys.stderr)
+        return 1

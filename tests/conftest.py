@@ -1,0 +1,34 @@
+"""Shared fixtures: small scene builders and a seeded RNG."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from tracer import scene_from_dict
+
+
+def scene_doc(objects, *, lights=None, materials=None, camera=None, render=None):
+    """A scene document with sensible defaults (a camera on +z looking at the origin)."""
+    doc = {
+        "camera": camera or {"eye": [0, 0, 5], "look_at": [0, 0, 0], "half_width": 0.5, "half_height": 0.5,
+                             "resolution": [32, 32]},
+        "lights": lights if lights is not None else [{"position": [4, 6, 8]}],
+        "materials": materials or {"m": {"color": [0.8, 0.6, 0.4], "ambient": 0.1, "diffuse": 0.7,
+                                         "specular": 0.3, "shininess": 20}},
+        "objects": objects,
+    }
+    if render:
+        doc["render"] = render
+    return doc
+
+
+def make_scene(objects, **kw):
+    return scene_from_dict(copy.deepcopy(scene_doc(objects, **kw)))
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20261213)
