@@ -64,6 +64,13 @@ class ObjectStats:
     t_extent: float = 0.0  # seconds spent in extent tests
     t_primitive: float = 0.0  # seconds spent in primitive tests
 
+    def add(self, other: "ObjectStats"):
+        self.rays += other.rays
+        self.extent_hits += other.extent_hits
+        self.primitive_tests += other.primitive_tests
+        self.t_extent += other.t_extent
+        self.t_primitive += other.t_primitive
+
     def summary(self) -> dict:
         f = self.extent_hits / self.rays if self.rays else 0.0
         per_box = self.t_extent / self.rays if self.rays else 0.0
@@ -135,6 +142,8 @@ class Engine:
             ob = _Object(i, node, tree, lo.astype(self.dtype), hi.astype(self.dtype), bounded)
             ob.leaves = [l for l in self.leaves if l.index in {x.leaf_index for x in node.leaves()}]
             self.objects.append(ob)
+        self.unbounded = [ob for ob in self.objects if not ob.bounded]
+        self.bvh = _build_bvh([ob for ob in self.objects if ob.bounded])
         self._material_table()
 
     # ---- compilation -------------------------------------------------------------
@@ -178,7 +187,7 @@ class Engine:
     # ---- phase 1: nearest hit ----------------------------------------------------
 
     def intersect(self, o: np.ndarray, d: np.ndarray, *, t_min=0.0, t_max=INF,
-                  objects: list[int] | None = None) -> Hits:
+                  objects: list[int] | None = None, any_hit: bool = False) -> Hits:
         """Nearest hit with t_min < t < t_max for each ray.
 
         Parameters
@@ -186,48 +195,54 @@ class Engine:
         o, d : (n, 3) engine dtype, camera-relative
         t_min, t_max : float or (n,) array
         objects : list of int, optional
-            Restrict to these top-level objects.
+            Restrict to these top-level objects (no hierarchy is used then).
+        any_hit : bool
+            Stop at the first hit found, not the nearest (shadow feelers): the
+            returned t is then 0 for a blocked ray, and obj/leaf name some
+            blocker, not necessarily the nearest.
         """
         n = len(o)
-        best = np.broadcast_to(np.asarray(t_max, self.dtype), (n,)).copy()
-        t_min_arr = np.broadcast_to(np.asarray(t_min, self.dtype), (n,))
-        out = Hits(best, np.full(n, -1, np.int64), np.full(n, -1, np.int64), np.full(n, -1, np.int64),
-                   np.ones(n, np.int8))
+        q = _Query(self, o, d, t_min, t_max, any_hit)
         if n == 0:
-            return out
-        obs = self.objects if objects is None else [self.objects[i] for i in objects]
-        for ob in obs:
-            st = ob.stats
-            t0 = time.perf_counter()
-            if self.extents and ob.bounded:
-                tn, tfar, _, _ = slab(o, d, ob.lo, ob.hi)
-                # Cull rays that miss the box, or whose box entry lies beyond the
-                # nearest hit found so far (the object cannot be nearer).
-                idx = np.nonzero((tn <= tfar) & (tfar > t_min_arr) & (tn < best))[0]
-                st.extent_hits += int(np.count_nonzero((tn <= tfar) & (tfar > t_min_arr)))
+            return q.result()
+        if objects is not None:
+            for i in objects:
+                q.test(self.objects[i], np.arange(n), cull=self.extents and self.objects[i].bounded)
+        else:
+            for ob in self.unbounded:
+                q.test(ob, np.arange(n), cull=False)
+            if self.extents:
+                if self.bvh is not None:
+                    self._visit(self.bvh, q, np.arange(n))
             else:
-                idx = np.arange(n)
-                st.extent_hits += n
-            t1 = time.perf_counter()
-            st.rays += n
-            st.t_extent += t1 - t0
-            if len(idx) == 0:
-                continue
-            t, leaf, part, sign = self._object_hit(ob, o[idx], d[idx], t_min_arr[idx])
-            st.primitive_tests += len(idx)
-            st.t_primitive += time.perf_counter() - t1
-            better = t < best[idx]
-            if better.any():
-                j = idx[better]
-                best[j] = t[better]
-                out.obj[j] = ob.index
-                out.leaf[j] = leaf[better]
-                out.part[j] = part[better]
-                out.sign[j] = sign[better]
-        out.t = np.where(out.obj >= 0, best, INF)
-        return out
+                for ob in self.objects:
+                    if ob.bounded:
+                        q.test(ob, np.arange(n), cull=False)
+        return q.result()
+
+    def _visit(self, node: "_BvhNode", q: "_Query", idx: np.ndarray):
+        # Breadth-first over ray subsets: a node passes on only the rays that
+        # meet its box before the nearest hit found so far.
+        if node.object is not None:
+            q.test(node.object, idx, cull=True)
+            return
+        idx = q.cull(idx, node.lo, node.hi)
+        if len(idx):
+            self._visit(node.left, q, idx)
+            self._visit(node.right, q, idx)
 
     def _object_hit(self, ob: _Object, o, d, t_min):
+        if isinstance(ob.tree, _Leaf) and ob.tree.shape.kind == "plane":
+            # A plane needs only the object-space y of the ray: one row of M^-1
+            # (same operations, same bits, as the full transform).
+            a = ob.tree.object_from_world.astype(self.dtype)
+            oy = o[:, 0] * a[1, 0] + o[:, 1] * a[1, 1] + o[:, 2] * a[1, 2] + a[1, 3]
+            dy = d[:, 0] * a[1, 0] + d[:, 1] * a[1, 1] + d[:, 2] * a[1, 2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = -oy / dy
+            ok = np.isfinite(t) & (t > t_min)
+            return (np.where(ok, t, INF), np.full(len(t), ob.tree.index), np.where(ok, 0, -1),
+                    np.ones(len(t), np.int8))
         if isinstance(ob.tree, _Leaf):
             leaf = ob.tree
             o_obj = tf.transform_points(leaf.object_from_world, o)
@@ -288,22 +303,118 @@ class Engine:
 
     def occluded(self, o: np.ndarray, d: np.ndarray, *, t_max, objects: list[int] | None = None) -> np.ndarray:
         """Any hit with 0 < t < t_max along o + t d: (n,) bool (binary shadow feelers)."""
-        n = len(o)
-        blocked = np.zeros(n, bool)
-        active = np.arange(n)
-        t_max = np.broadcast_to(np.asarray(t_max, self.dtype), (n,))
-        obs = self.objects if objects is None else [self.objects[i] for i in objects]
-        for ob in obs:
-            if len(active) == 0:
-                break
-            h = self.intersect(o[active], d[active], t_min=0.0, t_max=t_max[active], objects=[ob.index])
-            hit = h.obj >= 0
-            blocked[active[hit]] = True
-            active = active[~hit]
-        return blocked
+        return self.intersect(o, d, t_min=0.0, t_max=t_max, objects=objects, any_hit=True).obj >= 0
 
     def object_stats(self) -> list[dict]:
         return [{"object": ob.index, "name": ob.node.name, **ob.stats.summary()} for ob in self.objects]
+
+
+@dataclass
+class _BvhNode:
+    lo: np.ndarray
+    hi: np.ndarray
+    object: "_Object | None" = None
+    left: "_BvhNode | None" = None
+    right: "_BvhNode | None" = None
+
+
+def _build_bvh(objs: list) -> _BvhNode | None:
+    """A binary hierarchy of the objects' extents: median split on the widest axis."""
+    if not objs:
+        return None
+    if len(objs) == 1:
+        return _BvhNode(objs[0].lo, objs[0].hi, object=objs[0])
+    lo = np.min([o.lo for o in objs], 0)
+    hi = np.max([o.hi for o in objs], 0)
+    centres = np.array([(o.lo + o.hi) / 2 for o in objs], float)
+    axis = int(np.argmax(centres.max(0) - centres.min(0)))
+    order = np.argsort(centres[:, axis], kind="stable")
+    half = len(objs) // 2
+    return _BvhNode(lo, hi, left=_build_bvh([objs[i] for i in order[:half]]),
+                    right=_build_bvh([objs[i] for i in order[half:]]))
+
+
+class _Query:
+    """State of one intersect() call: the rays as columns, and the best hits so far."""
+
+    def __init__(self, eng: Engine, o, d, t_min, t_max, any_hit: bool):
+        n = len(o)
+        self.eng = eng
+        self.o, self.d = o, d
+        self.any_hit = any_hit
+        # Columns and reciprocal directions once per call, shared by every box.
+        self.cols = [np.ascontiguousarray(o[:, k]) for k in range(3)]
+        with np.errstate(divide="ignore"):
+            self.inv = [1.0 / np.ascontiguousarray(d[:, k]) for k in range(3)]
+        self.best = np.broadcast_to(np.asarray(t_max, eng.dtype), (n,)).copy()
+        self.t_min = np.broadcast_to(np.asarray(t_min, eng.dtype), (n,))
+        self.obj = np.full(n, -1, np.int64)
+        self.leaf = np.full(n, -1, np.int64)
+        self.part = np.full(n, -1, np.int64)
+        self.sign = np.ones(n, np.int8)
+
+    def box(self, idx, lo, hi):
+        """Slab entry/exit of rays idx against [lo, hi].
+
+        A zero direction component gives 0 * inf = NaN only for an origin
+        exactly on that slab's plane, i.e. inside the closed slab: fmax/fmin
+        then ignore the axis, which is the right answer (catalogue S05).
+        """
+        with np.errstate(invalid="ignore"):
+            near = far = None
+            for k in range(3):
+                ok, ik = self.cols[k][idx], self.inv[k][idx]
+                ta = (lo[k] - ok) * ik
+                tb = (hi[k] - ok) * ik
+                a = np.minimum(ta, tb)
+                b = np.maximum(ta, tb)
+                near = a if near is None else np.fmax(near, a)
+                far = b if far is None else np.fmin(far, b)
+        eps = np.finfo(far.dtype).eps
+        far = far + np.abs(far) * (4 * eps)  # Ize 2013: never lose a true hit to rounding (S07)
+        return near, far
+
+    def cull(self, idx, lo, hi):
+        near, far = self.box(idx, lo, hi)
+        keep = (near <= far) & (far > self.t_min[idx]) & (near < self.best[idx])
+        return idx[keep]
+
+    def test(self, ob: _Object, idx: np.ndarray, *, cull: bool):
+        st = ob.stats
+        t0 = time.perf_counter()
+        n_in = len(idx)
+        if cull and n_in:
+            near, far = self.box(idx, ob.lo, ob.hi)
+            in_box = (near <= far) & (far > self.t_min[idx])
+            st.extent_hits += int(np.count_nonzero(in_box))
+            # Rays whose box entry lies beyond the nearest hit so far cannot do better.
+            idx = idx[in_box & (near < self.best[idx])]
+        else:
+            st.extent_hits += n_in
+        t1 = time.perf_counter()
+        st.rays += n_in
+        st.t_extent += t1 - t0
+        if len(idx) == 0:
+            return
+        t, leaf, part, sign = self.eng._object_hit(ob, self.o[idx], self.d[idx], self.t_min[idx])
+        st.primitive_tests += len(idx)
+        st.t_primitive += time.perf_counter() - t1
+        better = t < self.best[idx]
+        if better.any():
+            j = idx[better]
+            self.obj[j] = ob.index
+            self.leaf[j] = leaf[better]
+            self.part[j] = part[better]
+            self.sign[j] = sign[better]
+            # Any-hit queries are done with a ray once it is blocked: -inf culls it everywhere.
+            self.best[j] = -INF if self.any_hit else t[better]
+
+    def result(self) -> Hits:
+        hit = self.obj >= 0
+        t = np.where(hit, self.best, INF)
+        if self.any_hit:
+            t = np.where(hit, 0.0, INF).astype(self.best.dtype)
+        return Hits(t, self.obj, self.leaf, self.part, self.sign)
 
 
 def _as_rays(engine: Engine, origins, directions):

@@ -9,7 +9,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .engine import Engine
+from collections import Counter
+
+from .engine import Engine, ObjectStats
 from .errors import RenderError, UsageError
 from .plan import AOV_GROUPS, Plan, make_plan
 from .scene import Scene
@@ -19,7 +21,7 @@ __all__ = ["render", "primary_rays", "RenderStats", "CHUNK_RAYS"]
 
 # Rays traced together. Large enough to amortise numpy's per-call overhead,
 # small enough that 1920x1080 at 4x4 samples stays far below 2 GB.
-CHUNK_RAYS = 1 << 16
+CHUNK_RAYS = 1 << 15
 
 
 @dataclass
@@ -128,36 +130,41 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
         frame_aov = {"Z": np.full((nr, nc), np.inf), "P": np.zeros((nr, nc, 3)), "N": np.zeros((nr, nc, 3)),
                      "id": np.full((nr, nc), -1, np.int64), "lit": np.zeros((nr, nc, n_lights))}
     rows_per_chunk = max(1, CHUNK_RAYS // (nc * k * k))
+    chunks = [np.arange(r0, min(nr, r0 + rows_per_chunk)) for r0 in range(0, nr, rows_per_chunk)]
     t0 = time.perf_counter()
-    last = t0
-    eye = np.asarray(scene.camera.eye, float)
-    for r0 in range(0, nr, rows_per_chunk):
-        rows = np.arange(r0, min(nr, r0 + rows_per_chunk))
-        o, d = primary_rays(scene, rows=rows, samples=k)
-        o_l, d_l = eng.to_local(o), d.astype(eng.dtype)
-        info = PrimaryInfo(len(o), n_lights, eng.dtype) if (aov_groups and k == 1) else None
-        col = integ.radiance(o_l, d_l, 1, primary=info)
-        rgb[rows] = col.reshape(len(rows), nc, k * k, 3).mean(axis=2)
-        if aov_groups:
-            if info is None:
-                # The AOVs belong to the pixel-centre ray, which a k x k grid
-                # with even k does not contain: trace it separately.
-                oc, dc = primary_rays(scene, rows=rows, samples=1)
-                info = PrimaryInfo(len(oc), n_lights, eng.dtype)
-                integ.radiance(eng.to_local(oc), dc.astype(eng.dtype), 1, primary=info, kind="aov")
-                d_centre = dc
-            else:
-                d_centre = d
-            _fill_aovs(frame_aov, rows, nc, info, eng, eye, d_centre)
-        now = time.perf_counter()
-        tty = sys.stderr.isatty()
-        if progress and (now - last > (0.5 if tty else 5.0) or (tty and rows[-1] == nr - 1)):
-            last = now
-            done = (rows[-1] + 1) / nr
-            end = "" if (tty and done < 1) else "\n"
-            lead = "\r" if tty else ""
-            print(f"{lead}rendering {100 * done:5.1f}%  {now - t0:6.1f} s", end=end,
-                  file=sys.stderr, flush=True)
+    progress_state = [t0, 0]
+    rays_total: Counter = Counter()
+    obj_stats = [ObjectStats() for _ in eng.objects]
+
+    def collect(res):
+        rows, col, aov, rays, ostats = res
+        rgb[rows] = col
+        if aov is not None:
+            for key, arr in aov.items():
+                frame_aov[key][rows] = arr
+        rays_total.update(rays)
+        for acc, s in zip(obj_stats, ostats):
+            acc.add(s)
+        progress_state[1] += len(rows)
+        _progress(progress, progress_state, nr, t0)
+
+    job = _ChunkJob(scene, eng, integ, k, aov_groups, n_lights)
+    n_workers = _workers(len(chunks))
+    if n_workers > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        global _JOB
+        _JOB = job  # inherited by the forked workers; nothing is pickled but row numbers
+        try:
+            with ProcessPoolExecutor(n_workers, mp_context=mp.get_context("fork")) as pool:
+                for res in pool.map(_run_chunk, chunks):
+                    collect(res)
+        finally:
+            _JOB = None
+    else:
+        for rows in chunks:
+            collect(job.run(rows))
     elapsed = time.perf_counter() - t0
     frame = {"R": rgb[..., 0], "G": rgb[..., 1], "B": rgb[..., 2]}
     if aov_groups:
@@ -178,8 +185,9 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
             raise RenderError(f"{scene.source}: channel {name} is not finite at row {r}, column {c}; "
                               "nothing was written (please report this scene)")
     if stats is not None:
-        stats.rays = dict(integ.rays)
-        stats.objects = eng.object_stats()
+        stats.rays = dict(rays_total)
+        stats.objects = [{"object": ob.index, "name": ob.node.name, **acc.summary()}
+                         for ob, acc in zip(eng.objects, obj_stats)]
         stats.seconds = elapsed
         stats.pixels = nc * nr
         stats.samples = k
@@ -187,15 +195,72 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
     return frame
 
 
-def _fill_aovs(out, rows, nc, info: PrimaryInfo, eng: Engine, eye, d_world):
+_JOB = None
+
+
+def _run_chunk(rows):
+    return _JOB.run(rows)
+
+
+def _workers(n_chunks: int) -> int:
+    """Processes to render with: RAYCHECK_WORKERS, else the core count (at most 8)."""
+    if n_chunks < 2 or "drjit" in sys.modules:  # never fork a process that holds JIT threads
+        return 1
+    env = os.environ.get("RAYCHECK_WORKERS")
+    n = int(env) if env and env.isdigit() else min(os.cpu_count() or 1, 8)
+    return max(1, min(n, n_chunks))
+
+
+def _progress(enabled, state, nr, t0):
+    if not enabled:
+        return
+    now = time.perf_counter()
+    tty = sys.stderr.isatty()
+    done = state[1] / nr
+    if now - state[0] > (0.5 if tty else 5.0) or (tty and done >= 1):
+        state[0] = now
+        lead = "\r" if tty else ""
+        end = "" if (tty and done < 1) else "\n"
+        print(f"{lead}rendering {100 * done:5.1f}%  {now - t0:6.1f} s", end=end, file=sys.stderr, flush=True)
+
+
+class _ChunkJob:
+    """Renders a band of image rows: colours, AOVs, ray counts and extent statistics."""
+
+    def __init__(self, scene, eng, integ, k, aov_groups, n_lights):
+        self.scene, self.eng, self.integ = scene, eng, integ
+        self.k, self.aov_groups, self.n_lights = k, aov_groups, n_lights
+
+    def run(self, rows):
+        scene, eng, integ, k = self.scene, self.eng, self.integ, self.k
+        nc = scene.camera.resolution[0]
+        integ.rays.clear()
+        for ob in eng.objects:
+            ob.stats = ObjectStats()
+        o, d = primary_rays(scene, rows=rows, samples=k)
+        info = PrimaryInfo(len(o), self.n_lights, eng.dtype) if (self.aov_groups and k == 1) else None
+        col = integ.radiance(eng.to_local(o), d.astype(eng.dtype), 1, primary=info)
+        col = col.reshape(len(rows), nc, k * k, 3).mean(axis=2)
+        aov = None
+        if self.aov_groups:
+            if info is None:
+                # The AOVs belong to the pixel-centre ray, which a k x k grid
+                # with even k does not contain: trace it separately.
+                oc, d = primary_rays(scene, rows=rows, samples=1)
+                info = PrimaryInfo(len(oc), self.n_lights, eng.dtype)
+                integ.radiance(eng.to_local(oc), d.astype(eng.dtype), 1, primary=info, kind="aov")
+            aov = _aovs(len(rows), nc, info, eng, d)
+        return rows, col, aov, dict(integ.rays), [ob.stats for ob in eng.objects]
+
+
+def _aovs(n_rows, nc, info: PrimaryInfo, eng: Engine, d_world) -> dict:
     h = info.hits
     hit = h.obj >= 0
-    shape = (len(rows), nc)
-    dl = np.linalg.norm(d_world, axis=1)
+    shape = (n_rows, nc)
+    dl = np.sqrt(np.einsum("ij,ij->i", d_world, d_world))
     z = np.where(hit, h.t.astype(float) * dl, np.inf)
-    out["Z"][rows] = z.reshape(shape)
     p = np.where(hit[:, None], eng.to_world(info.p.astype(float)), 0.0)
-    out["P"][rows] = p.reshape(shape + (3,))
-    out["N"][rows] = np.where(hit[:, None], info.n_out.astype(float), 0.0).reshape(shape + (3,))
-    out["id"][rows] = h.obj.reshape(shape)
-    out["lit"][rows] = np.where(hit[:, None], info.lit, 0.0).reshape(shape + (info.lit.shape[1],))
+    return {"Z": z.reshape(shape), "P": p.reshape(shape + (3,)),
+            "N": np.where(hit[:, None], info.n_out.astype(float), 0.0).reshape(shape + (3,)),
+            "id": h.obj.reshape(shape),
+            "lit": np.where(hit[:, None], info.lit, 0.0).reshape(shape + (info.lit.shape[1],))}

@@ -158,8 +158,9 @@ class Integrator:
         if primary is not None:
             primary.p[idx] = p
             primary.n_out[idx] = n_out
-        D = (dd / np.linalg.norm(dd, axis=1, keepdims=True)).astype(float)
-        n64 = n_out.astype(float)
+        dd64 = dd.astype(float, copy=False)
+        D = dd64 / np.sqrt(_dot(dd64, dd64))[:, None]
+        n64 = n_out.astype(float, copy=False)
         cos_out = _dot(n64, D)
         N = np.where((cos_out > 0)[:, None], -n64, n64)  # facing the ray
         leaf = h.leaf
@@ -174,8 +175,8 @@ class Integrator:
         locals_ = [] if record is not None else None
         # Stage 4: each light, through its shadow feeler.
         for k, (q, lc, inv_sq) in enumerate(self.lights):
-            L = (q.astype(float) - p.astype(float))
-            dist = np.linalg.norm(L, axis=1)
+            L = q.astype(float) - p.astype(float, copy=False)
+            dist = np.sqrt(_dot(L, L))
             with np.errstate(invalid="ignore", divide="ignore"):
                 Lh = L / dist[:, None]
             nl = _dot(N, Lh)
