@@ -505,6 +505,8 @@ SCENE = Obj(
             "references": F(ListOf(Str(("povray", "mitsuba"))), "References this scene is compared against.",
                             default=None),
             "description": F(Str(max_len=2000), "What the scene checks.", default=""),
+            "error_vs_time": F(Bool(), "Measure error against run time for the report (costs a converged "
+                                       "16x16 render).", default=False),
         }, doc="Conformance-suite metadata."), "Conformance-suite metadata (ignored by the tracer).", default=None),
     },
     doc="A raycheck scene.",

@@ -1,0 +1,17 @@
+suite: {description: "A closed triangle mesh (tetrahedron), inline vertices and faces"}
+camera: {eye: [0.6, 2.2, 6.5], look_at: [0, 0.3, 0], fov: 45, resolution: [96, 72]}
+lights:
+  - {position: [4, 7, 5], color: [0.9, 0.9, 0.9]}
+materials:
+  red:   {color: [0.9, 0.2, 0.15], ambient: 0.1, diffuse: 0.7, specular: 0.4, shininess: 30}
+  green: {color: [0.2, 0.8, 0.3], ambient: 0.1, diffuse: 0.7, specular: 0.3, shininess: 20}
+  blue:  {color: [0.2, 0.35, 0.9], ambient: 0.1, diffuse: 0.7, specular: 0.3, shininess: 50}
+  floor: {color: [0.75, 0.75, 0.7], ambient: 0.15, diffuse: 0.6}
+objects:
+  - {name: floor, shape: plane, transform: [{translate: [0, -1, 0]}], material: floor}
+  - name: tetrahedron
+    shape: mesh
+    vertices: [[0, 1.2, 0], [-1, -0.6, 0.7], [1, -0.6, 0.7], [0, -0.6, -1.1]]
+    faces: [[1, 2, 0], [2, 3, 0], [3, 1, 0], [1, 3, 2]]
+    transform: [{rotate: [0, 25, 0]}, {translate: [0, -0.4, 0]}]
+    material: green

@@ -1,0 +1,310 @@
+# Hundreds of objects: the timing picture (extents and the hierarchy at work).
+suite: {description: "300 spheres and cubes over a plane: a larger scale for timing"}
+camera: {eye: [0, 6, 14], look_at: [0, 0, 0], fov: 50, resolution: [128, 96]}
+lights: [{position: [6, 12, 8], color: [0.9, 0.9, 0.9]}]
+materials:
+  a: {color: [0.9, 0.3, 0.2], diffuse: 0.7, specular: 0.3, shininess: 30}
+  b: {color: [0.2, 0.5, 0.9], diffuse: 0.7}
+  floor: {color: [0.75, 0.75, 0.7], ambient: 0.15, diffuse: 0.6}
+objects:
+  - {name: floor, shape: plane, transform: [{translate: [0, -1, 0]}], material: floor}
+  - {shape: cube, transform: [{scale: 0.2642}, {rotate: [0, 52.39, 0]}, {translate: [-6.6296, -0.7358, -5.1583]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2062}, {translate: [-6.4939, -0.7938, -2.8025]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1405}, {translate: [-5.4442, -0.8595, 0.8149]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1975}, {rotate: [0, 52.81, 0]}, {translate: [-1.7403, -0.8025, -1.7991]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1712}, {translate: [3.8054, -0.8288, 3.4752]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1727}, {translate: [2.3768, -0.8273, 0.3546]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1737}, {rotate: [0, 28.26, 0]}, {translate: [-7.9762, -0.8263, 3.6815]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2048}, {translate: [6.2674, -0.7952, -0.9780]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2473}, {translate: [4.3724, -0.7527, -7.6358]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2389}, {rotate: [0, 83.83, 0]}, {translate: [-2.0121, -0.7611, -6.9098]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1737}, {translate: [-4.6849, -0.8263, -0.4389]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1594}, {translate: [3.8681, -0.8406, 0.6660]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2429}, {rotate: [0, 73.81, 0]}, {translate: [5.2782, -0.7571, -0.1082]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2781}, {translate: [-1.1428, -0.7219, 1.1045]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1909}, {translate: [-6.3629, -0.8091, 2.1972]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2457}, {rotate: [0, 26.28, 0]}, {translate: [-0.3251, -0.7543, -6.2440]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2211}, {translate: [5.9382, -0.7789, -4.6955]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1554}, {translate: [-1.6055, -0.8446, -0.6451]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2554}, {rotate: [0, 51.03, 0]}, {translate: [-5.1154, -0.7446, 0.9623]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2732}, {translate: [6.7373, -0.7268, -5.5307]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2323}, {translate: [-5.2962, -0.7677, 3.5723]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2617}, {rotate: [0, 71.09, 0]}, {translate: [1.7101, -0.7383, 3.6467]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1353}, {translate: [-7.1345, -0.8647, -3.5686]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2746}, {translate: [-4.9036, -0.7254, -5.4336]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2087}, {rotate: [0, 76.45, 0]}, {translate: [-5.9719, -0.7913, -4.4389]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1585}, {translate: [7.4437, -0.8415, 0.4977]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1293}, {translate: [0.7197, -0.8707, 0.4715]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2261}, {rotate: [0, 60.26, 0]}, {translate: [2.8781, -0.7739, -3.5806]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2199}, {translate: [2.7060, -0.7801, -1.7234]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1426}, {translate: [-4.8296, -0.8574, -2.0578]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2593}, {rotate: [0, 35.43, 0]}, {translate: [-0.3080, -0.7407, -1.5651]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1569}, {translate: [-7.6864, -0.8431, -1.6670]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1885}, {translate: [3.8601, -0.8115, -3.3356]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1828}, {rotate: [0, 31.32, 0]}, {translate: [6.5513, -0.8172, -3.2844]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2184}, {translate: [-0.3078, -0.7816, -6.8805]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2539}, {translate: [6.7428, -0.7461, -1.2449]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2539}, {rotate: [0, 73.18, 0]}, {translate: [7.1543, -0.7461, 2.1054]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2068}, {translate: [5.1222, -0.7932, -4.9549]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2229}, {translate: [-2.5165, -0.7771, -4.8592]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2248}, {rotate: [0, 9.40, 0]}, {translate: [-2.9138, -0.7752, -0.5761]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2472}, {translate: [-0.9213, -0.7528, -3.3217]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2123}, {translate: [-6.5899, -0.7877, -5.9725]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1799}, {rotate: [0, 17.75, 0]}, {translate: [-1.5265, -0.8201, -0.0158]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1465}, {translate: [6.9095, -0.8535, -5.0732]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1605}, {translate: [-3.5217, -0.8395, -3.9233]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1427}, {rotate: [0, 37.36, 0]}, {translate: [0.5811, -0.8573, 3.2432]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.3000}, {translate: [2.6905, -0.7000, 2.6166]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2786}, {translate: [-5.7018, -0.7214, -1.5524]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1513}, {rotate: [0, 69.10, 0]}, {translate: [-7.1515, -0.8487, -0.9405]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1216}, {translate: [7.0021, -0.8784, -1.5405]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2725}, {translate: [-6.9720, -0.7275, -3.0116]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1930}, {rotate: [0, 23.86, 0]}, {translate: [-4.2117, -0.8070, 0.0297]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1869}, {translate: [3.2622, -0.8131, -4.3009]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2611}, {translate: [4.2450, -0.7389, -2.0576]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1999}, {rotate: [0, 78.55, 0]}, {translate: [0.2608, -0.8001, -6.0803]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1202}, {translate: [1.0387, -0.8798, 3.5778]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2435}, {translate: [-2.5541, -0.7565, 1.2286]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2778}, {rotate: [0, 61.52, 0]}, {translate: [0.9757, -0.7222, -0.0351]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2399}, {translate: [0.7557, -0.7601, -1.2504]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2307}, {translate: [-2.8174, -0.7693, 0.0332]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1249}, {rotate: [0, 48.32, 0]}, {translate: [4.5746, -0.8751, -2.2373]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2358}, {translate: [5.7230, -0.7642, -0.3198]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2494}, {translate: [-1.7448, -0.7506, -3.7211]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2777}, {rotate: [0, 86.62, 0]}, {translate: [-6.7556, -0.7223, 2.3973]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2809}, {translate: [-5.8292, -0.7191, -6.6155]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1888}, {translate: [-1.5820, -0.8112, -4.7557]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2077}, {rotate: [0, 59.40, 0]}, {translate: [2.5521, -0.7923, -6.0621]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2660}, {translate: [3.5324, -0.7340, -7.8528]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2212}, {translate: [-1.0531, -0.7788, -2.7704]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1582}, {rotate: [0, 48.84, 0]}, {translate: [-3.5178, -0.8418, 2.6407]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2823}, {translate: [-5.3113, -0.7177, -0.6066]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2325}, {translate: [6.1222, -0.7675, -6.3838]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1947}, {rotate: [0, 64.18, 0]}, {translate: [6.2808, -0.8053, -5.5967]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2350}, {translate: [3.8096, -0.7650, -2.5859]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2374}, {translate: [2.7027, -0.7626, -3.7625]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2121}, {rotate: [0, 30.28, 0]}, {translate: [1.2388, -0.7879, 0.3686]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1538}, {translate: [-1.0496, -0.8462, 3.0695]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2734}, {translate: [-5.6272, -0.7266, -7.8542]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1679}, {rotate: [0, 17.85, 0]}, {translate: [7.8184, -0.8321, -5.1624]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2677}, {translate: [1.6031, -0.7323, -2.1787]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2035}, {translate: [-4.6447, -0.7965, 2.5352]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2839}, {rotate: [0, 44.89, 0]}, {translate: [4.9259, -0.7161, 1.6250]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1543}, {translate: [1.7537, -0.8457, -1.2676]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2836}, {translate: [0.0243, -0.7164, 3.1194]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1788}, {rotate: [0, 12.23, 0]}, {translate: [-7.6559, -0.8212, -0.0397]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2926}, {translate: [-5.7690, -0.7074, 1.5395]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2118}, {translate: [0.3239, -0.7882, -3.3978]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1315}, {rotate: [0, 19.13, 0]}, {translate: [5.2687, -0.8685, 0.9609]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2384}, {translate: [5.8833, -0.7616, -2.0830]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2521}, {translate: [4.4404, -0.7479, -0.3608]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1537}, {rotate: [0, 89.42, 0]}, {translate: [0.7303, -0.8463, -5.2481]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2785}, {translate: [-7.8319, -0.7215, 0.2909]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1919}, {translate: [-4.2975, -0.8081, -7.4175]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1969}, {rotate: [0, 84.78, 0]}, {translate: [-2.7207, -0.8031, -2.4609]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1282}, {translate: [-6.0908, -0.8718, 3.3283]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2509}, {translate: [7.0118, -0.7491, -4.0040]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2420}, {rotate: [0, 56.55, 0]}, {translate: [-7.9505, -0.7580, -2.6327]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1922}, {translate: [4.9019, -0.8078, -6.1589]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2704}, {translate: [1.8190, -0.7296, -7.6552]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1600}, {rotate: [0, 58.58, 0]}, {translate: [-1.3402, -0.8400, -5.0471]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1747}, {translate: [-7.2346, -0.8253, -5.0665]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2266}, {translate: [-3.8641, -0.7734, 0.7673]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1730}, {rotate: [0, 29.18, 0]}, {translate: [6.4634, -0.8270, 0.4117]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2288}, {translate: [-6.0281, -0.7712, -5.0895]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1820}, {translate: [3.6959, -0.8180, -4.4492]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1352}, {rotate: [0, 6.41, 0]}, {translate: [4.8463, -0.8648, 3.5018]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1965}, {translate: [4.1473, -0.8035, -2.0518]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1326}, {translate: [2.1371, -0.8674, 1.1247]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1950}, {rotate: [0, 42.26, 0]}, {translate: [7.3890, -0.8050, 3.4968]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1569}, {translate: [-3.6432, -0.8431, -0.9502]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2111}, {translate: [0.5537, -0.7889, 2.8520]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2790}, {rotate: [0, 11.09, 0]}, {translate: [5.2334, -0.7210, -5.8497]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1744}, {translate: [-4.5942, -0.8256, 0.6429]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2628}, {translate: [-6.0974, -0.7372, -6.9584]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2902}, {rotate: [0, 70.39, 0]}, {translate: [-7.6837, -0.7098, -7.3239]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2761}, {translate: [-2.0730, -0.7239, -5.6915]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2155}, {translate: [4.6023, -0.7845, 0.0222]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2140}, {rotate: [0, 7.56, 0]}, {translate: [0.4043, -0.7860, 3.7353]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2519}, {translate: [-6.8033, -0.7481, -0.8534]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1730}, {translate: [2.0519, -0.8270, 0.9138]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1871}, {rotate: [0, 24.00, 0]}, {translate: [-2.0620, -0.8129, -4.8159]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1574}, {translate: [5.3462, -0.8426, -6.2261]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1814}, {translate: [3.4252, -0.8186, -3.2249]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1594}, {rotate: [0, 13.98, 0]}, {translate: [7.5913, -0.8406, 2.7256]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1824}, {translate: [-0.1222, -0.8176, -1.1106]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2666}, {translate: [1.4629, -0.7334, 0.1382]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1305}, {rotate: [0, 5.83, 0]}, {translate: [-4.1253, -0.8695, -0.2587]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2607}, {translate: [-7.1143, -0.7393, -6.6035]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2012}, {translate: [-2.0661, -0.7988, -2.0862]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1527}, {rotate: [0, 77.25, 0]}, {translate: [-4.6869, -0.8473, -7.4507]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1676}, {translate: [-2.5819, -0.8324, -2.9536]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1891}, {translate: [3.8594, -0.8109, 0.4284]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2232}, {rotate: [0, 53.42, 0]}, {translate: [0.1021, -0.7768, -3.2502]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2910}, {translate: [1.2392, -0.7090, 2.8190]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1273}, {translate: [-7.1776, -0.8727, -3.4430]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2423}, {rotate: [0, 51.06, 0]}, {translate: [-2.0050, -0.7577, 1.6368]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2302}, {translate: [-6.6192, -0.7698, 1.7364]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1270}, {translate: [-3.1579, -0.8730, 1.4240]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1283}, {rotate: [0, 11.89, 0]}, {translate: [-4.9993, -0.8717, 1.4695]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2261}, {translate: [0.0259, -0.7739, 0.5215]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2471}, {translate: [-7.4089, -0.7529, -4.7024]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1204}, {rotate: [0, 23.64, 0]}, {translate: [-2.4257, -0.8796, -5.6694]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2196}, {translate: [6.8924, -0.7804, -7.4055]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1706}, {translate: [6.5548, -0.8294, 0.4072]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2098}, {rotate: [0, 23.69, 0]}, {translate: [2.3773, -0.7902, -6.5673]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2571}, {translate: [6.0108, -0.7429, 2.3917]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2964}, {translate: [-1.9910, -0.7036, 1.5632]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1492}, {rotate: [0, 9.75, 0]}, {translate: [-2.0889, -0.8508, -1.6977]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2282}, {translate: [3.5223, -0.7718, -7.2767]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2556}, {translate: [-6.1822, -0.7444, 0.0283]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1901}, {rotate: [0, 35.97, 0]}, {translate: [7.0544, -0.8099, -3.3212]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1408}, {translate: [3.2930, -0.8592, 1.4526]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1623}, {translate: [-2.8037, -0.8377, -7.3371]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2965}, {rotate: [0, 6.13, 0]}, {translate: [3.7398, -0.7035, 3.2417]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2109}, {translate: [-1.5695, -0.7891, 2.4693]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2756}, {translate: [-2.4081, -0.7244, 1.3884]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1465}, {rotate: [0, 16.22, 0]}, {translate: [-5.6652, -0.8535, -1.7940]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2649}, {translate: [0.4904, -0.7351, -4.9666]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2333}, {translate: [-2.1537, -0.7667, -5.8246]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2998}, {rotate: [0, 16.58, 0]}, {translate: [-3.8076, -0.7002, -7.2033]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1207}, {translate: [-5.8991, -0.8793, -2.2332]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1271}, {translate: [4.6293, -0.8729, -7.0978]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2872}, {rotate: [0, 80.74, 0]}, {translate: [7.4566, -0.7128, -1.7991]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2359}, {translate: [3.7439, -0.7641, -7.6442]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2720}, {translate: [-6.9592, -0.7280, -7.8719]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2154}, {rotate: [0, 70.57, 0]}, {translate: [-3.0911, -0.7846, 0.9659]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2055}, {translate: [2.2365, -0.7945, 3.6732]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2256}, {translate: [5.6512, -0.7744, 1.8618]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2363}, {rotate: [0, 17.63, 0]}, {translate: [0.1015, -0.7637, -2.8380]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1753}, {translate: [-0.9730, -0.8247, -0.2350]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2648}, {translate: [-4.5325, -0.7352, -6.7239]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2472}, {rotate: [0, 54.42, 0]}, {translate: [6.0117, -0.7528, 2.0079]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2052}, {translate: [-7.0731, -0.7948, 2.5687]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2542}, {translate: [2.9850, -0.7458, -6.5472]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2479}, {rotate: [0, 47.76, 0]}, {translate: [-5.6502, -0.7521, 3.5007]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2098}, {translate: [2.4527, -0.7902, -5.2423]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1714}, {translate: [-6.6225, -0.8286, -4.6456]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1314}, {rotate: [0, 2.32, 0]}, {translate: [-5.3579, -0.8686, -3.0068]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2509}, {translate: [-2.6775, -0.7491, 3.8971]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1419}, {translate: [-1.1563, -0.8581, -5.6074]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2687}, {rotate: [0, 41.62, 0]}, {translate: [-1.3359, -0.7313, -0.1594]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2729}, {translate: [5.6297, -0.7271, 1.7355]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1489}, {translate: [-2.6893, -0.8511, -2.3961]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2045}, {rotate: [0, 14.72, 0]}, {translate: [1.3530, -0.7955, -7.4916]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1203}, {translate: [-0.3567, -0.8797, -5.8247]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2174}, {translate: [-1.2519, -0.7826, -2.8608]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1739}, {rotate: [0, 7.32, 0]}, {translate: [-6.0055, -0.8261, -2.0208]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1745}, {translate: [-1.4367, -0.8255, 0.0023]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1225}, {translate: [3.4149, -0.8775, 1.4653]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2266}, {rotate: [0, 43.83, 0]}, {translate: [-4.5511, -0.7734, -4.5963]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1717}, {translate: [1.0891, -0.8283, -7.1144]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2430}, {translate: [-5.4272, -0.7570, 0.9519]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1444}, {rotate: [0, 1.60, 0]}, {translate: [-3.1218, -0.8556, 2.5140]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2903}, {translate: [-2.0263, -0.7097, 0.0214]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2275}, {translate: [0.1383, -0.7725, -6.3622]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1780}, {rotate: [0, 9.17, 0]}, {translate: [-7.7311, -0.8220, 1.8165]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2832}, {translate: [-5.6113, -0.7168, 1.9436]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2749}, {translate: [-5.0472, -0.7251, 3.9770]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1472}, {rotate: [0, 39.28, 0]}, {translate: [-2.7300, -0.8528, -7.3865]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1691}, {translate: [-4.7118, -0.8309, -5.8167]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2860}, {translate: [6.0422, -0.7140, -7.5626]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2121}, {rotate: [0, 85.09, 0]}, {translate: [-0.8118, -0.7879, 0.8560]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2115}, {translate: [-5.0993, -0.7885, -4.9365]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1750}, {translate: [0.1218, -0.8250, -4.0277]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2695}, {rotate: [0, 78.01, 0]}, {translate: [-6.5738, -0.7305, -1.9737]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2941}, {translate: [-1.3648, -0.7059, 3.7548]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2704}, {translate: [-2.8878, -0.7296, -6.6014]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2936}, {rotate: [0, 42.98, 0]}, {translate: [7.0516, -0.7064, -0.2101]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1866}, {translate: [0.3810, -0.8134, -7.1109]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1447}, {translate: [6.7938, -0.8553, -6.7606]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2286}, {rotate: [0, 47.93, 0]}, {translate: [-7.4707, -0.7714, -2.0514]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2347}, {translate: [6.0640, -0.7653, 0.1673]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1334}, {translate: [1.6434, -0.8666, -1.9286]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1581}, {rotate: [0, 37.39, 0]}, {translate: [-6.4424, -0.8419, -0.2709]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1640}, {translate: [2.3576, -0.8360, -0.8032]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2393}, {translate: [-3.7231, -0.7607, -6.3130]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1687}, {rotate: [0, 13.38, 0]}, {translate: [3.5142, -0.8313, -6.4168]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2766}, {translate: [1.7943, -0.7234, -4.4466]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2345}, {translate: [-3.7403, -0.7655, -0.2677]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2879}, {rotate: [0, 52.59, 0]}, {translate: [7.0696, -0.7121, 0.6750]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2533}, {translate: [-7.9448, -0.7467, -4.0832]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1412}, {translate: [-2.5168, -0.8588, -0.1045]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2903}, {rotate: [0, 6.42, 0]}, {translate: [2.3460, -0.7097, -3.3782]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1906}, {translate: [-2.2308, -0.8094, 1.2094]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1376}, {translate: [-0.6005, -0.8624, -3.9874]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2581}, {rotate: [0, 27.88, 0]}, {translate: [-2.8778, -0.7419, 2.5199]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2635}, {translate: [2.6958, -0.7365, 1.5280]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2921}, {translate: [-7.1154, -0.7079, -6.0308]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2335}, {rotate: [0, 78.50, 0]}, {translate: [-3.5218, -0.7665, 1.3427]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2777}, {translate: [-6.7492, -0.7223, 3.2077]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1211}, {translate: [-4.1850, -0.8789, 0.5312]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2533}, {rotate: [0, 71.55, 0]}, {translate: [5.8458, -0.7467, -3.0256]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1389}, {translate: [-7.5745, -0.8611, 2.5852]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1656}, {translate: [-5.5216, -0.8344, -2.5238]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2321}, {rotate: [0, 68.55, 0]}, {translate: [2.3684, -0.7679, -5.7132]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1715}, {translate: [7.4180, -0.8285, -3.2075]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2861}, {translate: [1.2419, -0.7139, -0.1841]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1736}, {rotate: [0, 65.27, 0]}, {translate: [1.3711, -0.8264, -2.7383]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1739}, {translate: [2.2017, -0.8261, -7.1401]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1886}, {translate: [-5.3255, -0.8114, -2.0546]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2387}, {rotate: [0, 30.70, 0]}, {translate: [-5.4589, -0.7613, -1.6411]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1303}, {translate: [5.3526, -0.8697, -6.7819]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2553}, {translate: [3.3176, -0.7447, -1.2420]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2671}, {rotate: [0, 58.31, 0]}, {translate: [6.9558, -0.7329, -1.8686]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2985}, {translate: [0.2274, -0.7015, -1.9607]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2054}, {translate: [-2.4682, -0.7946, -2.9041]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2373}, {rotate: [0, 3.45, 0]}, {translate: [2.2366, -0.7627, -7.2683]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2219}, {translate: [-1.9282, -0.7781, -2.6919]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1244}, {translate: [1.1452, -0.8756, -0.7574]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1951}, {rotate: [0, 74.37, 0]}, {translate: [-2.7434, -0.8049, 0.8572]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2418}, {translate: [0.6972, -0.7582, -1.1683]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1414}, {translate: [7.7265, -0.8586, -7.9531]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1237}, {rotate: [0, 88.89, 0]}, {translate: [-6.5798, -0.8763, -5.5243]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2787}, {translate: [-5.5982, -0.7213, -2.3092]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1726}, {translate: [-0.4138, -0.8274, -5.0373]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2047}, {rotate: [0, 37.19, 0]}, {translate: [-1.2496, -0.7953, -4.3106]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2944}, {translate: [-6.6980, -0.7056, 2.4893]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2836}, {translate: [1.0002, -0.7164, -6.8669]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1660}, {rotate: [0, 83.60, 0]}, {translate: [-2.1962, -0.8340, -3.4209]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1865}, {translate: [3.0723, -0.8135, -4.3892]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2410}, {translate: [-1.2351, -0.7590, -3.4333]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2726}, {rotate: [0, 76.43, 0]}, {translate: [7.1920, -0.7274, -7.4838]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2777}, {translate: [-4.4949, -0.7223, 3.7385]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2005}, {translate: [3.5619, -0.7995, -6.7167]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1306}, {rotate: [0, 68.75, 0]}, {translate: [4.1170, -0.8694, -1.3516]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1826}, {translate: [-1.4345, -0.8174, -5.3544]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1228}, {translate: [-6.3416, -0.8772, -3.6663]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1810}, {rotate: [0, 27.08, 0]}, {translate: [7.9748, -0.8190, -6.3594]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2797}, {translate: [-0.6472, -0.7203, -3.9312]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1907}, {translate: [-5.0051, -0.8093, 3.9651]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1345}, {rotate: [0, 75.01, 0]}, {translate: [7.7245, -0.8655, -3.9834]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2785}, {translate: [-5.4648, -0.7215, 0.9137]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2215}, {translate: [-4.5202, -0.7785, -4.1904]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2076}, {rotate: [0, 50.99, 0]}, {translate: [5.9053, -0.7924, 2.2627]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2877}, {translate: [4.8537, -0.7123, -6.1395]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2332}, {translate: [5.8204, -0.7668, -5.1943]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1330}, {rotate: [0, 5.57, 0]}, {translate: [3.7168, -0.8670, -0.2276]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2072}, {translate: [-4.4317, -0.7928, -6.7438]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2831}, {translate: [3.7978, -0.7169, -1.0870]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1429}, {rotate: [0, 85.83, 0]}, {translate: [-0.1535, -0.8571, -2.6088]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2882}, {translate: [2.7602, -0.7118, 3.7646]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2077}, {translate: [-6.6374, -0.7923, -0.7589]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2387}, {rotate: [0, 54.97, 0]}, {translate: [4.0688, -0.7613, -7.4643]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2435}, {translate: [-2.0273, -0.7565, -6.4925]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1249}, {translate: [-7.2326, -0.8751, -3.9491]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2314}, {rotate: [0, 61.56, 0]}, {translate: [-3.0834, -0.7686, -5.0077]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2558}, {translate: [3.3277, -0.7442, -3.0738]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2602}, {translate: [2.5675, -0.7398, -1.5881]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2931}, {rotate: [0, 56.11, 0]}, {translate: [7.5465, -0.7069, -2.2327]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2379}, {translate: [-1.8098, -0.7621, -2.2808]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1895}, {translate: [-2.9551, -0.8105, 3.0757]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2693}, {rotate: [0, 60.61, 0]}, {translate: [1.9984, -0.7307, 2.3146]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2257}, {translate: [3.4251, -0.7743, 1.0832]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.1489}, {translate: [-1.0780, -0.8511, 2.7821]}], material: a}
+  - {shape: cube, transform: [{scale: 0.1622}, {rotate: [0, 87.63, 0]}, {translate: [-5.9413, -0.8378, -4.2485]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.2194}, {translate: [0.4894, -0.7806, 2.6151]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2787}, {translate: [-4.5255, -0.7213, 2.4999]}], material: a}
+  - {shape: cube, transform: [{scale: 0.2224}, {rotate: [0, 16.14, 0]}, {translate: [-6.0200, -0.7776, 1.1979]}], material: b}
+  - {shape: sphere, transform: [{scale: 0.1537}, {translate: [-2.6022, -0.8463, 0.8088]}], material: a}
+  - {shape: sphere, transform: [{scale: 0.2155}, {translate: [1.7160, -0.7845, -1.6033]}], material: a}
