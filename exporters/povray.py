@@ -9,10 +9,17 @@ be expressed exactly) out. It follows ``shared/notes/povray-3.7.md``:
   k x k supersampled reference is the same camera rendered at kW x kH.
 - Every node's ``parent_from_object`` goes out as ``matrix <...>`` (the
   transpose of the linear part, then the translation; notes section 2), with
-  17 significant digits. Identity matrices are left out.
+  17 significant digits. Identity matrices are left out. Exception: in a
+  top-level object holding standalone triangles the CSG nodes get no matrix
+  and every leaf its whole ``world_from_object`` (triangle vertices are
+  written in world space), because POV-Ray flips the normal of some
+  triangles whenever it transforms them (see ``_primitive``).
 - Primitives in object space: ``sphere{0,1}``, ``box{-1,1}``,
   ``cone``/``cylinder`` (``open`` when open), ``torus{R,r sturm}``,
-  ``plane{y,0}``, and meshes as standalone double-precision ``triangle``s;
+  ``plane{y,0}``, and meshes as standalone double-precision ``triangle``s
+  (winding reversed: POV-Ray's triangle normal is (v2-v0)x(v1-v0), so the
+  counter-clockwise faces of the scene get their outward normal back from
+  ``trace()``);
   a mesh that is an operand of an intersection or difference needs inside
   tests, which only POV-Ray's ``mesh`` (float32 vertices) with an
   ``inside_vector`` has, and is reported in :attr:`PovExport.float32_leaves`.
@@ -149,8 +156,13 @@ class _Writer:
         return out
 
     def node(self, node, indent: str, *, textured: bool, ancestors: list[str], extra: str = "",
-             record: bool = True) -> list[str]:
-        """SDL lines of one node (recursively); ``extra`` goes inside the outer braces."""
+             record: bool = True, flatten: bool = False) -> list[str]:
+        """SDL lines of one node (recursively); ``extra`` goes inside the outer braces.
+
+        ``flatten``: CSG nodes get no matrix and every leaf its whole
+        ``world_from_object`` (standalone triangles: vertices transformed
+        here, no matrix), see :func:`_has_triangles`.
+        """
         inner = indent + "  "
         lines: list[str] = []
         mods: list[str] = []
@@ -158,14 +170,18 @@ class _Writer:
             lines.append(f"{indent}{node.shape} {{")
             for child in node.children:
                 lines += self.node(child, inner, textured=textured, ancestors=ancestors + [node.shape],
-                                   record=record)
+                                   record=record, flatten=flatten)
         else:
-            lines += self._primitive(node, indent, ancestors, record)
+            lines += self._primitive(node, indent, ancestors, record, flatten)
             if textured:
                 mat = node.material
                 mods.append(f"texture {{ RC_T{self.texture_id(mat)} }}")
-        if not _is_identity(node.parent_from_object):
-            m = np.asarray(node.parent_from_object, float)
+        if flatten:
+            own = np.eye(4) if node.is_csg or _triangles_here(node, ancestors) else node.world_from_object
+        else:
+            own = node.parent_from_object
+        if not _is_identity(own):
+            m = np.asarray(own, float)
             a = m[:3, :3]
             # "Scale by 0.0. Changed to 1.0" fires when a column of POV-Ray's
             # matrix (a row of our linear part) is below 1e-10 everywhere.
@@ -180,7 +196,7 @@ class _Writer:
         lines.append(indent + "}")
         return lines
 
-    def _primitive(self, node, indent: str, ancestors: list[str], record: bool) -> list[str]:
+    def _primitive(self, node, indent: str, ancestors: list[str], record: bool, flatten: bool) -> list[str]:
         shape = node.shape
         p = node.params
         if shape == "sphere":
@@ -200,7 +216,17 @@ class _Writer:
         if shape == "mesh":
             v = np.asarray(p["vertices"], float)
             f = np.asarray(p["faces"], np.int64)
-            tris = [f"triangle {{ {_vec(v[a])}, {_vec(v[b])}, {_vec(v[c])} }}" for a, b, c in f]
+            # POV-Ray's triangle normal is (P1 - P2) x (P3 - P2) (triangle.cpp, Compute_Triangle):
+            # a counter-clockwise face (a, b, c) goes out as (a, c, b) to get the outward normal back
+            # from trace(). Compute_Triangle may also swap P1 and P2 (for its inside test) and runs
+            # again after every transform, which flips the normal of such triangles: standalone
+            # triangles are therefore never transformed by POV-Ray (vertices go out in world space).
+            if flatten and not _needs_inside(ancestors):
+                m = np.asarray(node.world_from_object, float)
+                v = v @ m[:3, :3].T + m[:3, 3]
+                if np.linalg.det(m[:3, :3]) < 0:
+                    f = f[:, [0, 2, 1]]
+            tris = [f"triangle {{ {_vec(v[a])}, {_vec(v[c])}, {_vec(v[b])} }}" for a, b, c in f]
             inner = indent + "  "
             if _needs_inside(ancestors):
                 if record:
@@ -214,6 +240,19 @@ class _Writer:
                 return [indent + tris[0][:-2]]  # the triangle itself, its closing brace comes later
             return [f"{indent}union {{"] + [inner + t for t in tris]
         raise ValueError(f"unknown shape {shape!r}")
+
+
+def _triangles_here(node, ancestors: list[str]) -> bool:
+    """Whether this leaf is written as standalone triangles (a mesh outside any inside-test CSG)."""
+    return node.shape == "mesh" and not _needs_inside(ancestors)
+
+
+def _has_triangles(node, ancestors: list[str] | None = None) -> bool:
+    """Whether a tree holds standalone triangles (then its transforms are pushed down to the leaves)."""
+    ancestors = ancestors or []
+    if node.is_csg:
+        return any(_has_triangles(c, ancestors + [node.shape]) for c in node.children)
+    return _triangles_here(node, ancestors)
 
 
 def _interior(obj, writer: _Writer, index: int, record: bool) -> str:
@@ -230,7 +269,8 @@ def _interior(obj, writer: _Writer, index: int, record: bool) -> str:
 
 def _declare(obj, index: int, w: _Writer, *, textured: bool, record: bool) -> list[str]:
     lines = w.node(obj, "", textured=textured, ancestors=[],
-                   extra=_interior(obj, w, index, record) if textured else "", record=record)
+                   extra=_interior(obj, w, index, record) if textured else "", record=record,
+                   flatten=_has_triangles(obj))
     lines[0] = f"#declare {object_identifier(index, geometry_only=not textured)} = " + lines[0]
     lines[-1] += ";"
     return [f"// object {index}" + ("" if textured else " (bare geometry)")] + lines

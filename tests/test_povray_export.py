@@ -129,7 +129,7 @@ def test_matrix_is_the_transpose_plus_translation():
     text = to_sdl(scene).text
     for node in scene.objects:
         m = node.parent_from_object
-        if np.array_equal(m, np.eye(4)):
+        if np.array_equal(m, np.eye(4)) or node.shape == "mesh":
             continue
         found = False
         for hit in re.finditer(r"matrix <([^>]*)>", text):
@@ -140,6 +140,23 @@ def test_matrix_is_the_transpose_plus_translation():
             if np.allclose(q, m[:3, :3] @ p + m[:3, 3], rtol=1e-15, atol=1e-15):
                 found = True
         assert found, f"no matrix in the SDL maps points like {node.path}'s transform"
+
+
+def test_standalone_triangles_are_written_in_world_space():
+    """POV-Ray re-derives (and may flip) a triangle's normal whenever it transforms it: never let it."""
+    scene = scene_from_dict(copy.deepcopy(GOLDEN_SCENES["csg"]))
+    text = to_sdl(scene).text
+    union = text[text.index("#declare RC_O2"):text.index("// object", text.index("#declare RC_O2"))]
+    assert "matrix" not in union.split("box")[0]
+    mesh = scene.objects[2].children[0]
+    V = np.asarray(mesh.params["vertices"], float)
+    m = mesh.world_from_object
+    Vw = V @ m[:3, :3].T + m[:3, 3]
+    tris = re.findall(r"triangle \{ <([^>]*)>, <([^>]*)>, <([^>]*)> \}", union)
+    assert len(tris) == len(mesh.params["faces"])
+    for (a, b, c), (p0, p1, p2) in zip(mesh.params["faces"], tris):
+        got = [np.array([float(x) for x in q.split(",")]) for q in (p0, p1, p2)]
+        np.testing.assert_array_equal(np.array(got), Vw[[a, c, b]])  # reversed winding, see the exporter
 
 
 def test_numbers_round_trip():
