@@ -48,9 +48,13 @@ Geometry
   half-space clipped to a box that contains all bounded geometry of the scene,
   which is exact wherever the CSG result is bounded and a recorded mismatch
   where it is not.
-- ``plane``: an analytic ``rectangle`` of half-size ``2e4 * S`` (S: the scene's
-  size seen from the eye); the camera's ``far_clip`` is ``1e5 * S``. Pixel rays
-  that meet the infinite plane outside the rectangle are counted and reported.
+- ``plane``: analytic ``rectangle`` tiles centred on the eye's foot point, a
+  square of half-size S (the scene's size seen from the eye) and 10 rings of 8
+  tiles, each ring 3 times wider (half-size 3**10 S = 59049 S in all):
+  Embree's path for rectangles loses accuracy in proportion to a rectangle's
+  size (1e-2 relative for one rectangle of 1e5 S), so tiles grow with their
+  distance. The camera's ``far_clip`` is ``1e5 * S``. Pixel rays that meet
+  the infinite plane beyond the tiles are counted and reported.
 - Transforms with a negative determinant are composed with a reflection the
   primitive is symmetric under (Mitsuba derives triangle and rectangle normals
   from the winding, which such a transform turns inward); meshes are written in
@@ -89,14 +93,14 @@ __all__ = [
     "DEFAULT_REL_TOLERANCE",
     "NEAR_CLIP_FACTOR",
     "FAR_CLIP_FACTOR",
-    "PLANE_FACTOR",
+    "PLANE_RINGS",
 ]
 
 DEFAULT_REL_TOLERANCE = 2e-4  # tessellation target, relative to each primitive's size
 DEFAULT_MAX_TRIANGLES = 400_000  # per tessellated primitive
 NEAR_CLIP_FACTOR = 1e-5  # near_clip = factor * S
 FAR_CLIP_FACTOR = 1e5  # far_clip = factor * S
-PLANE_FACTOR = 2e4  # rectangle half-size = factor * S
+PLANE_RINGS = 10  # rings of rectangles around the centre tile of half-size S: 3**10 S in all
 
 
 class MitsubaUnsupported(UsageError):
@@ -603,26 +607,68 @@ def _sensor(scene: Scene, scale: float, spp: int = 1) -> dict:
     }
 
 
+def _plane_frame(m: np.ndarray, eye: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(centre, t1, t2, n): the foot of the eye on the plane, an orthonormal in-plane basis, the unit normal."""
+    a = _lin(m)
+    n = np.linalg.inv(a).T @ np.array([0.0, 1.0, 0.0])
+    n = n / np.linalg.norm(n)
+    origin = np.asarray(m, float)[:3, 3]
+    centre = eye - n * float(np.dot(eye - origin, n))
+    helper = np.eye(3)[int(np.argmin(np.abs(n)))]
+    t1 = np.cross(n, helper)
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(n, t1)  # t1 x t2 = n: a proper rotation, normal +z -> n
+    return centre, t1, t2, n
+
+
+def _plane_tiles(m: np.ndarray, eye: np.ndarray, h0: float, rings: int) -> list[np.ndarray]:
+    """Rectangle ``to_world`` matrices tiling the plane: a centre square of half-size h0, then rings.
+
+    Ring k (half-size h_k = 3**k h0 to 3 h_k) is 8 squares of half-size h_k.
+    Embree's path for Mitsuba's rectangle loses accuracy in proportion to the
+    rectangle's size, so tiles grow with their distance from the eye: the
+    error stays ~1e-7 relative to the hit distance. Each tile is widened by
+    1e-5 so that no ray slips through a seam.
+    """
+    centre, t1, t2, n = _plane_frame(m, eye)
+    out = []
+    grow = 1.0 + 1e-5
+    squares = [(0.0, 0.0, h0)]
+    h = h0
+    for _ in range(rings):
+        for i in (-1, 0, 1):
+            for j in (-1, 0, 1):
+                if i or j:
+                    squares.append((2.0 * h * i, 2.0 * h * j, h))
+        h *= 3.0
+    for x, y, hh in squares:
+        tw = np.eye(4)
+        tw[:3, 0] = hh * grow * t1
+        tw[:3, 1] = hh * grow * t2
+        tw[:3, 2] = n
+        tw[:3, 3] = centre + x * t1 + y * t2
+        out.append(tw)
+    return out
+
+
 def _plane_misses(scene: Scene, m: np.ndarray, half: float, far: float, chunk: int = 1 << 20) -> int:
-    """Pixel-centre rays that meet the infinite plane outside the exported rectangle or past far_clip."""
+    """Pixel-centre rays that meet the infinite plane outside the exported tiles or past far_clip."""
     cam = scene.camera
     nc, nr = cam.resolution
     eye = np.asarray(cam.eye, float)
-    a_inv = np.linalg.inv(_lin(m))
-    o_obj = a_inv @ (eye - m[:3, 3])
+    centre, t1, t2, n = _plane_frame(m, eye)
     count = 0
     total = nc * nr
     for start in range(0, total, chunk):
         k = np.arange(start, min(total, start + chunk))
         cols, rows = k % nc + 0.5, k // nc + 0.5
         d = cam.directions(cols.astype(float), rows.astype(float))
-        d_obj = d @ a_inv.T
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = -o_obj[1] / d_obj[:, 1]
+            t = float(np.dot(centre - eye, n)) / (d @ n)
         ok = np.isfinite(t) & (t > 0)
-        p = o_obj + t[:, None] * d_obj
+        p = eye + np.where(ok, t, 0.0)[:, None] * d - centre
         dist = t * np.linalg.norm(d, axis=1)
-        out = ok & ((np.abs(p[:, 0]) > half) | (np.abs(p[:, 2]) > half) | (dist > far))
+        out = ok & ((np.abs(p @ t1) > half) | (np.abs(p @ t2) > half) | (dist > far))
         count += int(out.sum())
     return count
 
@@ -677,7 +723,7 @@ def to_dict(scene: Scene, *, shading: str = "full", spp: int = 1, tolerance: flo
                         ambient_light=tuple(float(x) for x in scene.render.ambient_light),
                         background=tuple(float(x) for x in scene.render.background), shading=shading)
     far = FAR_CLIP_FACTOR * scale
-    half = PLANE_FACTOR * scale
+    half = 3.0 ** PLANE_RINGS * scale
     exp.camera = {"near_clip": NEAR_CLIP_FACTOR * scale, "far_clip": far, "scale": scale, "plane_half_size": half}
     if scene.render.transparent_shadows and any(l.material is not None and l.material.transmit > 0
                                                 for l in scene.leaves()):
@@ -714,6 +760,7 @@ class _Ctx:
         self.max_tri = max_triangles
         self.half = half
         self.far = far
+        self.plane_h0 = half / 3.0 ** PLANE_RINGS
 
     @property
     def sd(self) -> dict:
@@ -768,17 +815,20 @@ class _Ctx:
                     self.exp.ambient_albedo[key] = self.exp.ambient_albedo[base]
             self.exp.tessellation_error[i] = 0.0
         elif shape == "plane":
-            # Rectangle local (x, y, z) -> plane object (L x, 0, -L y) with normal +z -> +y.
-            r = np.array([[self.half, 0, 0, 0], [0, 0, 1, 0], [0, -self.half, 0, 0], [0, 0, 0, 1.0]])
-            if np.linalg.det(_lin(m @ r)) < 0:
-                r = r @ np.diag([-1.0, 1.0, 1.0, 1.0])
-            self.add(base, {"type": "rectangle", "to_world": _mat_list(m @ r), "bsdf": self.material(obj, base)}, i)
+            eye = np.asarray(self.scene.camera.eye, float)
+            tiles = _plane_tiles(m, eye, self.plane_h0, PLANE_RINGS)
+            bsdf = self.material(obj, base)
+            for j, tw in enumerate(tiles):
+                key = base if j == 0 else f"{base}_tile{j:03d}"
+                self.add(key, {"type": "rectangle", "to_world": _mat_list(tw), "bsdf": dict(bsdf)}, i)
+                self.exp.ambient_albedo[key] = self.exp.ambient_albedo[base]
             self.exp.tessellation_error[i] = 0.0
             missed = _plane_misses(self.scene, m, self.half, self.far)
             if missed:
                 self.exp.mismatches.append(
-                    f"{self.where(obj)}: {missed} pixel-centre rays meet the plane beyond the rectangle used for it "
-                    f"(half-size {self.half:g}) or past far_clip {self.far:g}; Mitsuba misses there")
+                    f"{self.where(obj)}: {missed} pixel-centre rays meet the plane beyond the rectangles used for it "
+                    f"(a square of half-size {self.half:g} around the eye's foot point) or past far_clip "
+                    f"{self.far:g}; Mitsuba misses there")
         elif shape == "mesh":
             v = _points(m, np.asarray(obj.params["vertices"], float))
             f = np.asarray(obj.params["faces"], np.int64)

@@ -150,15 +150,21 @@ def test06_mismatches_are_reported():
 def test07_plane_rectangle_and_horizon_report():
     s = make_scene([{"shape": "plane", "transform": [{"rotate": [10, 0, 5]}, {"translate": [0, -1, 0]}]}])
     exp = mx.to_dict(s)
-    tw = np.asarray(exp.scene_dict["obj0000"]["to_world"])
     m = s.objects[0].world_from_object
-    # rectangle local (x, y, 0) lands on the world plane; local +z is the world normal A^-T e_y
-    pts = np.array([[0.3, -0.7, 0.0, 1.0], [-1.0, 1.0, 0.0, 1.0]]) @ tw.T
-    obj = np.linalg.solve(m, pts.T).T
-    assert np.max(np.abs(obj[:, 1])) < 1e-9 * exp.camera["plane_half_size"]
+    tiles = [np.asarray(exp.scene_dict[k]["to_world"]) for k, v in exp.shape_ids.items()]
+    assert len(tiles) == 1 + 8 * mx.PLANE_RINGS and all(exp.scene_dict[k]["type"] == "rectangle" for k in exp.shape_ids)
     n_world = np.linalg.inv(m[:3, :3]).T @ [0, 1, 0]
-    n_rect = np.linalg.inv(tw[:3, :3]).T @ [0, 0, 1]
-    assert np.dot(n_world, n_rect) > 0 and np.linalg.det(tw[:3, :3]) > 0
+    area = 0.0
+    for tw in tiles:
+        # rectangle local (x, y, 0) lands on the world plane; local +z is the world normal A^-T e_y
+        pts = np.array([[0.3, -0.7, 0.0, 1.0], [-1.0, 1.0, 0.0, 1.0], [1.0, -1.0, 0.0, 1.0]]) @ tw.T
+        obj = np.linalg.solve(m, pts.T).T
+        assert np.max(np.abs(obj[:, 1])) < 1e-12 * np.max(np.abs(pts))
+        n_rect = np.linalg.inv(tw[:3, :3]).T @ [0, 0, 1]
+        assert np.dot(n_world, n_rect) > 0 and np.linalg.det(tw[:3, :3]) > 0
+        area += 4 * np.linalg.norm(np.cross(tw[:3, 0], tw[:3, 1]))
+    half = exp.camera["plane_half_size"]
+    assert area == pytest.approx(4 * half * half, rel=1e-4)  # the tiles cover the square (1e-5 overlaps)
     # a camera whose middle row points 1e-6 rad below the horizon sees past the rectangle: reported
     s2 = make_scene([{"shape": "plane"}], camera={"eye": [0, 1, 0], "look_at": [0, 1 - 1e-5, -10], "fov": 60,
                                                    "resolution": [32, 25]})
