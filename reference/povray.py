@@ -30,7 +30,23 @@ used, probed once per process; :func:`sandbox_status` says which:
     ``RAYCHECK_POVRAY_SANDBOX=require`` to refuse running in this mode.
 
 ``RAYCHECK_POVRAY_SANDBOX`` = ``auto`` (default), ``require``, ``namespace``,
-``userns`` or ``off`` (see :func:`sandbox_status`).
+``userns`` or ``off`` (see :func:`sandbox_status`); ``RAYCHECK_POVRAY`` names
+the executable (default: ``povray`` on PATH).
+
+What the ``namespace`` sandbox enforces, checked by
+``tests/test_povray.py::test_sandbox_blocks_writes_and_reads_outside_the_run_folder``
+(``#fopen ... write`` to a host folder, ``../``, ``/usr`` and ``#fopen ... read``
+of a host file all fail; the same write succeeds with the sandbox off): no
+writes outside the run folder, no reads outside ``/usr``, ``/etc/povray``,
+``/etc/ld.so.cache``, the sandbox home and the run folder, no network, no
+view of host processes, no capabilities. Also enforced: ``RLIMIT_AS``
+(``memory``, default 8 GiB), ``RLIMIT_FSIZE`` 2 GiB per file, no core files,
+and a wall-clock timeout after which the whole process group is killed. Not
+enforced: CPU time beyond the wall clock, the number of threads, total disk
+use inside the run folder (each file <= 2 GiB), and there is no seccomp
+filter. Shell-outs (``Pre_Scene_Command`` etc.) are off anyway: no INI file
+sets them, the command line never does, and the system ``povray.conf``
+forbids them.
 """
 
 from __future__ import annotations
@@ -407,6 +423,9 @@ def run_sdl(text: str, *, want=(), files: dict | None = None, width: int = 1, he
             timeout: float = DEFAULT_TIMEOUT, memory: int = DEFAULT_MEMORY) -> RunResult:
     """Run one SDL text in the sandbox and return the files it wrote.
 
+    For SDL that raycheck generated (the exporter, the oracles, the sandbox
+    tests); never feed it text from a scene file.
+
     Parameters
     ----------
     text : str
@@ -604,7 +623,9 @@ def render(scene, *, samples: int | None = 1, timeout: float = DEFAULT_TIMEOUT, 
 # Python takes the plain value where |x| >= 0.1 (17 significant digits there)
 # and the scaled one divided by 2^60 (exact) elsewhere, so every component of
 # magnitude >= 1e-19 keeps 17 significant digits and smaller ones are good to
-# 5e-36 absolute.
+# 1e-35 absolute (tests/test_povray.py::test_oracle_numbers_are_exact). Rays
+# go in through a data file read with #read, every number with 17
+# significant digits (read back exactly).
 
 
 def _write_vec(name: str) -> str:

@@ -775,3 +775,20 @@ def test_oracle_speed(povray, rng):
     print(f"\ntrace() oracle: {len(d)} rays x {len(scene.objects)} objects in {r['wall_time']:.2f} s "
           f"= {r['rays_per_second']:.0f} rays/s (parse time {r['parse_time']:.2f} s summed over processes)")
     assert r["rays_per_second"] > 2000
+
+
+def test_oracle_numbers_are_exact(povray, rng):
+    """Rays go in with 17 significant digits and hit points come back with 17 (|x| >= 1e-19)."""
+    scene = scene_from_dict({"camera": _cam(), "objects": [{"shape": "plane"}]})
+    n = 300
+    mag = 10.0 ** rng.integers(-30, 4, (n, 2))
+    o = np.column_stack([rng.normal(size=n) * mag[:, 0], rng.uniform(1, 5, n), rng.normal(size=n) * mag[:, 1]])
+    d = np.tile([0.0, -1.0, 0.0], (n, 1)) * rng.uniform(0.1, 10, (n, 1))
+    r = povray.trace_oracle(scene, o, d)
+    assert r["hit"].all() and np.all(r["P"][:, 1] == 0)
+    for k in (0, 2):  # P = O + t D with D along -y: x and z come back unchanged
+        big = np.abs(o[:, k]) >= 1e-19
+        assert big.sum() > 100 and (~big).sum() > 20
+        assert np.array_equal(r["P"][big, k], o[big, k])
+        assert np.abs(r["P"][~big, k] - o[~big, k]).max() <= 1e-35
+    np.testing.assert_allclose(r["t"], o[:, 1] / np.linalg.norm(d, axis=1), rtol=1e-15)
