@@ -64,10 +64,13 @@ class PovExport:
         Human-readable differences between the scene's semantics and what the
         SDL makes POV-Ray do (empty when the export is exact up to float
         rounding). Comparisons must leave out what these break.
+    notes : list of str
+        Precision caveats that are not semantic differences (a mesh operand
+        held in float32 by POV-Ray); the shading still agrees.
     float32_leaves : list of int
         Leaf indices (``Node.leaf_index``) whose geometry POV-Ray holds in
         float32 (meshes used as CSG operands): expect ~1e-7 relative hit
-        errors there, not 1e-15.
+        errors there (3e-8 measured), not 1e-15.
     twinned : list of int
         Top-level object indices written with a black shadow twin.
     width, height, samples : int
@@ -77,6 +80,7 @@ class PovExport:
 
     text: str
     mismatches: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
     float32_leaves: list[int] = field(default_factory=list)
     twinned: list[int] = field(default_factory=list)
     width: int = 0
@@ -135,6 +139,7 @@ class _Writer:
     def __init__(self):
         self.textures: dict[tuple, int] = {}
         self.mismatches: list[str] = []
+        self.notes: list[str] = []
         self.float32_leaves: list[int] = []
 
     def texture_id(self, mat) -> int:
@@ -231,7 +236,7 @@ class _Writer:
             if _needs_inside(ancestors):
                 if record:
                     self.float32_leaves.append(node.leaf_index)
-                    self.mismatches.append(
+                    self.notes.append(
                         f"{node.path or 'a mesh'} (leaf {node.leaf_index}): a mesh used as an operand of "
                         "intersection/difference needs POV-Ray's mesh (inside_vector), which stores vertices "
                         "as float32: hit points there are good to about 1e-7 relative, not 1e-15")
@@ -240,6 +245,44 @@ class _Writer:
                 return [indent + tris[0][:-2]]  # the triangle itself, its closing brace comes later
             return [f"{indent}union {{"] + [inner + t for t in tris]
         raise ValueError(f"unknown shape {shape!r}")
+
+
+def _object_box(node) -> tuple[np.ndarray, np.ndarray]:
+    """A world AABB containing a primitive or CSG node (union of its leaves; planes are unbounded)."""
+    from tracer.transforms import aabb_of_box
+
+    if node.is_csg:
+        boxes = [_object_box(c) for c in node.children]
+        return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+    p = node.params
+    if node.shape == "plane":
+        return np.full(3, -np.inf), np.full(3, np.inf)
+    if node.shape in ("sphere", "cube"):
+        lo, hi = [-1.0] * 3, [1.0] * 3
+    elif node.shape == "tapered_cylinder":
+        m = max(1.0, float(p.get("s", 1.0)))
+        lo, hi = [-m, -m, 0.0], [m, m, 1.0]
+    elif node.shape == "torus":
+        a, b = float(p["major_radius"]) + float(p["minor_radius"]), float(p["minor_radius"])
+        lo, hi = [-a, -b, -a], [a, b, a]
+    else:
+        v = np.asarray(p["vertices"], float)
+        lo, hi = v.min(axis=0), v.max(axis=0)
+    return aabb_of_box(np.asarray(node.world_from_object, float), lo, hi)
+
+
+def _overlapping_transmitters(scene, mismatches: list[str]) -> None:
+    """Report transmitting top-level objects whose bounds overlap (POV-Ray's interior stack differs there)."""
+    boxes = [(i, _object_box(o)) for i, o in enumerate(scene.objects)
+             if any(_transmits(l.material) for l in o.leaves())]
+    for a in range(len(boxes)):
+        for b in range(a + 1, len(boxes)):
+            (i, (lo1, hi1)), (j, (lo2, hi2)) = boxes[a], boxes[b]
+            if np.all(lo1 <= hi2) and np.all(lo2 <= hi1):
+                mismatches.append(
+                    f"objects {i} and {j}: transmitting objects whose bounds overlap; where one is inside the "
+                    "other, POV-Ray refracts with the ratio of their iors (its interior stack) while our "
+                    "tracer uses 1/ior entering and ior leaving, as against air")
 
 
 def _triangles_here(node, ancestors: list[str]) -> bool:
@@ -350,6 +393,7 @@ def to_sdl(scene, *, width: int | None = None, height: int | None = None, sample
     if int(r.max_depth) > 256:
         mismatches.append(f"render.max_depth {int(r.max_depth)} exceeds POV-Ray's max_trace_level limit 256")
 
+    _overlapping_transmitters(scene, mismatches)
     decls, writer = objects_sdl(scene, textured=True, writer=writer)
     out.append(decls.rstrip("\n"))
     twinned: list[int] = []
@@ -367,6 +411,6 @@ def to_sdl(scene, *, width: int | None = None, height: int | None = None, sample
     if twin_decls:
         out.append("// opaque twins: transparent objects cast black shadows (render.transparent_shadows false)")
         out += twin_decls
-    return PovExport(text="\n".join(out) + "\n", mismatches=list(writer.mismatches),
+    return PovExport(text="\n".join(out) + "\n", mismatches=list(writer.mismatches), notes=list(writer.notes),
                      float32_leaves=list(writer.float32_leaves), twinned=twinned, width=width, height=height,
                      samples=samples)

@@ -101,7 +101,9 @@ def test_golden_notes():
     csg = _export("csg")
     # the tetrahedron inside the difference needs inside tests -> float32 mesh
     assert csg.float32_leaves == [3]
-    assert len(csg.mismatches) == 1 and "float32" in csg.mismatches[0]
+    assert len(csg.notes) == 1 and "float32" in csg.notes[0]
+    # the glass union's bounds (tetrahedron and cube) reach the lens's
+    assert len(csg.mismatches) == 1 and csg.mismatches[0].startswith("objects 1 and 2:")
     assert csg.twinned == [1, 2]
     assert _export("filtered_shadows").twinned == []
 
@@ -187,6 +189,16 @@ def test_different_iors_in_one_object_are_reported():
     exp = to_sdl(scene_from_dict(doc))
     assert any("different ior" in m for m in exp.mismatches)
     assert exp.text.count("interior {") == 1
+
+
+def test_overlapping_transmitters_are_reported():
+    glass = {"shape": "sphere", "material": "glass"}
+    far = {"shape": "sphere", "material": "glass", "transform": [{"translate": [5, 0, 0]}]}
+    near = {"shape": "cube", "material": "glass", "transform": [{"scale": 0.5}, {"translate": [1.2, 0, 0]}]}
+    opaque = {"shape": "cube", "material": "red"}
+    assert to_sdl(scene_from_dict(_doc([glass, far, opaque]))).mismatches == []
+    m = to_sdl(scene_from_dict(_doc([glass, far, near]))).mismatches
+    assert len(m) == 1 and m[0].startswith("objects 0 and 2:")
 
 
 def test_samples_and_size_in_header():
