@@ -31,6 +31,7 @@ DEFAULTS: dict[str, dict[str, float]] = {
     "csg": {"povray": 1.0, "mitsuba": 1.5},
     "csg_tlists": {"povray": 1e-9},
     "shading": {"povray": 2.0 / 65535.0, "mitsuba": 1e-4},
+    "shading_outliers": {"povray": 1e-3, "mitsuba": 1e-3},
 }
 
 GATE_DOCS: dict[str, str] = {
@@ -45,8 +46,10 @@ GATE_DOCS: dict[str, str] = {
            "(the IoU is reported beside it and must stay above 0.99).",
     "csg_tlists": "For each CSG object, the largest relative difference between our entry/exit t-lists and "
                   "POV-Ray's native CSG along sampled pixel rays; a different number of intervals fails outright.",
-    "shading": "POV-Ray: the largest per-channel difference of the linear colour on interior pixels (2 steps in "
-               "65535). Mitsuba: the largest relative difference of direct-light shading on interior pixels.",
+    "shading": "The fraction of interior pixels whose colour differs by more than the tolerance: POV-Ray, 2 steps "
+               "in 65535 per channel of the linear colour (half-float steps where POV-Ray's value exceeds 1); "
+               "Mitsuba, 1e-4 relative on direct-light shading. At most 0.1% may (shading_outliers): secondary "
+               "rays and shadow feelers that graze a silhouette legitimately land on different sides of it.",
 }
 
 CSG_MIN_IOU = {"povray": 0.99, "mitsuba": 0.97}
@@ -98,7 +101,7 @@ def _geometry(frame: dict, *, normals: str = "N") -> dict:
 
 def hits_gates(scene, ours: dict, ref: dict, reference: str, *, scene_size: float,
                tolerance_map: np.ndarray | None = None, ref_normals: str = "N",
-               relative_to: str = "scene") -> tuple[list[GateResult], dict]:
+               relative_to: str = "scene", exact_normals: np.ndarray | None = None) -> tuple[list[GateResult], dict]:
     """The hits, positions and normals gates.
 
     Parameters
@@ -145,9 +148,12 @@ def hits_gates(scene, ours: dict, ref: dict, reference: str, *, scene_size: floa
                         details={"raw_max_error": float(err[same].max()) if same.any() else 0.0,
                                  "scene_size": scene_size, "pixels": int(same.sum())}))
     cosang = np.clip(np.einsum("...i,...i", a["N"], b["N"]), -1.0, 1.0)
-    ang = np.where(same, np.arccos(cosang), 0.0)
-    gates.append(_judge("normals", reference, "max normal angle, radians (interior)",
-                        float(ang.max()) if same.any() else 0.0, threshold(scene, "normals", reference)))
+    judged = same if exact_normals is None else same & exact_normals
+    ang = np.where(judged, np.arccos(cosang), 0.0)
+    gates.append(_judge("normals", reference, "max normal angle, radians (interior" +
+                        (", exactly represented objects)" if exact_normals is not None else ")"),
+                        float(ang.max()) if judged.any() else 0.0, threshold(scene, "normals", reference),
+                        details={"pixels": int(judged.sum())}))
     masks = {"hits": (hit_a, hit_b, disagree)}
     return gates, {"metrics": report, "masks": masks, "interior": interior, "same": same}
 
@@ -256,24 +262,42 @@ def tlist_gate(scene, ours_lists: dict, ref_lists: dict, step: dict) -> GateResu
     return g
 
 
+def _shading_result(scene, reference, err_units, interior, metric, details):
+    """Fraction of interior pixels over one tolerance unit (err_units > 1)."""
+    over = interior & (err_units > 1.0)
+    frac = over.sum() / max(int(interior.sum()), 1)
+    worst = float(err_units[interior].max()) if interior.any() else 0.0
+    where = np.unravel_index(np.argmax(np.where(interior, err_units, -1)), err_units.shape)
+    g = _judge("shading", reference, metric, frac, threshold(scene, "shading_outliers", reference),
+               details={"worst_in_tolerances": worst, "worst_pixel": [int(where[0]), int(where[1])],
+                        "pixels_over": int(over.sum()), "interior_pixels": int(interior.sum()), **details})
+    return g
+
+
 def shading_gate_povray(scene, ours_rgb: np.ndarray, ref_rgb: np.ndarray, interior: np.ndarray):
-    """Linear colour, clipped to [0, 1] as POV-Ray's 16-bit PNG is, on interior pixels."""
-    a = np.clip(ours_rgb, 0.0, 1.0)
-    m = metrics.shading_metrics(ref_rgb, a, threshold=threshold(scene, "shading", "povray"))
-    err = np.abs(a - ref_rgb).max(-1)
-    worst = float(err[interior].max()) if interior.any() else 0.0
-    g = _judge("shading", "povray", "max per-channel |ours - POV-Ray| on interior pixels (1 step = 1/65535)",
-               worst, threshold(scene, "shading", "povray"),
-               details={"max_lsb16": worst * 65535, "all_pixels": m,
-                        "interior_over": int((err[interior] > threshold(scene, "shading", "povray")).sum())})
-    return g, err
+    """Linear colour against POV-Ray's 16-bit PNG (clipped to [0, 1]) or, above 1, its half-float EXR.
+
+    Returns the gate and the per-pixel error in 16-bit steps.
+    """
+    tol = threshold(scene, "shading", "povray")
+    above = ref_rgb > 1.0
+    a = np.where(above, ours_rgb, np.clip(ours_rgb, 0.0, 1.0))
+    err = np.abs(a - ref_rgb)
+    # A half float has 11 significant bits: one step there is 2^-11 of the value.
+    unit = np.where(above, np.maximum(ref_rgb * 2.0 ** -11, 1.0 / 65535.0), 1.0 / 65535.0)
+    steps = (err / unit).max(-1)
+    m = metrics.shading_metrics(np.clip(ref_rgb, 0, 1), np.clip(ours_rgb, 0, 1), threshold=tol)
+    g = _shading_result(scene, "povray", steps / (tol * 65535.0), interior,
+                        f"interior pixels more than {tol * 65535:.3g} steps in 65535 off (fraction)",
+                        {"max_steps": float(steps[interior].max()) if interior.any() else 0.0, "all_pixels": m})
+    return g, steps
 
 
 def shading_gate_mitsuba(scene, ours_rgb: np.ndarray, ref_rgb: np.ndarray, interior: np.ndarray):
-    """Direct-light shading, relative, on interior pixels (floor 1e-3 on the denominator)."""
-    rel = np.abs(ours_rgb - ref_rgb) / np.maximum(np.abs(ours_rgb), 1e-3)
-    rel = rel.max(-1)
-    worst = float(rel[interior].max()) if interior.any() else 0.0
-    g = _judge("shading", "mitsuba", "max relative |ours - Mitsuba| of local shading, interior pixels", worst,
-               threshold(scene, "shading", "mitsuba"))
+    """Direct-light shading, relative (floor 1e-3 on the denominator), on interior pixels."""
+    tol = threshold(scene, "shading", "mitsuba")
+    rel = (np.abs(ours_rgb - ref_rgb) / np.maximum(np.abs(ours_rgb), 1e-3)).max(-1)
+    g = _shading_result(scene, "mitsuba", rel / tol, interior,
+                        f"interior pixels more than {tol:.3g} relative off (fraction)",
+                        {"max_relative": float(rel[interior].max()) if interior.any() else 0.0})
     return g, rel

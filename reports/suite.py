@@ -392,7 +392,7 @@ def _run_povray(scene, o, d, shape, ours, options, gates, rec, ctx, size, have_l
         rec["metrics"]["povray"]["shading"] = g.details
         from reference import metrics
 
-        ctx.save_u8("diff_povray", metrics.heatmap(err * 65535.0, vmax=8.0))
+        ctx.save_u8("diff_povray", metrics.heatmap(err, vmax=8.0))
         try:
             fl, fmap = metrics.flip(ref_rgb, np.clip(stack_rgb(ours), 0, 1))
             rec["metrics"]["povray"]["flip_mean"] = fl
@@ -445,8 +445,14 @@ def _run_mitsuba(scene, shape, ours, options, gates, rec, ctx, size, have_lit, c
         tess[j] = e
     allowed = 2.0 * tess[np.where(ids >= 0, ids, len(scene.objects))]
     ref_normals = "Ns" if "Ns.X" in frame else "N"
+    # Normals of tessellated objects are only as good as their facets: judge exact objects only.
+    exact = tess[np.where(ids >= 0, ids, len(scene.objects))] == 0
     hg, extra = G.hits_gates(scene, ours, frame, "mitsuba", scene_size=size, tolerance_map=allowed,
-                             ref_normals=ref_normals, relative_to="distance")
+                             ref_normals=ref_normals, relative_to="distance", exact_normals=exact)
+    if not exact[ids >= 0].all():
+        rec["left_out"].append({"what": "mitsuba normals of tessellated objects",
+                                "why": "their normals are facet-limited; positions are judged within the "
+                                       "tessellation bound instead"})
     gates += hg
     rec["metrics"]["mitsuba"] = {"hits": extra["metrics"], "tessellation_error": exp.tessellation_error}
     ctx.save_u8("hits_mitsuba", _mask_image(*extra["masks"]["hits"][:2]))
@@ -458,9 +464,8 @@ def _run_mitsuba(scene, shape, ours, options, gates, rec, ctx, size, have_lit, c
         t0 = time.perf_counter()
         occ[hit] = mitsuba.shadow_oracle(scene, pts[hit], normals=nrm[hit], no_cache=options.no_cache)
         timings["shadow_oracle_s"] = time.perf_counter() - t0
-        # Tessellated occluders cast slightly different shadows: widen nothing,
-        # but judge only pixels whose own object is exact.
-        exact = tess[np.where(ids >= 0, ids, len(scene.objects))] == 0
+        # Tessellated objects cast slightly different shadows: judge only pixels
+        # whose own object is exact.
         sg, sx = G.shadow_gates(scene, ours, occ.reshape(shape + (len(scene.lights),)), "mitsuba",
                                 interior=extra["interior"] & exact, same=extra["same"])
         gates += sg
@@ -496,6 +501,7 @@ def _run_mitsuba(scene, shape, ours, options, gates, rec, ctx, size, have_lit, c
 
         ctx.save_u8("diff_mitsuba", metrics.heatmap(rel, vmax=1e-3))
     info["times"] = timings
+    frame["_allowed"], frame["_exact"] = allowed, exact  # for the reference-against-reference check
     return frame
 
 
@@ -519,9 +525,11 @@ def _outlier(scene, gates, ref_frames, size):
         if mine:
             fails[("ours", ref)] = any(g.status == "fail" for g in mine)
     if "povray" in ref_frames and "mitsuba" in ref_frames:
-        pg, _ = G.hits_gates(scene, ref_frames["povray"], ref_frames["mitsuba"], "mitsuba", scene_size=size,
-                             ref_normals="Ns" if "Ns.X" in ref_frames["mitsuba"] else "N", relative_to="distance")
-        fails[("povray", "mitsuba")] = any(g.status == "fail" for g in pg if g.name != "normals")
+        mf = ref_frames["mitsuba"]
+        pg, _ = G.hits_gates(scene, ref_frames["povray"], mf, "mitsuba", scene_size=size,
+                             ref_normals="Ns" if "Ns.X" in mf else "N", relative_to="distance",
+                             tolerance_map=mf.get("_allowed"), exact_normals=mf.get("_exact"))
+        fails[("povray", "mitsuba")] = any(g.status == "fail" for g in pg)
     if len(fails) < 3:
         if fails.get(("ours", "povray")) or fails.get(("ours", "mitsuba")):
             return "ours"
