@@ -133,7 +133,9 @@ def available() -> tuple[bool, str]:
     """Whether POV-Ray 3.7 can be run, and why (or why not)."""
     exe = _povray_path()
     if exe is None:
-        return False, f"POV-Ray is not installed (no povray on PATH); install it with: {INSTALL_HINT}"
+        where = (f"RAYCHECK_POVRAY={os.environ['RAYCHECK_POVRAY']} is not an executable"
+                 if os.environ.get("RAYCHECK_POVRAY") else "no povray on PATH")
+        return False, f"POV-Ray is not installed ({where}); install it with: {INSTALL_HINT}"
     try:
         v = _version_of(exe)
     except ReferenceMissing as e:

@@ -272,10 +272,8 @@ def _writer_sdl(path: str) -> str:
 
 
 def test_sandbox_blocks_writes_and_reads_outside_the_run_folder(povray, tmp_path, monkeypatch):
-    mode, desc = povray.sandbox_status()
+    mode, desc = povray.sandbox_status()  # raises with RAYCHECK_POVRAY_SANDBOX=require and none working
     if mode == "none":
-        if os.environ.get("RAYCHECK_STRICT") == "1":
-            pytest.fail(f"no OS sandbox for POV-Ray: {desc}")
         pytest.skip(f"no OS sandbox for POV-Ray here: {desc}")
     outside = tmp_path / "outside"
     outside.mkdir()
