@@ -27,7 +27,10 @@ be expressed exactly) out. It follows ``shared/notes/povray-3.7.md``:
   ambient diffuse phong phong_size reflection brilliance 1 specular 0}``,
   ``interior{ior}`` shared by every leaf of a top-level object (POV-Ray's
   ray interior stack compares interior identities, so the leaves of one CSG
-  solid must share one).
+  solid must share one: with one interior per leaf a ray entering through
+  one leaf and leaving through another is not refracted back, verified
+  36158 LSB off). Transmitting objects whose bounds overlap are reported:
+  POV-Ray refracts with ior ratios there, our tracer against air.
 - ``render.transparent_shadows: false`` is reproduced with the coincident-twin
   trick of notes section 4: a top-level object with a transmitting leaf is
   written ``no_shadow`` and followed by a black twin ``no_image
