@@ -211,8 +211,6 @@ def junit_xml(results: dict) -> ET.ElementTree:
     created = results.get("created")
     if isinstance(created, str) and created:
         suite.set("timestamp", _x(created[:-1] if created.endswith("Z") else created))
-    if prov.get("platform"):
-        suite.set("hostname", _x(prov.get("platform"))[:200])
     ET.indent(suite, space="  ")
     return ET.ElementTree(suite)
 

@@ -23,6 +23,33 @@ names (paths relative to ``out_dir``) into ``out_dir/index.html``:
   status, versions, mismatches and times, and every metric in a table;
 - provenance: versions, settings and the machine.
 
+The results record (image paths are relative to the report folder; every
+key may be missing, and unknown keys are shown where they fit)::
+
+    {"raycheck_version": "0.1.0", "created": "2026-12-13T15:30:00Z", "command": "raycheck suite ...",
+     "provenance": {"python", "numpy", "platform", "cpu", "cores",
+                    "povray": {"version", "sandbox"} | None, "mitsuba": {"version", "variant"} | None,
+                    "settings": {...}},
+     "summary": {"scenes", "passed", "failed", "skipped", "gates": {"pass", "fail", "skip"},
+                 "exit_status", "seconds", "missing_references": [...]},
+     "scenes": [{"name", "file", "description", "status": "pass" | "fail" | "skip",
+                 "plan": {"runs": [{"stage", "why"}], "left_out": [{"stage", "why"}]},
+                 "left_out": [{"what", "why"}],
+                 "references": {"povray": {"status": "ran" | "missing" | "skipped" | "error", "reason",
+                                           "version", "mismatches": [...], "seconds", ...}, "mitsuba": ...},
+                 "gates": [{"name", "reference", "status", "metric", "value", "threshold", "why", "details"}],
+                 "outlier": None | "ours" | "povray" | "mitsuba" | "references disagree",
+                 "timings": {"ours", "povray", "mitsuba", "metrics", ...},
+                 "images": {"ours", "povray", "mitsuba", "diff_<ref>", "flip_<ref>", "hits_<ref>",
+                            "shadows_<ref>_<light>", "csg_<ref>_<object>", ...: "img/<scene>/<key>.png"},
+                 "metrics": {"<ref>": {nested numbers}},
+                 "error_vs_time": [{"renderer", "samples", "seconds", "error"}]}]}
+
+Image keys are grouped by the text before their first ``_`` (``diff``,
+``flip``, ``hits``, ``shadows``, ``csg``, then any other prefix); masks are
+``reference.metrics.mismatch_image`` colours (green both, red only ours, blue
+only the reference) and heat maps ``reference.metrics.heatmap`` (viridis).
+
 Every string from the record is HTML-escaped; images are read only from
 inside ``out_dir`` and only when they are PNG (or JPEG/GIF) files, so a
 hostile record can neither inject markup nor inline files from elsewhere.
@@ -220,9 +247,22 @@ def _img_tag(uri, w, h, *, alt, attrs="") -> str:
 def _placeholder(caption, why, *, key=None, size=(None, None)) -> str:
     k = f' data-key="{esc(key)}"' if key else ""
     w, h = size
-    st = f' style="--w:{w};aspect-ratio:{w}/{h}"' if w and h else ""
-    return (f'<figure class="fig missing"{k}><div class="ph"{st} role="img" aria-label="{esc(why)}">'
+    st = f' sized" style="--w:{w};aspect-ratio:{w}/{h}"' if w and h else '"'
+    return (f'<figure class="fig missing"{k}><div class="ph{st} role="img" aria-label="{esc(why)}">'
             f'<span>{esc(why)}</span></div><figcaption>{esc(caption)}</figcaption></figure>')
+
+
+def _image_sort_key(key: str):
+    """Renderers in their usual order (ours, POV-Ray, Mitsuba), numbers numerically."""
+    out = []
+    for p in re.split(r"[_]", key):
+        if p in RENDERERS:
+            out.append((0, RENDERERS.index(p), ""))
+        elif p.isdigit():
+            out.append((1, int(p), ""))
+        else:
+            out.append((2, 0, p))
+    return out
 
 
 def _image_key_label(key: str, prefix: str) -> str:
@@ -254,7 +294,8 @@ def _marker(shape, x, y, r, colour, extra="", inner=""):
         tag, geo = "rect", f'x="{x - r:.1f}" y="{y - r:.1f}" width="{2 * r:.1f}" height="{2 * r:.1f}"'
     elif shape == "triangle":
         tag = "polygon"
-        geo = f'points="{x:.1f},{y - r * 1.2:.1f} {x - r * 1.1:.1f},{y + r * 0.8:.1f} {x + r * 1.1:.1f},{y + r * 0.8:.1f}"'
+        geo = (f'points="{x:.1f},{y - r * 1.2:.1f} {x - r * 1.1:.1f},{y + r * 0.8:.1f} '
+               f'{x + r * 1.1:.1f},{y + r * 0.8:.1f}"')
     elif shape == "diamond":
         tag = "polygon"
         geo = f'points="{x:.1f},{y - r * 1.2:.1f} {x + r:.1f},{y:.1f} {x:.1f},{y + r * 1.2:.1f} {x - r:.1f},{y:.1f}"'
@@ -336,7 +377,8 @@ def _svg_plot(series, *, title, width=520, height=330, labels=True, note="", fai
             if axis == "x":
                 x = X(v)
                 out.append(f'<line class="gmaj" x1="{x:.1f}" x2="{x:.1f}" y1="{mt}" y2="{mt + ph}"/>')
-                out.append(f'<text class="tick" x="{x:.1f}" y="{mt + ph + 14}" text-anchor="middle">{esc(fmt(v))}</text>')
+                out.append(f'<text class="tick" x="{x:.1f}" y="{mt + ph + 14}" text-anchor="middle">'
+                           f'{esc(fmt(v))}</text>')
             else:
                 y = Y(v)
                 out.append(f'<line class="gmaj" x1="{ml}" x2="{ml + pw}" y1="{y:.1f}" y2="{y:.1f}"/>')
@@ -437,7 +479,7 @@ def _combined_plot(scenes, ids) -> str:
         if not by_scene:
             continue
         common = set.intersection(*(set(d) for d in by_scene.values()))
-        if len(by_scene) < 2 or not common:
+        if not common:
             continue
         pts = []
         for s in sorted(common, key=_samples_key):
@@ -445,10 +487,10 @@ def _combined_plot(scenes, ids) -> str:
             ys = [d[s][1] for d in by_scene.values()]
             gx, gy = statistics.geometric_mean(xs), statistics.geometric_mean(ys)
             pts.append({"x": gx, "y": gy, "label": fmt(s), "samples": s,
-                        "tip": f"{_rlabel(r)} · samples {fmt(s)}: geometric mean over {len(xs)} scenes\n"
+                        "tip": f"{_rlabel(r)} · samples {fmt(s)}: geometric mean over {len(xs)} scene(s)\n"
                                f"time {fmt(gx)} s · error {fmt(gy)}"})
         bold[r] = pts
-        notes.append(f"{_rlabel(r)} {len(by_scene)} scenes")
+        notes.append(f"{_rlabel(r)}: {len(by_scene)} scene{'s' if len(by_scene) != 1 else ''}")
     note = "thin: one line per scene and renderer (click a point to open its scene)"
     if bold:
         note += ("; bold: geometric mean over the scenes, at the sample counts all of them have ("
@@ -495,10 +537,23 @@ def _flatten(d, prefix=()):
         yield prefix, d
 
 
+def _compact(v, depth=0) -> str:
+    """Nested numbers in one line, each number formatted by ``fmt``."""
+    if isinstance(v, dict):
+        if depth > 3:
+            return "{…}"
+        return "{" + ", ".join(f"{k}: {_compact(x, depth + 1)}" for k, x in v.items()) + "}"
+    if isinstance(v, (list, tuple)):
+        if depth > 3:
+            return "[…]"
+        return "[" + ", ".join(_compact(x, depth + 1) for x in v) + "]"
+    return fmt(v)
+
+
 def _details_text(details) -> str:
     if not isinstance(details, dict) or not details:
         return ""
-    return "; ".join(f"{k} = {fmt(v) if not isinstance(v, (dict, list)) else v}" for k, v in details.items())
+    return "; ".join(f"{k} = {_compact(v)}" for k, v in details.items())
 
 
 # ---------------------------------------------------------------------------
@@ -742,7 +797,7 @@ def _images_html(sc, images: _Images, sid):
         sorted(g for g in groups if g not in GROUP_ORDER)
     for g in names:
         figs, shown = [], 0
-        for k in sorted(groups[g], key=lambda s: [int(p) if p.isdigit() else p for p in re.split(r"(\d+)", s)]):
+        for k in sorted(groups[g], key=_image_sort_key):
             caption = _image_key_label(k, g)
             uri, w, h, why = images.load(imgs.get(k))
             if uri:
@@ -761,11 +816,13 @@ def _images_html(sc, images: _Images, sid):
                       '<i class="sw" style="background:#0000ff"></i>only the reference '
                       '<i class="sw" style="background:#000"></i>neither</p>')
         elif g == "diff":
-            legend = (f'<p class="legend"><i class="ramp" style="background:linear-gradient(90deg,{",".join(VIRIDIS)})">'
+            legend = (f'<p class="legend"><i class="ramp" '
+                      f'style="background:linear-gradient(90deg,{",".join(VIRIDIS)})">'
                       '</i> 0 → top of the scale: |ours − reference| '
                       '<i class="sw" style="background:#ff00ff"></i>NaN</p>')
         elif g == "flip":
-            legend = (f'<p class="legend"><i class="ramp" style="background:linear-gradient(90deg,{",".join(MAGMA)})">'
+            legend = (f'<p class="legend"><i class="ramp" '
+                      f'style="background:linear-gradient(90deg,{",".join(MAGMA)})">'
                       '</i> FLIP error 0 → 1</p>')
         title = GROUP_TITLES.get(g, g.replace("-", " ").capitalize())
         out.append(f'<div class="group"><h4>{esc(title)}</h4>{legend}<div class="figs">{"".join(figs)}</div></div>')
@@ -782,7 +839,8 @@ def _gates_table(sc, i, gids):
         st = _status(g.get("status"))
         rows.append(f'<tr id="{gids[(i, j)]}" class="st-{esc(st)}"><td>{_badge(st)}</td><td>{esc(g.get("name"))}</td>'
                     f'<td>{esc(_rlabel(g.get("reference")))}</td><td>{esc(g.get("metric"))}</td>'
-                    f'<td class="num">{esc(fmt(g.get("value")))}</td><td class="num">{esc(fmt(g.get("threshold")))}</td>'
+                    f'<td class="num">{esc(fmt(g.get("value")))}</td>'
+                    f'<td class="num">{esc(fmt(g.get("threshold")))}</td>'
                     f'<td>{esc(g.get("why"))}</td><td class="det">{esc(_details_text(g.get("details")))}</td></tr>')
     return ('<table class="gates"><thead><tr><th>status</th><th>gate</th><th>reference</th><th>metric</th>'
             '<th>value</th><th>threshold</th><th>why</th><th>details</th></tr></thead>'
@@ -816,11 +874,14 @@ def _refs_html(sc):
         mism = [m for m in _as_list(ref.get("mismatches"))]
         mm = ("<ul>" + "".join(f"<li>{esc(m)}</li>" for m in mism) + "</ul>") if mism else \
             '<span class="dim">none reported</span>'
+        extra = {k: v for k, v in ref.items() if k not in ("status", "reason", "version", "mismatches", "seconds")}
         rows.append(f'<tr><td>{esc(_rlabel(r))}</td><td><span class="badge {cls}">{esc(st)}</span></td>'
                     f'<td>{esc(ref.get("version"))}</td><td class="num">{esc(fmt(ref.get("seconds")))}</td>'
-                    f'<td>{esc(ref.get("reason"))}</td><td>{mm}</td></tr>')
+                    f'<td>{esc(ref.get("reason"))}</td><td>{mm}</td>'
+                    f'<td class="det">{esc(_details_text(extra))}</td></tr>')
     return ('<table class="refs"><thead><tr><th>reference</th><th>status</th><th>version</th><th>seconds</th>'
-            f'<th>reason</th><th>export mismatches</th></tr></thead><tbody>{"".join(rows)}</tbody></table>')
+            '<th>reason</th><th>export mismatches</th><th>details</th></tr></thead>'
+            f'<tbody>{"".join(rows)}</tbody></table>')
 
 
 def _timings_html(sc):
@@ -888,6 +949,14 @@ def _header(results, computed):
               f'<span class="c pass">{esc(fmt(g.get("pass")))} pass</span>'
               f'<span class="c fail">{esc(fmt(g.get("fail")))} fail</span>'
               f'<span class="c skip">{esc(fmt(g.get("skip")))} skip</span>')
+    extra = []
+    if _is_num(summary.get("seconds")):
+        extra.append(f'suite wall time {esc(fmt(float(summary["seconds"])))} s')
+    missing = [str(x) for x in _as_list(summary.get("missing_references"))]
+    if missing:
+        extra.append(f'<b>missing references:</b> {esc(", ".join(missing))}')
+    if extra:
+        exs += " · " + " · ".join(extra)
     warn = ""
     mism = [k for k in ("scenes", "passed", "failed", "skipped") if k in summary and summary[k] != computed[k]]
     mism += [f"gates.{k}" for k in ("pass", "fail", "skip")
@@ -958,10 +1027,9 @@ def render_html(results: dict, out_dir) -> str:
     timing = ""
     if evt_scenes:
         small = "".join(
-            f'<div class="mult" data-scene="{i}"><a href="#{ids[i]}">'
-            f'{esc(scenes[i].get("name", "?"))}</a>'
-            f'{_svg_plot(_ordered(_evt_points(scenes[i])), title=str(scenes[i].get("name", "?")), width=380, height=260)}'
-            '</div>' for i in evt_scenes)
+            f'<div class="mult" data-scene="{i}"><a href="#{ids[i]}">{esc(scenes[i].get("name", "?"))}</a>'
+            + _svg_plot(_ordered(_evt_points(scenes[i])), title=str(scenes[i].get("name", "?")), width=380, height=260)
+            + '</div>' for i in evt_scenes)
         timing = (f'<section id="timing"><h2>Error against run time</h2>'
                   f'<p class="dim">Error against a converged reference, against wall time, per renderer and sample '
                   f'count; {len(evt_scenes)} of {len(scenes)} scenes have this data.</p>'
@@ -976,7 +1044,8 @@ def render_html(results: dict, out_dir) -> str:
         '<div class="toolbar" id="toolbar" role="search">'
         '<label>Filter <input id="q" type="search" placeholder="scene name or description" autocomplete="off"></label>'
         '<label>Show <select id="status"><option value="all">all</option><option value="fail">failures</option>'
-        '<option value="skip" title="a scene, gate or reference was skipped">skipped</option><option value="pass">passed</option>'
+        '<option value="skip" title="a scene, gate or reference was skipped">skipped</option>'
+        '<option value="pass">passed</option>'
         '</select></label>'
         f'<span id="shown" aria-live="polite">showing {len(scenes)} of {len(scenes)} scenes</span>'
         f'<label>Zoom <select id="zoom">{zoom_opts}</select></label>'
@@ -1028,7 +1097,7 @@ font:14px/1.45 system-ui,-apple-system,"Segoe UI",Roboto,"DejaVu Sans",sans-seri
 a{color:var(--link)}code{font:12px ui-monospace,"DejaVu Sans Mono",monospace}
 h1{font-size:1.6rem;margin:.2rem 0}h2{font-size:1.25rem;margin:1.6rem 0 .4rem}h3{font-size:1.05rem;margin:1.1rem 0 .3rem}
 h4{font-size:.95rem;margin:.6rem 0 .3rem}
-.dim{color:var(--dim)}.num{text-align:right;font-variant-numeric:tabular-nums}
+.dim{color:var(--dim)}.num{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}
 header.verdict{margin:0 -1.2rem;padding:1rem 1.2rem;border-bottom:4px solid var(--line)}
 .v-pass{background:var(--passbg);border-color:var(--pass)!important}.v-fail{background:var(--failbg);border-color:var(--fail)!important}
 .v-skip{background:var(--skipbg);border-color:var(--skip)!important}
@@ -1067,21 +1136,21 @@ section.scene.st-fail{border-top-color:var(--fail)}
 .o-fail{border-color:var(--fail)}.o-skip{border-color:var(--skip)}.o-pass{border-color:var(--pass)}
 .groups{display:flex;flex-wrap:wrap;gap:0 2rem;align-items:flex-start}.group.wide{flex-basis:100%}
 .figs{display:flex;flex-wrap:wrap;gap:.8rem;align-items:flex-start}
-.fig{margin:0;display:inline-flex;flex-direction:column;max-width:100%;width:min-content}
+.fig{margin:0;display:inline-flex;flex-direction:column;max-width:100%}
 .fig img,.fig canvas{display:block;width:calc(var(--w,256) * var(--zoom,1) * 1px);height:auto;max-width:100%;
 background:repeating-conic-gradient(#ccc 0 25%,#eee 0 50%) 0 0/16px 16px;border:1px solid var(--line)}
 body.pixelated img.px{image-rendering:pixelated}
-.fig figcaption{font-size:.85em;color:var(--dim);margin-top:.15rem}
+.fig figcaption{font-size:.85em;color:var(--dim);margin-top:.15rem;width:0;min-width:100%}
 .fig.live{min-width:14rem}.fig.live input{width:6rem;vertical-align:middle}.fig.live output{display:block}
 .fig.swap{cursor:pointer;outline:none}.fig.swap:focus-visible img{outline:3px solid var(--link)}
 .fig.swap.swapped img{outline:3px solid var(--fail)}.fig.swap.swapped .cur{color:var(--fail);font-weight:700}
 .fig.swap.pinned .hint::after{content:" (pinned; click to release)"}
 .ph{display:flex;align-items:center;justify-content:center;text-align:center;min-width:10rem;min-height:6rem;
-width:calc(var(--w,180) * var(--zoom,1) * 1px);max-width:100%;padding:.6rem;border:1px dashed var(--dim);background:var(--card);color:var(--dim);font-size:.85em}
+width:14rem;max-width:100%;padding:.6rem;border:1px dashed var(--dim);background:var(--card);color:var(--dim);font-size:.85em}
 .legend{font-size:.85em;margin:.1rem 0 .35rem}.sw{display:inline-block;width:.9em;height:.9em;
 border:1px solid var(--line);vertical-align:-.1em;margin:0 .25em 0 .6em}
 .ramp{display:inline-block;width:8rem;height:.8em;vertical-align:-.05em;border:1px solid var(--line)}
-table.gates td.det{font-size:.8em;color:var(--dim);max-width:28rem}
+td.det{font-size:.8em;color:var(--dim);max-width:28rem}
 tr.st-fail td{background:var(--failbg)}
 .cols{display:flex;flex-wrap:wrap;gap:0 2.5rem}.cols>div{flex:1 1 22rem}
 ul.plan{margin:.2rem 0;padding-left:1.2rem}ul.plan .src{color:var(--dim);font-size:.85em}
@@ -1098,7 +1167,7 @@ svg.plot .tick,svg.plot .dim{fill:var(--dim)}svg.plot .ptitle{font-weight:700;fo
 svg.plot .sline{fill:none;stroke-width:1.8}svg.plot .sline.thin{stroke-width:.8;stroke-opacity:.35}
 svg.plot .pt.thin{opacity:.45}svg.plot .plab{font-size:10px;font-weight:600}svg.plot a:hover .pt{opacity:1}
 .mults{display:flex;flex-wrap:wrap;gap:.6rem}.mult{display:flex;flex-direction:column}
-.plotph{min-height:4rem;width:auto;max-width:32rem}
+.ph.sized{width:calc(var(--w) * var(--zoom,1) * 1px)}.plotph{min-height:4rem;width:auto;max-width:32rem}
 footer{margin-top:2rem;color:var(--dim);font-size:.85em}
 """
 

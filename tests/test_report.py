@@ -89,7 +89,7 @@ def build_record(root: Path) -> dict:
                  "left_out": [{"stage": "refraction", "why": "no transparent material"}]},
         "left_out": [],
         "references": {"povray": {"status": "ran", "reason": "", "version": "3.7.0.10", "mismatches": [],
-                                  "seconds": 1.23},
+                                  "seconds": 1.23, "times": {"render_wall_s": 0.5, "parse_s": 0.0}},
                        "mitsuba": {"status": "ran", "reason": "", "version": "3.9.1",
                                    "mismatches": ["torus tessellated"], "seconds": 0.8}},
         "gates": [_gate("hits", "povray", "pass", 1.2e-15, 1e-9, metric="max position error / scene size"),
@@ -148,7 +148,8 @@ def build_record(root: Path) -> dict:
                        "cores": 2, "povray": {"version": "3.7.0.10", "sandbox": "bwrap"}, "mitsuba": None,
                        "settings": {"strict": True, "jobs": 1, "cache": "/tmp/cache"}},
         "summary": {"scenes": 4, "passed": 2, "failed": 1, "skipped": 1,
-                    "gates": {"pass": 4, "fail": 1, "skip": 2}, "exit_status": 1},
+                    "gates": {"pass": 4, "fail": 1, "skip": 2}, "exit_status": 1,
+                    "seconds": 12.5, "missing_references": ["povray"]},
         "scenes": [sphere, bad, skipped, gateless],
     }
 
@@ -213,6 +214,8 @@ def test_html_missing_images_and_references_say_why(report):
     assert "POV-Ray missing: povray is not installed" in text
     assert "the record has no image of ours" in text  # the skipped scene has no images at all
     assert "not available on this machine (no Mitsuba ran)" in text
+    assert "suite wall time 12.5 s" in text and "<b>missing references:</b> povray" in text
+    assert "times = {render_wall_s: 0.5, parse_s: 0}" in text  # a reference's extra keys are shown
 
 
 def test_html_summary_table_controls_and_order(report):
@@ -419,6 +422,8 @@ def test_page_renders_in_headless_chromium(report, chromium, tmp_path):
     visible = re.findall(r'<section class="scene[^"]*" id="[^"]*" data-scene="(\d+)"(?![^>]*hidden)', dom)
     assert visible == ["1"]
     assert re.search(r'<th data-type="text" scope="col" aria-sort="descending">', dom)
+    tbody = re.search(r'<table id="summary".*?<tbody>(.*?)</tbody>', dom, re.S).group(1)
+    assert re.findall(r'<tr data-scene="(\d+)"', tbody) == ["1", "3", "2", "0"]  # by name, descending
 
     shot = tmp_path / "shot.png"
     _run_chromium(chromium, tmp_path / "p3", "--hide-scrollbars", "--window-size=1280,1600",
