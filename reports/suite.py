@@ -251,7 +251,9 @@ def run_scene(path: Path, options: SuiteOptions, *, refs: _Refs | None = None,
         The scene file.
     tracer : callable, optional
         ``tracer(scene) -> frame`` replaces our tracer (tests plant defects
-        with it); the references always see the scene file's own scene.
+        with it); the references always see the scene file's own scene. It
+        may also have ``tlists(scene, origins, directions, object_index)``
+        (for the t-list gate) and ``local(scene, plan)`` (local shading).
 
     Returns
     -------
@@ -309,7 +311,7 @@ def run_scene(path: Path, options: SuiteOptions, *, refs: _Refs | None = None,
         try:
             if ref == "povray":
                 ref_frames[ref] = _run_povray(scene, o, d, shape, ours, options, gates, rec, ctx, size,
-                                              have_lit, csg_ids, info)
+                                              have_lit, csg_ids, info, tracer)
             else:
                 ref_frames[ref] = _run_mitsuba(scene, shape, ours, options, gates, rec, ctx, size, have_lit,
                                                csg_ids, info, tracer)
@@ -335,7 +337,7 @@ def run_scene(path: Path, options: SuiteOptions, *, refs: _Refs | None = None,
     return _jsonable(rec)
 
 
-def _run_povray(scene, o, d, shape, ours, options, gates, rec, ctx, size, have_lit, csg_ids, info):
+def _run_povray(scene, o, d, shape, ours, options, gates, rec, ctx, size, have_lit, csg_ids, info, tracer):
     from exporters.povray import to_sdl
     from reference import povray
 
@@ -372,7 +374,11 @@ def _run_povray(scene, o, d, shape, ours, options, gates, rec, ctx, size, have_l
         for key, (a, b, _) in cx["masks"].items():
             ctx.save_u8(key.replace("csg", "csg_povray"), _mask_image(a, b))
         t0 = time.perf_counter()
-        gates.append(_tlists_povray(scene, ours, frame, o, d, csg_ids, options))
+        if options.tracer_cmd and tracer is None:
+            gates.append(G.skipped("csg_tlists", "povray", "an external tracer reports no t-lists"))
+        else:
+            tlister = getattr(tracer, "tlists", None)
+            gates.append(_tlists_povray(scene, ours, frame, o, d, csg_ids, options, tlister))
         timings["tlist_oracle_s"] = time.perf_counter() - t0
     # Shaded render, where the export is faithful.
     if info["mismatches"]:
@@ -407,10 +413,11 @@ def _run_povray(scene, o, d, shape, ours, options, gates, rec, ctx, size, have_l
     return frame
 
 
-def _tlists_povray(scene, ours, frame, o, d, csg_ids, options):
+def _tlists_povray(scene, ours, frame, o, d, csg_ids, options, tlister=None):
     from reference import povray
     from tracer import object_tlists
 
+    tlister = tlister or (lambda sc, oo, dd, j: object_tlists(sc, oo, dd, j))
     rng = np.random.default_rng(1234)
     ours_lists, ref_lists, steps = {}, {}, {}
     for j in csg_ids:
@@ -420,7 +427,7 @@ def _tlists_povray(scene, ours, frame, o, d, csg_ids, options):
         pick = np.sort(rng.choice(pix, size=min(TLIST_RAYS, len(pix)), replace=False))
         res = povray.tlist_oracle(scene, o[pick], d[pick], j, no_cache=options.no_cache)
         ref_lists[j] = res["intervals"]
-        ours_lists[j] = object_tlists(scene, o[pick], d[pick], j)
+        ours_lists[j] = tlister(scene, o[pick], d[pick], j)
         steps[j] = 1e-4 / np.linalg.norm(d[pick], axis=1)
     if not ours_lists:
         return G.skipped("csg_tlists", "povray", "no pixel sees a CSG object")

@@ -1,0 +1,150 @@
+"""Every gate is proven sensitive: planted defects in our tracer must fail it.
+
+Each test runs a shipped scene through the suite twice: with the tracer as it
+is (every gate passes) and with one planted defect (the named gate fails).
+The references always see the scene file's own scene.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from reports.suite import BUILTIN_SUITE, SuiteOptions, run_scene
+from tracer import Camera, make_plan, render
+from tracer import transforms as tf
+
+pytestmark = pytest.mark.usefixtures("references_available")
+
+OPTS = SuiteOptions(error_vs_time=False)
+
+
+@pytest.fixture
+def references_available():
+    from reference import mitsuba, povray
+    import os
+
+    for mod, name in ((povray, "POV-Ray"), (mitsuba, "Mitsuba")):
+        ok, why = mod.available()
+        if not ok:
+            if os.environ.get("RAYCHECK_STRICT") == "1":
+                pytest.fail(f"{name} is missing in strict mode: {why}")
+            pytest.skip(f"{name}: {why}")
+
+
+def _status(rec, gate, reference):
+    found = [g["status"] for g in rec["gates"] if g["name"] == gate and g["reference"] == reference]
+    assert found, f"no {gate}[{reference}] gate in {rec['name']}"
+    return found[0]
+
+
+def _run(name, tracer=None):
+    return run_scene(BUILTIN_SUITE / f"{name}.yaml", OPTS, tracer=tracer)
+
+
+def _moved(scene, index, delta):
+    node = scene.objects[index]
+    m = tf.translate(delta) @ node.parent_from_object
+    moved = dataclasses.replace(node, parent_from_object=m, world_from_object=tf.translate(delta) @ node.world_from_object)
+    objects = list(scene.objects)
+    objects[index] = moved
+    return dataclasses.replace(scene, objects=objects)
+
+
+def test_sphere_moved_by_1e_3_fails_positions():
+    clean = _run("02_sphere")
+    assert clean["status"] == "pass"
+    rec = _run("02_sphere", tracer=lambda s: render(_moved(s, 0, [1e-3, 0, 0]), aovs="all"))
+    assert _status(rec, "positions", "povray") == "fail"
+    assert _status(rec, "positions", "mitsuba") == "fail"
+    assert rec["outlier"] == "ours"
+
+
+def test_dropped_shadow_feeler_fails_shadows():
+    assert _run("09_shadow")["status"] == "pass"
+
+    def no_feelers(scene):
+        plan = make_plan(scene, aovs=("Z", "P", "N", "id", "lit"))
+        plan.feel_lights = [False] * len(scene.lights)
+        return render(scene, aovs="all", plan=plan)
+
+    rec = _run("09_shadow", tracer=no_feelers)
+    assert _status(rec, "shadows", "povray") == "fail"
+    assert _status(rec, "shadows", "mitsuba") == "fail"
+    assert _status(rec, "shading", "povray") == "fail"
+
+
+def _swap_op(scene, index, op):
+    node = scene.objects[index]
+    objects = list(scene.objects)
+    objects[index] = dataclasses.replace(node, shape=op)
+    return dataclasses.replace(scene, objects=objects)
+
+
+class _SwappedCsg:
+    def __init__(self, op):
+        self.op = op
+
+    def __call__(self, scene):
+        return render(_swap_op(scene, 1, self.op), aovs="all")
+
+    def tlists(self, scene, o, d, j):
+        from tracer import object_tlists
+
+        return object_tlists(_swap_op(scene, 1, self.op), o, d, j)
+
+
+@pytest.mark.parametrize("op", ["union", "intersection"])
+def test_swapped_csg_operation_fails_csg(op):
+    assert _run("19_csg_drilled_cube")["status"] == "pass"
+    rec = _run("19_csg_drilled_cube", tracer=_SwappedCsg(op))
+    assert _status(rec, "csg", "povray") == "fail"
+    assert _status(rec, "csg", "mitsuba") == "fail"
+    assert _status(rec, "csg_tlists", "povray") == "fail"
+
+
+class _ShiftedCamera(Camera):
+    def directions(self, cols, rows):
+        return super().directions(cols + 0.5, rows)
+
+
+def test_half_pixel_camera_shift_fails_positions():
+    assert _run("04_cube")["status"] == "pass"
+
+    def shifted(scene):
+        cam = _ShiftedCamera(**{f.name: getattr(scene.camera, f.name) for f in dataclasses.fields(Camera)})
+        return render(dataclasses.replace(scene, camera=cam), aovs="all")
+
+    rec = _run("04_cube", tracer=shifted)
+    assert _status(rec, "positions", "povray") == "fail"
+    assert _status(rec, "positions", "mitsuba") == "fail"
+    # By design the hits gate does not see it: half a pixel moves silhouettes
+    # only within the one-pixel band, where hit/miss changes are reported, not gated.
+    assert _status(rec, "hits", "povray") == "pass"
+
+
+def test_too_small_extent_fails_hits(monkeypatch):
+    import importlib
+
+    tr = importlib.import_module("tracer.render")  # the module, not the function of the same name
+    from tracer.engine import Engine, _build_bvh
+
+    assert _run("02_sphere")["status"] == "pass"
+
+    class ShrunkExtents(Engine):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            for ob in self.objects:
+                if ob.bounded:
+                    c = (ob.lo + ob.hi) / 2
+                    ob.lo = c + 0.8 * (ob.lo - c)
+                    ob.hi = c + 0.8 * (ob.hi - c)
+            self.bvh = _build_bvh([ob for ob in self.objects if ob.bounded])
+
+    monkeypatch.setattr(tr, "Engine", ShrunkExtents)
+    rec = _run("02_sphere")  # an axis-aligned sphere: its box is tight, so 20% too small cuts into it
+    assert _status(rec, "hits", "povray") == "fail"
+    # Mitsuba's float32 hits gate allows 0.2% of interior pixels, more than this cut.
+    assert rec["outlier"] == "ours"
