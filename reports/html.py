@@ -332,7 +332,7 @@ def _samples_key(s):
     return (0, float(s)) if _is_num(s) else (1, str(s))
 
 
-def _svg_plot(series, *, title, width=520, height=330, labels=True, note="", faint=None) -> str:
+def _svg_plot(series, *, title, width=520, height=330, labels=True, note="", faint=None, show_title=True) -> str:
     """A log-log plot. ``series``: [(name, [point])], point = dict(x, y, label, tip, href).
 
     ``faint``: optional [(name, [point])] drawn thin and light under the main series.
@@ -387,7 +387,8 @@ def _svg_plot(series, *, title, width=520, height=330, labels=True, note="", fai
                'wall time (s, log)</text>')
     out.append(f'<text class="axl" transform="translate(13 {mt + ph / 2:.1f}) rotate(-90)" '
                'text-anchor="middle">error (log)</text>')
-    out.append(f'<text class="ptitle" x="{ml}" y="15">{esc(title)}</text>')
+    if show_title:
+        out.append(f'<text class="ptitle" x="{ml}" y="15">{esc(title)}</text>')
     # legend
     lx = ml
     names = []
@@ -1028,7 +1029,8 @@ def render_html(results: dict, out_dir) -> str:
     if evt_scenes:
         small = "".join(
             f'<div class="mult" data-scene="{i}"><a href="#{ids[i]}">{esc(scenes[i].get("name", "?"))}</a>'
-            + _svg_plot(_ordered(_evt_points(scenes[i])), title=str(scenes[i].get("name", "?")), width=380, height=260)
+            + _svg_plot(_ordered(_evt_points(scenes[i])), title=str(scenes[i].get("name", "?")), width=380, height=260,
+                        show_title=False)
             + '</div>' for i in evt_scenes)
         timing = (f'<section id="timing"><h2>Error against run time</h2>'
                   f'<p class="dim">Error against a converged reference, against wall time, per renderer and sample '
@@ -1122,6 +1124,8 @@ table.summary th button small{display:block;font-weight:400;color:var(--dim)}
 table.summary th[aria-sort=ascending] button::after{content:" ▲";font-size:.75em}
 table.summary th[aria-sort=descending] button::after{content:" ▼";font-size:.75em}
 table.summary th button:focus-visible{outline:2px solid var(--link)}
+table.summary td:first-child,table.summary th:first-child{position:sticky;left:0;z-index:1;background:var(--bg)}
+table.summary thead th:first-child{background:var(--card);z-index:2}
 td.g{white-space:nowrap;font-size:.85em}td.g a.gc{display:block;text-decoration:none;color:inherit}
 td.g b{margin-right:.35em}td.g .t{color:var(--dim);margin-left:.25em}
 td.g.pass{background:var(--passbg)}td.g.pass b{color:var(--pass)}
