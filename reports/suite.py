@@ -149,6 +149,9 @@ def _ours(scene, path: Path, options: SuiteOptions, tracer: Callable | None) -> 
         frame = tracer(scene)
     elif options.tracer_cmd:
         frame = _external_tracer(options.tracer_cmd, path, scene, options.timeout)
+        # An EXR holds float32: positions are only as exact as their storage.
+        p = np.stack([frame[f"P.{c}"] for c in "XYZ"], -1)
+        frame["_storage"] = 2.0 * np.sqrt(3.0) * np.spacing(np.abs(p).max(-1).astype(np.float32)).astype(float)
     else:
         frame = render(scene, aovs="all")
     return frame, time.perf_counter() - t0
@@ -278,6 +281,9 @@ def run_scene(path: Path, options: SuiteOptions, *, refs: _Refs | None = None,
     nc, nr = scene.camera.resolution
     shape = (nr, nc)
     ctx.save_rgb("ours", stack_rgb(ours))
+    if "_storage" in ours:
+        left.append({"what": "double-precision positions", "why": "the tracer's EXR stores float32: position "
+                                                                  "gates allow its rounding"})
     o, d = primary_rays(scene)
     size = scene_size(scene)
     have_lit = all(f"lit.{k}" in ours for k in range(len(scene.lights)))

@@ -1,0 +1,99 @@
+"""The suite's command line: exit statuses, outputs, strict mode and the --tracer contract."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+import yaml
+
+from raycheck.cli import main
+from reports.suite import BUILTIN_SUITE
+
+
+def _scene(tmp_path, name="02_sphere", **suite):
+    doc = yaml.safe_load((BUILTIN_SUITE / f"{name}.yaml").read_text())
+    doc.setdefault("suite", {}).update(suite)
+    doc["suite"].pop("error_vs_time", None)
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(yaml.safe_dump(doc))
+    return p
+
+
+@pytest.fixture
+def povray_present():
+    from reference import povray
+
+    ok, why = povray.available()
+    if not ok:
+        if os.environ.get("RAYCHECK_STRICT") == "1":
+            pytest.fail(why)
+        pytest.skip(why)
+
+
+def test_passing_scene_exits_0_and_writes_every_output(tmp_path, capsys, povray_present):
+    scene = _scene(tmp_path, references=["povray"])
+    out = tmp_path / "out"
+    status = main(["suite", str(scene), "-q", "--json", str(out / "r.json"), "--junit", str(out / "j.xml"),
+                   "--markdown", str(out / "s.md")])
+    assert status == 0, capsys.readouterr()
+    rec = json.loads((out / "r.json").read_text())
+    assert rec["summary"]["exit_status"] == 0 and rec["scenes"][0]["status"] == "pass"
+    assert {g["reference"] for g in rec["scenes"][0]["gates"]} == {"povray"}
+    assert any(x["what"] == "mitsuba" for x in rec["scenes"][0]["left_out"])
+    suite = ET.parse(out / "j.xml").getroot()
+    assert suite.find(".//testcase") is not None
+    assert "02_sphere" in (out / "s.md").read_text()
+
+
+def test_failing_gate_exits_1(tmp_path, capsys, povray_present):
+    # An impossible threshold: the positions gate must fail, and say so.
+    scene = _scene(tmp_path, references=["povray"], gates={"positions": {"povray": -1.0}})
+    assert main(["suite", str(scene), "-q"]) == 1
+    assert "FAIL 02_sphere: positions[povray]" in capsys.readouterr().out
+
+
+def test_bad_scene_exits_2_before_rendering(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("camera: {eye: [0, 0, 1]}\nobjects: []\n")
+    assert main(["suite", str(bad), "-q"]) == 2
+    assert "camera.look_at" in capsys.readouterr().err
+
+
+def test_missing_reference_skips_or_exits_3_when_strict(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("RAYCHECK_POVRAY", str(tmp_path / "no-povray-here"))
+    monkeypatch.delenv("RAYCHECK_STRICT", raising=False)
+    scene = _scene(tmp_path, references=["povray"])
+    assert main(["suite", str(scene), "-q", "--json", str(tmp_path / "r.json")]) == 0
+    rec = json.loads((tmp_path / "r.json").read_text())
+    gate = rec["scenes"][0]["gates"][0]
+    assert gate["status"] == "skip" and "apt-get install povray" in gate["why"]
+    assert main(["suite", str(scene), "-q", "--strict"]) == 3
+
+
+def test_external_tracer_contract(tmp_path, capsys, povray_present):
+    # raycheck's own CLI as "someone else's tracer": {scene} in, EXR with our channels out.
+    exe = shutil.which("raycheck") or f"{sys.executable} -m raycheck"
+    scene = _scene(tmp_path, "09_shadow", references=["povray"])
+    cmd = f"{exe} render {{scene}} -o {{out}} -q"
+    assert main(["suite", str(scene), "-q", "--tracer", cmd, "--json", str(tmp_path / "r.json")]) == 0
+    rec = json.loads((tmp_path / "r.json").read_text())
+    names = {g["name"] for g in rec["scenes"][0]["gates"] if g["status"] == "pass"}
+    assert {"hits", "positions", "normals", "shadows", "shading"} <= names
+    # A tracer that writes the wrong image fails the run, with the reason.
+    broken = f"{exe} render {{scene}} -o {{out}} -q --aov Z"
+    assert main(["suite", str(scene), "-q", "--tracer", broken]) == 1
+    assert "lacks channels" in capsys.readouterr().out
+
+
+def test_compare_prints_the_metric_table(tmp_path, capsys, povray_present):
+    scene = _scene(tmp_path, "19_csg_drilled_cube", references=["povray"])
+    assert main(["compare", str(scene)]) == 0
+    out = capsys.readouterr().out
+    for gate in ("hits", "positions", "normals", "shadows", "csg", "csg_tlists", "shading"):
+        assert f"\n{gate} " in out
