@@ -274,34 +274,50 @@ def _circumradius(v: np.ndarray, f: np.ndarray) -> np.ndarray:
 
 def _frustum_tess(s: float, open_: bool, delta: float, max_tri: int) -> _Tess:
     # Radius 1 at z = 0, s at z = 1. Side quads are planar trapezoids between
-    # chords of the two rims, so every horizontal slice of the mesh is a
+    # chords of consecutive rings, so every horizontal slice of the mesh is a
     # polygon inscribed in the true circle: the sag r (1 - cos(dtheta/2)) bounds
     # the distance both ways; the caps are inscribed polygons, same bound.
+    # A tapered side gets several rings: Mitsuba interpolates vertex normals
+    # barycentrically, which on a trapezoid of rims r_a != r_b misplaces the
+    # azimuth by about dtheta/2 (r_a - r_b)/(r_a + r_b).
     rmax = max(1.0, s)
     ratio = min(max(delta / rmax, 1e-300), 1.0)
     n = max(8, math.ceil(math.pi / math.acos(max(1.0 - ratio, -1.0))))
     n = min(n, max(8, max_tri // 4))
-    ang = 2 * np.pi * np.arange(n) / n
+    dth = 2 * np.pi / n
+    k = 1
+    if s != 1.0:
+        k = max(1, min(64, math.ceil(abs(1.0 - s) / ((1.0 + s) / 2.0 * dth / 4.0))))
+        k = max(1, min(k, max_tri // (2 * n) - 1))
+    ang = dth * np.arange(n)
     ring = np.stack([np.cos(ang), np.sin(ang), np.zeros(n)], -1)
-    verts = [ring]
+    zs = np.arange(k + 1) / k
+    verts = []
     faces = []
     i0 = np.arange(n)
     i1 = np.roll(i0, -1)
-    if s > 0:
-        top = ring * [s, s, 1] + [0, 0, 1]
-        verts.append(top)
-        t0, t1 = i0 + n, i1 + n
-        faces += [np.stack([i0, i1, t1], -1), np.stack([i0, t1, t0], -1)]
-        nv = 2 * n
-        if not open_:
-            verts += [[[0.0, 0.0, 0.0]], [[0.0, 0.0, 1.0]]]
-            faces += [np.stack([np.full(n, nv), i1, i0], -1), np.stack([np.full(n, nv + 1), t0, t1], -1)]
-    else:
+    n_rings = k + 1 if s > 0 else k  # the cone's last ring is its apex
+    for j in range(n_rings):
+        r = 1.0 + (s - 1.0) * zs[j]
+        verts.append(ring * [r, r, 1.0] + [0.0, 0.0, zs[j]])
+    nv = n * n_rings
+    for j in range(n_rings - 1):
+        a0, a1, b0, b1 = i0 + j * n, i1 + j * n, i0 + (j + 1) * n, i1 + (j + 1) * n
+        faces += [np.stack([a0, a1, b1], -1), np.stack([a0, b1, b0], -1)]
+    if s == 0.0:
         verts.append([[0.0, 0.0, 1.0]])
-        faces.append(np.stack([i0, i1, np.full(n, n)], -1))
-        if not open_:
-            verts.append([[0.0, 0.0, 0.0]])
-            faces.append(np.stack([np.full(n, n + 1), i1, i0], -1))
+        top = n * (k - 1)
+        faces.append(np.stack([i0 + top, i1 + top, np.full(n, nv)], -1))
+        nv += 1
+    if not open_:
+        verts.append([[0.0, 0.0, 0.0]])
+        faces.append(np.stack([np.full(n, nv), i1, i0], -1))
+        nv += 1
+        if s > 0:
+            verts.append([[0.0, 0.0, 1.0]])
+            top = n * k
+            faces.append(np.stack([np.full(n, nv), i0 + top, i1 + top], -1))
+            nv += 1
     v = np.concatenate([np.asarray(x, float) for x in verts])
     f = np.concatenate(faces)
     # Orientation: the first side face's normal must point away from the axis.
@@ -310,7 +326,6 @@ def _frustum_tess(s: float, open_: bool, delta: float, max_tri: int) -> _Tess:
     mid = (a + b + c) / 3.0
     if nrm[0] * mid[0] + nrm[1] * mid[1] < 0:
         f = f[:, ::-1].copy()
-    dth = 2 * np.pi / n
     bound = rmax * (1.0 - math.cos(dth / 2))
     return _Tess(v, f, bound, dth / 2)
 
@@ -395,11 +410,12 @@ def _primitive_size(node: Node) -> float:
 # ---- Analytic shading normals (object space) ------------------------------------
 
 
-def _object_normals(node: Node, p: np.ndarray, face_n: np.ndarray) -> np.ndarray:
+def _object_normals(node: Node, p: np.ndarray, face_n: np.ndarray, face_c: np.ndarray) -> np.ndarray:
     """Outward object-space normals of ``node`` at points ``p`` near its surface.
 
-    ``face_n`` (object-space facet normals of the triangles the points belong
-    to) decides between the parts of piecewise surfaces (caps vs side).
+    ``face_n`` and ``face_c`` (object-space facet normals and centroids of the
+    triangles the points belong to) decide between the parts of piecewise
+    surfaces (caps vs side) and the azimuth at a cone's apex.
     """
     shape = node.shape
     if shape == "sphere":
@@ -411,8 +427,9 @@ def _object_normals(node: Node, p: np.ndarray, face_n: np.ndarray) -> np.ndarray
         return p - core
     if shape == "tapered_cylinder":
         s = float(node.params["s"])
-        r = np.maximum(np.hypot(p[:, 0], p[:, 1]), 1e-300)
-        side = np.stack([p[:, 0] / r, p[:, 1] / r, np.full(len(p), 1.0 - s)], -1)
+        xy = np.where((np.hypot(p[:, 0], p[:, 1]) < 1e-9)[:, None], face_c[:, :2], p[:, :2])  # apex: the facet's azimuth
+        r = np.maximum(np.hypot(xy[:, 0], xy[:, 1]), 1e-300)
+        side = np.stack([xy[:, 0] / r, xy[:, 1] / r, np.full(len(p), 1.0 - s)], -1)
         fz = face_n[:, 2] / np.maximum(np.linalg.norm(face_n, axis=1), 1e-300)
         cap = np.abs(fz) > 1.0 - 1e-9
         out = side.copy()
@@ -437,7 +454,8 @@ def _leaf_submesh(leaf: Node, world_v: np.ndarray, faces: np.ndarray, smooth: bo
     a_inv = np.linalg.inv(a)
     p_obj = (tri.reshape(-1, 3) - m[:3, 3]) @ a_inv.T
     fn_obj = np.repeat(fn_world @ a, 3, axis=0)  # normals transform by A^T from world to object
-    n_obj = _object_normals(leaf, p_obj, fn_obj)
+    c_obj = np.repeat(p_obj.reshape(-1, 3, 3).mean(axis=1), 3, axis=0)
+    n_obj = _object_normals(leaf, p_obj, fn_obj, c_obj)
     n_world = _unit(n_obj @ a_inv)  # A^-T n
     # Faces of subtracted operands are reversed by the boolean: follow the facet.
     sign = np.sign(np.einsum("ij,ij->i", n_world, np.repeat(fn_world, 3, axis=0)))
@@ -784,7 +802,8 @@ class _Ctx:
         smax = _sigma_max(a)
         if self.tolerance is not None:
             return self.tolerance / smax
-        return self.rel * _primitive_size(leaf)
+        # Finer under anisotropic transforms: the shading-normal error grows with the condition number.
+        return self.rel * _primitive_size(leaf) / _cond(a)
 
     def export_object(self, i: int, obj: Node) -> None:
         base = f"obj{i:04d}"

@@ -33,6 +33,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -50,6 +51,7 @@ __all__ = [
     "available",
     "version",
     "find_libllvm",
+    "export",
     "render_aov",
     "render_direct",
     "ray_oracle",
@@ -323,8 +325,20 @@ def _array_hash(*arrays) -> str:
     return h.hexdigest()
 
 
+_EXPORTS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()  # scene -> {options: export}
+
+
+def export(scene: Scene, **export_options) -> mx.MitsubaExport:
+    """:func:`exporters.mitsuba.to_dict`, remembered per scene object and options (scenes are not mutated)."""
+    key = json.dumps(export_options, sort_keys=True, default=str)
+    per_scene = _EXPORTS.setdefault(scene, {})
+    if key not in per_scene:
+        per_scene[key] = mx.to_dict(scene, **export_options)
+    return per_scene[key]
+
+
 def _resolve(scene, variant: str | None, **export_options) -> tuple[mx.MitsubaExport, str]:
-    exp = scene if isinstance(scene, mx.MitsubaExport) else mx.to_dict(scene, **export_options)
+    exp = scene if isinstance(scene, mx.MitsubaExport) else export(scene, **export_options)
     if variant is None:
         variant, _ = select_variant()
     return exp, variant

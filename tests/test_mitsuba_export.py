@@ -91,7 +91,7 @@ def test04_dict_structure_and_radiometric_mapping():
         materials={"m": {"color": [0.8, 0.3, 0.2], "diffuse": 0.7, "ambient": 0.1, "transmit": 0.25,
                          "specular": 0.4, "shininess": 20}},
     )
-    exp = mx.to_dict(s, shading="local")
+    exp = mx.to_dict(s, shading="local", rel_tolerance=1e-3)
     sd = exp.scene_dict
     assert sd["type"] == "scene"
     sph = sd["obj0000"]
@@ -353,5 +353,5 @@ def test13_xml_is_well_formed_and_carries_no_scene_text():
 
 def test14_export_is_deterministic():
     s = make_scene([{"shape": "torus"}, {"shape": "difference", "children": [{"shape": "cube"}, {"shape": "sphere"}]}])
-    a, b = mx.to_xml(s), mx.to_xml(s)
+    a, b = mx.to_xml(s, rel_tolerance=1e-3), mx.to_xml(s, rel_tolerance=1e-3)
     assert a[0] == b[0] and a[1] == b[1]
