@@ -770,12 +770,12 @@ class _Mesh(_Prim):
                         for i in range(0, len(cross), 2)]
             return L
         # A crossing on an edge or vertex (or coinciding crossings): decide
-        # inside/outside between crossings by the winding number.
+        # inside/outside between crossings by an exact parity count from the
+        # midpoint (falling back to the winding number).
         inside = []
         for i in range(len(cross) - 1):
-            tm = (_to_mp(cross[i][0]) + _to_mp(cross[i + 1][0])) / 2
-            p = [_MPF(O[k]) + tm * _MPF(D[k]) for k in range(3)]
-            inside.append(abs(self._winding(p)) > 0.5)
+            tm = (Fraction(cross[i][0]) + Fraction(cross[i + 1][0])) / 2
+            inside.append(self._inside(tuple(O[k] + tm * D[k] for k in range(3))))
         pieces = []
         i = 0
         while i < len(inside):
@@ -789,6 +789,45 @@ class _Mesh(_Prim):
                 i += 1
         L.pieces = pieces
         return L
+
+    _PROBES = ((0.5773502691896258, 0.4082482904638631, 0.7071067811865476),
+               (-0.26726124191242440, 0.8017837257372732, 0.5345224838248488),
+               (0.8164965809277261, -0.4082482904638631, -0.4082482904638631),
+               (-0.6324555320336759, -0.3162277660168379, 0.7071067811865476),
+               (0.1543033499620919, -0.9258200997725514, 0.3450327796711771))
+
+    def _inside(self, P):
+        """Exact point-in-closed-mesh test by the parity of a probe ray (P: Fractions, off the surface)."""
+        for r in self._PROBES:
+            R = tuple(Fraction(x) for x in r)
+            mom = _cross(P, R)
+            count = 0
+            clean = True
+            for j in self._candidates(P, r):
+                a, b, c = (int(x) for x in self.F[j])
+                s = []
+                for u, v in ((a, b), (b, c), (c, a)):
+                    key = (u, v) if u < v else (v, u)
+                    U, Vm = self.edges[key]
+                    x = _dot(R, Vm) + _dot(U, mom)
+                    s.append(x if u < v else -x)
+                det = s[0] + s[1] + s[2]
+                if det == 0:
+                    if not any(s):
+                        continue  # a degenerate triangle
+                    clean = False  # the probe runs in a triangle's plane: try another
+                    break
+                lam = min(x / det for x in s)
+                if lam < 0:
+                    continue
+                if lam == 0:
+                    clean = False  # the probe grazes an edge: try another
+                    break
+                if (self.an[j] - _dot(P, self.n[j])) / det > 0:
+                    count += 1
+            if clean:
+                return count % 2 == 1
+        return abs(self._winding([_MPF(x) for x in P])) > 0.5
 
     def _winding(self, p):
         if self._Wmp is None:
