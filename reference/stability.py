@@ -921,7 +921,8 @@ def _check_s05(ci, tr):
     res.update(wrong_primitive=int(wrong_prim.sum()), wrong_primitive_36=int(wrong_prim[:36].sum()),
                nonfinite=nonf, worst_error=max(err_s, err_b), tracer_s=r["_s"],
                wrong=int(wrong_slab.sum() + wrong_box.sum() + wrong_prim.sum()))
-    res["failing_combinations"] = [c.data["labels"][i] for i in np.nonzero((wrong_slab | wrong_box | wrong_prim)[:36])[0]]
+    failing = np.nonzero((wrong_slab | wrong_box | wrong_prim)[:36])[0]
+    res["failing_combinations"] = [c.data["labels"][i] for i in failing]
     res["passed"] = res["wrong"] == 0 and nonf == 0 and res["worst_error"] <= 8 * eps
     return _result(CASES["S05"], ci, [res], error_label="t_near error")
 
@@ -1115,7 +1116,6 @@ def _gen_s08(rng, *, n, precision):
     iv = cfg.exact["intervals"]
     dn = np.linalg.norm(d, axis=1)
     cfg.data["chord"] = np.array([float(np.sum(a[:, 1] - a[:, 0])) if len(a) else 0.0 for a in iv]) * dn
-    cfg.data["min_piece"] = np.array([float(np.min(a[:, 1] - a[:, 0])) if len(a) else np.inf for a in iv]) * dn
     cfg.data["scale"] = np.array([float(np.max(np.abs(a))) if len(a) else 0.0 for a in iv]) * dn + 1.0
     cfg.margin = cfg.exact["margin"]
     return CaseInput("S08", precision, n, [cfg])

@@ -629,6 +629,40 @@ class LocalAPI(S.TracerAPI):
         return {"t": t, "hit": np.isfinite(t), "origin_local": o, "shift": eye}
 
 
+class RefractAPI(S.TracerAPI):
+    """Refraction only: guarded (branch on k < 0, renormalise) or the bare sqrt(k)."""
+
+    def __init__(self, guarded):
+        self.guarded = guarded
+
+    def refract(self, d, n, eta, *, precision="float64"):
+        dt = np.dtype(precision)
+        d = np.asarray(d, dt)
+        n = np.asarray(n, dt)
+        d = d / np.linalg.norm(d, axis=1, keepdims=True)
+        n = n / np.linalg.norm(n, axis=1, keepdims=True)
+        c = -np.sum(d * n, 1)
+        n = np.where((c < 0)[:, None], -n, n)
+        c = np.abs(c)
+        e = dt.type(eta)
+        k = 1 + e * e * (c * c - 1)
+        tir = k < 0
+        with np.errstate(invalid="ignore"):
+            root = np.sqrt(np.maximum(k, 0)) if self.guarded else np.sqrt(k)
+        t = e * d + (e * c - root)[:, None] * n
+        if self.guarded:
+            t = np.where(tir[:, None], d + (2 * c)[:, None] * n, t)
+            t = t / np.linalg.norm(t, axis=1, keepdims=True)
+        return t.astype(float), tir
+
+
+def test_s17_fails_an_unguarded_sqrt():
+    good = S.run_case("S17", precision="float64", fast=True, api=RefractAPI(True))
+    bad = S.run_case("S17", precision="float64", fast=True, api=RefractAPI(False))
+    assert good.passed, good.line()
+    assert not bad.passed and bad.nonfinite > 0
+
+
 def test_s01_fails_the_naive_quadratic_and_passes_the_stable_one():
     for precision in ("float32", "float64"):
         good = S.run_case("S01", precision=precision, fast=True, api=LocalAPI(quadratic="haines"))
