@@ -504,7 +504,7 @@ def _run_mitsuba(scene, shape, ours, options, gates, rec, ctx, size, have_lit, c
         t0 = time.perf_counter()
         r = mitsuba.render_direct(scene, spp=1, no_cache=options.no_cache)
         timings["direct_wall_s"] = time.perf_counter() - t0
-        timings["direct_render_s"] = getattr(r, "render_s", None)
+        timings["direct_trace_s"] = r.trace_time
         ref_rgb = stack_rgb(r.frame)
         ctx.save_rgb("mitsuba", ref_rgb)
         local = stack_rgb(_local_render(scene, tracer))
@@ -556,7 +556,9 @@ def _error_vs_time(scene, refs, wanted, options) -> list[dict]:
     The converged reference is our tracer at 16 x 16 samples per pixel; it is
     cross-checked against POV-Ray at the same sampling (the difference is
     recorded as the 'povray' point at 16). Mitsuba renders direct light only, so
-    its errors are against our local shading at 16 x 16.
+    its errors are against our local shading at 16 x 16. Reference times come
+    from the disk cache when the result does (they are the times measured when
+    it was computed, on this machine), and say so.
     """
     out = []
     conv = stack_rgb(render(scene, samples=EVT_CONVERGED))
@@ -571,10 +573,13 @@ def _error_vs_time(scene, refs, wanted, options) -> list[dict]:
 
         if not to_sdl(scene).mismatches:
             for k in EVT_SAMPLES + (EVT_CONVERGED,):
-                r = povray.render(scene, samples=k, no_cache=True)
-                out.append({"renderer": "povray", "samples": k, "seconds": r.wall_time,
+                r = povray.render(scene, samples=k, no_cache=options.no_cache)
+                out.append({"renderer": "povray", "samples": k, "seconds": r.wall_time, "cached": bool(r.cached),
                             "error": float(np.sqrt(np.mean((stack_rgb(r.frame) - np.clip(conv, 0, 1)) ** 2)))})
-    if "mitsuba" in wanted and refs.ok("mitsuba") and scene.camera.square_pixels:
+    # Mitsuba's point lights always fall off as 1/d^2; only at 1 spp can that be
+    # undone per pixel, so a curve over sample counts needs inverse-square lights.
+    inverse_square = all(l.falloff == "inverse_square" for l in scene.lights)
+    if "mitsuba" in wanted and refs.ok("mitsuba") and scene.camera.square_pixels and inverse_square:
         from exporters.mitsuba import to_dict
         from reference import mitsuba
 
@@ -584,8 +589,8 @@ def _error_vs_time(scene, refs, wanted, options) -> list[dict]:
             plan.reflection = plan.refraction = False
             conv_local = stack_rgb(render(scene, samples=EVT_CONVERGED, plan=plan))
             for k in EVT_SAMPLES:
-                r = mitsuba.render_direct(scene, spp=k * k, no_cache=True)
-                out.append({"renderer": "mitsuba", "samples": k, "seconds": r.wall_s,
+                r = mitsuba.render_direct(scene, spp=k * k, no_cache=options.no_cache)
+                out.append({"renderer": "mitsuba", "samples": k, "seconds": r.wall_time, "cached": bool(r.cache_hit),
                             "error": float(np.sqrt(np.mean((stack_rgb(r.frame) - conv_local) ** 2)))})
     return out
 

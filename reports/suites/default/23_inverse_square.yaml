@@ -1,4 +1,4 @@
-suite: {description: "Inverse-square point lights (Mitsuba's model): diffuse shading against Mitsuba"}
+suite: {description: "Inverse-square point lights (Mitsuba's model): diffuse shading against Mitsuba", error_vs_time: true}
 camera: {eye: [0.6, 2.2, 6.5], look_at: [0, 0.3, 0], fov: 45, resolution: [96, 72]}
 lights:
   - {position: [3, 5, 4], color: [30, 30, 30], falloff: inverse_square}
