@@ -47,3 +47,12 @@ def test_schema_rejects_what_the_loader_rejects(bad, capsys):
 def test_reference_page_is_generated_from_the_spec():
     page = (ROOT / "docs" / "scene-format.md").read_text()
     assert page.strip() == markdown_reference().strip(), "run: raycheck schema --markdown > docs/scene-format.md"
+
+
+def test_gates_page_is_generated_from_the_gate_table():
+    from reports.gates import DEFAULTS, GATE_DOCS
+
+    page = (ROOT / "docs" / "gates.md").read_text()
+    for gate, doc in GATE_DOCS.items():
+        d = DEFAULTS[gate]
+        assert f"| `{gate}` | {d.get('povray', '—')} | {d.get('mitsuba', '—')} | {doc} |" in page, gate
