@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 REPORT ?= out/report
 
-.PHONY: test suite showcase stability bench lock clean setup
+.PHONY: test suite showcase stability bench lock clean setup docs
 
 setup: $(STAMP)
 
@@ -33,6 +33,11 @@ stability: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_tracer.py
+
+# Regenerate the pages that are generated from code (tests check they are current).
+docs: $(STAMP)
+	$(BIN)/raycheck schema --markdown > docs/scene-format.md
+	$(BIN)/python -c "from reports.gates import gates_markdown; print(gates_markdown())" > docs/gates.md
 
 # Re-resolve the pinned, hashed dependency set after editing pyproject.toml.
 lock:

@@ -305,3 +305,40 @@ def shading_gate_mitsuba(scene, ours_rgb: np.ndarray, ref_rgb: np.ndarray, inter
                         f"interior pixels more than {tol:.3g} relative off (fraction)",
                         {"max_relative": float(rel[interior].max()) if interior.any() else 0.0})
     return g, rel
+
+
+def gates_markdown() -> str:
+    """docs/gates.md, generated from DEFAULTS and GATE_DOCS (``make docs`` rewrites it)."""
+    lines = ["# Gates", "", "Generated from `reports/gates.py` by `make docs`; do not edit by hand.", "",
+             "A gate compares one quantity of our tracer's output with one reference, on exactly the same rays, "
+             "and passes or fails against a threshold. Tolerances are strict inside objects; a one-pixel band "
+             "around silhouettes and id changes (where sampling differs legitimately) is reported but never gated.",
+             "", "| gate | POV-Ray | Mitsuba | what it measures |", "|---|---|---|---|"]
+    for g, doc in GATE_DOCS.items():
+        d = DEFAULTS[g]
+        lines.append(f"| `{g}` | {d.get('povray', '—')} | {d.get('mitsuba', '—')} | {doc} |")
+    d = DEFAULTS["shading_outliers"]
+    lines.append(f"| `shading_outliers` | {d['povray']} | {d['mitsuba']} | The fraction of interior pixels allowed "
+                 "over the shading tolerance. |")
+    lines += ["", f"CSG silhouettes must also keep an IoU of at least {CSG_MIN_IOU['povray']} (POV-Ray) / "
+                  f"{CSG_MIN_IOU['mitsuba']} (Mitsuba).", "", "## Which gates a scene gets", "",
+              "- Every scene gets `hits`, `positions` and `normals` against each reference it asks for "
+              "(`suite.references`, default both).",
+              "- `shadows` only with lights (and `lit.K` channels); `csg` and `csg_tlists` only with CSG objects.",
+              "- `shading` against POV-Ray only where the SDL export is faithful (no inverse-square lights: POV-Ray "
+              "cannot express them), against Mitsuba only where its direct-light render is exact (analytic shapes, "
+              "no transmission, no filtered shadows).",
+              "- No Mitsuba at all for non-square pixels. Mitsuba normals only on objects it represents exactly "
+              "(not tessellated).",
+              "- Every omission is listed in the scene's `left_out` with the reason, in the report and the JSON record.",
+              "", "## Overriding a threshold", "", "```yaml", "suite:", "  gates:", "    positions: {mitsuba: 5e-5}",
+              "    shading: {povray: 3.0e-5}", "```", "", "## Proof that each gate can fail", "",
+              "`tests/test_gate_defects.py` plants defects in our tracer and requires the gate to fail while the "
+              "clean tracer passes: a sphere moved by 1e-3 (`positions`), a dropped shadow feeler (`shadows`, "
+              "`shading`), a swapped CSG operation (`csg`, `csg_tlists`), a half-pixel camera shift (`positions`; "
+              "`hits` by design sees it only in the band) and an extent 20% too small (`hits`). Each also checks "
+              "that the outlier is named `ours` where both references agree.", "", "## Outliers", "",
+              "With both references, the suite also compares POV-Ray with Mitsuba. If our tracer disagrees with "
+              "both while they agree, the outlier is `ours`; if one reference disagrees with the other two, it is "
+              "named; if the references disagree with each other, the verdict is `references disagree`.", ""]
+    return "\n".join(lines)

@@ -50,9 +50,7 @@ def test_reference_page_is_generated_from_the_spec():
 
 
 def test_gates_page_is_generated_from_the_gate_table():
-    from reports.gates import DEFAULTS, GATE_DOCS
+    from reports.gates import gates_markdown
 
     page = (ROOT / "docs" / "gates.md").read_text()
-    for gate, doc in GATE_DOCS.items():
-        d = DEFAULTS[gate]
-        assert f"| `{gate}` | {d.get('povray', '—')} | {d.get('mitsuba', '—')} | {doc} |" in page, gate
+    assert page.strip() == gates_markdown().strip(), "run: make docs"
