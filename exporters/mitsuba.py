@@ -49,8 +49,8 @@ Geometry
   which is exact wherever the CSG result is bounded and a recorded mismatch
   where it is not.
 - ``plane``: analytic ``rectangle`` tiles centred on the eye's foot point, a
-  square of half-size S (the scene's size seen from the eye) and 10 rings of 8
-  tiles, each ring 3 times wider (half-size 3**10 S = 59049 S in all):
+  square of half-size S (the scene's size seen from the eye) and 10 rings of 4
+  strips, each ring 3 times wider (half-size 3**10 S = 59049 S in all):
   Embree's path for rectangles loses accuracy in proportion to a rectangle's
   size (1e-2 relative for one rectangle of 1e5 S), so tiles grow with their
   distance. The camera's ``far_clip`` is ``1e5 * S``. Pixel rays that meet
@@ -642,7 +642,8 @@ def _plane_frame(m: np.ndarray, eye: np.ndarray) -> tuple[np.ndarray, np.ndarray
 def _plane_tiles(m: np.ndarray, eye: np.ndarray, h0: float, rings: int) -> list[np.ndarray]:
     """Rectangle ``to_world`` matrices tiling the plane: a centre square of half-size h0, then rings.
 
-    Ring k (half-size h_k = 3**k h0 to 3 h_k) is 8 squares of half-size h_k.
+    Ring k (from half-size h_k = 3**k h0 to 3 h_k) is 4 strips: two of 6 h_k x 2 h_k
+    and two of 2 h_k x 2 h_k.
     Embree's path for Mitsuba's rectangle loses accuracy in proportion to the
     rectangle's size, so tiles grow with their distance from the eye: the
     error stays ~1e-7 relative to the hit distance. Each tile is widened by
@@ -651,18 +652,15 @@ def _plane_tiles(m: np.ndarray, eye: np.ndarray, h0: float, rings: int) -> list[
     centre, t1, t2, n = _plane_frame(m, eye)
     out = []
     grow = 1.0 + 1e-5
-    squares = [(0.0, 0.0, h0)]
+    tiles = [(0.0, 0.0, h0, h0)]  # centre x, y and half sizes
     h = h0
     for _ in range(rings):
-        for i in (-1, 0, 1):
-            for j in (-1, 0, 1):
-                if i or j:
-                    squares.append((2.0 * h * i, 2.0 * h * j, h))
+        tiles += [(0.0, 2.0 * h, 3.0 * h, h), (0.0, -2.0 * h, 3.0 * h, h), (-2.0 * h, 0.0, h, h), (2.0 * h, 0.0, h, h)]
         h *= 3.0
-    for x, y, hh in squares:
+    for x, y, hx, hy in tiles:
         tw = np.eye(4)
-        tw[:3, 0] = hh * grow * t1
-        tw[:3, 1] = hh * grow * t2
+        tw[:3, 0] = hx * grow * t1
+        tw[:3, 1] = hy * grow * t2
         tw[:3, 2] = n
         tw[:3, 3] = centre + x * t1 + y * t2
         out.append(tw)

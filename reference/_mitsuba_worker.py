@@ -154,11 +154,13 @@ def shape_table(scene, variant: str):
 
 
 def _map_ids(values: np.ndarray, lut: dict) -> np.ndarray:
-    v = np.rint(values).astype(np.int64)
-    out = np.full(v.shape, -1, np.int64)
+    """Shape AOV values (or registry IDs) to positions in ``scene.shapes()``; -1 for anything else."""
+    v = np.rint(np.asarray(values, np.float64)).astype(np.int64)
+    table = np.full(max(lut, default=0) + 2, -1, np.int64)
     for reg, pos in lut.items():
-        out[v == reg] = pos
-    return out
+        table[reg] = pos
+    ok = (v >= 0) & (v < len(table))
+    return np.where(ok, table[np.clip(v, 0, len(table) - 1)], -1)
 
 
 def _render(scene, spp: int) -> tuple[np.ndarray, float]:
@@ -249,6 +251,7 @@ def op_oracle(job: dict, jobdir: Path, arrays: dict) -> tuple[dict, dict]:
     N = np.zeros((n, 3))
     Ns = np.zeros((n, 3))
     shape = np.full(n, -1, np.int64)
+    trace_s = 0.0
     t0 = time.perf_counter()
     if job["variant"].startswith("scalar"):
         for i in range(n):
@@ -259,22 +262,28 @@ def op_oracle(job: dict, jobdir: Path, arrays: dict) -> tuple[dict, dict]:
                 N[i] = list(si.n)
                 Ns[i] = list(si.sh_frame.n)
                 shape[i] = key_pos[si.shape.id()]
+        trace_s = time.perf_counter() - t0
     else:
         batch = int(job["options"].get("batch", 1 << 22))
         for s in range(0, n, batch):
             sl = slice(s, min(n, s + batch))
+            t1 = time.perf_counter()
             si = scene.ray_intersect(_rays(mi, dr, o[sl], d[sl]))
-            valid = np.array(si.is_valid(), bool)
+            valid_dr = si.is_valid()
+            reg_dr = dr.reinterpret_array(mi.UInt32, si.shape)
+            dr.eval(si.t, si.p, si.n, si.sh_frame.n, valid_dr, reg_dr)  # one kernel, not one per field
+            dr.sync_thread()
+            trace_s += time.perf_counter() - t1
+            valid = np.array(valid_dr, bool)
             tt = np.array(si.t, np.float64)
             t[sl] = np.where(valid, tt, np.inf)
             P[sl] = np.array(si.p, np.float64).T
             N[sl] = np.array(si.n, np.float64).T
             Ns[sl] = np.array(si.sh_frame.n, np.float64).T
-            reg = np.array(dr.reinterpret_array(mi.UInt32, si.shape), np.int64)
-            shape[sl] = np.where(valid, _map_ids(reg.astype(float), lut), -1)
-    trace_s = time.perf_counter() - t0
+            reg = np.array(reg_dr, np.int64)
+            shape[sl] = np.where(valid, _map_ids(reg, lut), -1)
     return ({"t": t, "P": P, "N": N, "Ns": Ns, "shape": shape},
-            {"shape_keys": keys, "load_s": load_s, "trace_s": trace_s})
+            {"shape_keys": keys, "load_s": load_s, "trace_s": trace_s, "oracle_s": time.perf_counter() - t0})
 
 
 def op_shadow(job: dict, jobdir: Path, arrays: dict) -> tuple[dict, dict]:
@@ -291,6 +300,7 @@ def op_shadow(job: dict, jobdir: Path, arrays: dict) -> tuple[dict, dict]:
     shadow_eps = float(mi.math.ShadowEpsilon)
     n, L = len(pts), len(lights)
     occluded = np.zeros((n, L), bool)
+    trace_s = 0.0
     t0 = time.perf_counter()
     scalar = job["variant"].startswith("scalar")
     for j in range(L):
@@ -314,10 +324,17 @@ def op_shadow(job: dict, jobdir: Path, arrays: dict) -> tuple[dict, dict]:
                 ray.maxt = float(maxt[i])
                 occluded[i, j] = bool(scene.ray_test(ray))
         else:
+            t1 = time.perf_counter()
             ray = _rays(mi, dr, o, dd)
             ray.maxt = mi.Float(maxt.astype(np.float32))
-            occluded[:, j] = np.array(scene.ray_test(ray), bool)
-    return {"occluded": occluded}, {"load_s": load_s, "trace_s": time.perf_counter() - t0}
+            hit = scene.ray_test(ray)
+            dr.eval(hit)
+            dr.sync_thread()
+            trace_s += time.perf_counter() - t1
+            occluded[:, j] = np.array(hit, bool)
+    if scalar:
+        trace_s = time.perf_counter() - t0
+    return {"occluded": occluded}, {"load_s": load_s, "trace_s": trace_s, "oracle_s": time.perf_counter() - t0}
 
 
 OPS = {"aov": op_aov, "direct": op_direct, "oracle": op_oracle, "shadow": op_shadow}

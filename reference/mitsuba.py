@@ -496,10 +496,12 @@ def ray_oracle(scene, origins: np.ndarray, directions: np.ndarray, *, timeout: f
         ``t`` (n,) in units of the given direction, inf on a miss; ``P`` (n, 3)
         Mitsuba's hit point; ``N`` (n, 3) geometric normal (outward); ``Ns``
         shading normal; ``hit`` (n,) bool; ``object`` (n,) top-level object
-        index, -1 on a miss; and ``variant``, ``trace_time`` (the
-        ``ray_intersect`` calls, numpy conversion included), ``wall_time``
-        (worker start and scene load included), ``rays_per_second`` (rays /
-        trace_time) and ``cache_hit``.
+        index, -1 on a miss; and ``variant``, ``trace_time`` (building the
+        rays and ``ray_intersect`` until its kernel finished; in scalar_rgb
+        the whole per-ray Python loop), ``oracle_time`` (the worker's
+        operation with conversions), ``wall_time`` (worker start, scene load
+        and transfers included), ``rays_per_second`` (rays / trace_time) and
+        ``cache_hit``.
     """
     o = np.asarray(origins, np.float64).reshape(-1, 3)
     d = np.asarray(directions, np.float64).reshape(-1, 3)
@@ -515,6 +517,7 @@ def ray_oracle(scene, origins: np.ndarray, directions: np.ndarray, *, timeout: f
                                       arrays={"origins": o, "directions": d / np.maximum(dn, 1e-300)[:, None]})
         out["keys"] = np.array(meta["shape_keys"])
         out["trace_s"] = np.float64(meta["trace_s"])
+        out["oracle_s"] = np.float64(meta["oracle_s"])
         out["wall_s"] = np.float64(wall)
         return out
 
@@ -525,7 +528,8 @@ def ray_oracle(scene, origins: np.ndarray, directions: np.ndarray, *, timeout: f
     trace = float(res["trace_s"])
     return {"t": np.where(ok, res["t"] / np.maximum(dn, 1e-300), np.inf), "P": np.where(ok[:, None], res["P"], 0.0),
             "N": np.where(ok[:, None], res["N"], 0.0), "Ns": np.where(ok[:, None], res["Ns"], 0.0),
-            "hit": ok, "object": obj, "variant": variant, "trace_time": trace, "wall_time": float(res["wall_s"]),
+            "hit": ok, "object": obj, "variant": variant, "trace_time": trace, "oracle_time": float(res["oracle_s"]),
+            "wall_time": float(res["wall_s"]),
             "rays_per_second": len(o) / trace if trace > 0 else math.inf, "cache_hit": hit}
 
 

@@ -152,7 +152,7 @@ def test07_plane_rectangle_and_horizon_report():
     exp = mx.to_dict(s)
     m = s.objects[0].world_from_object
     tiles = [np.asarray(exp.scene_dict[k]["to_world"]) for k, v in exp.shape_ids.items()]
-    assert len(tiles) == 1 + 8 * mx.PLANE_RINGS and all(exp.scene_dict[k]["type"] == "rectangle" for k in exp.shape_ids)
+    assert len(tiles) == 1 + 4 * mx.PLANE_RINGS and all(exp.scene_dict[k]["type"] == "rectangle" for k in exp.shape_ids)
     n_world = np.linalg.inv(m[:3, :3]).T @ [0, 1, 0]
     area = 0.0
     for tw in tiles:
