@@ -337,7 +337,18 @@ def op_shadow(job: dict, jobdir: Path, arrays: dict) -> tuple[dict, dict]:
     return {"occluded": occluded}, {"load_s": load_s, "trace_s": trace_s, "oracle_s": time.perf_counter() - t0}
 
 
-OPS = {"aov": op_aov, "direct": op_direct, "oracle": op_oracle, "shadow": op_shadow}
+def op_selftest(job: dict, jobdir: Path, arrays: dict) -> tuple[dict, dict]:
+    """The variant probe's kernel (NaN-propagating min/max), inside a worker: LLVM 15 aborts on it."""
+    import drjit as dr
+    import mitsuba as mi
+
+    x = mi.Float([1.0, 3.0, float("nan")]) if not job["variant"].startswith("scalar") else mi.Float(1.0)
+    lo, hi = dr.minimum(x, 2.0), dr.maximum(x, 2.0)
+    dr.eval(lo, hi)
+    return {"lo": np.array(lo, np.float64).ravel(), "hi": np.array(hi, np.float64).ravel()}, {}
+
+
+OPS = {"aov": op_aov, "direct": op_direct, "oracle": op_oracle, "shadow": op_shadow, "selftest": op_selftest}
 
 
 def main(argv: list[str]) -> int:

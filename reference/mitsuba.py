@@ -281,7 +281,10 @@ def _run_worker(op: str, exp: mx.MitsubaExport | None, variant: str, *, options:
             lines = (r.stderr or r.stdout).strip().splitlines()
             errors = [l.strip() for l in lines if re.match(r"^\s*\w*(Error|Exception)\b", l)]
             tail = " | ".join((errors[:1] + lines[-2:]) if errors else lines[-4:])[-800:]
-            raise ReferenceFailed(f"Mitsuba worker ({op}, {variant}) failed with exit status {r.returncode}: {tail}")
+            why = (f"aborted (SIGABRT, exit status {r.returncode}; with an llvm variant usually libLLVM failing to "
+                   f"compile a kernel: DRJIT_LIBLLVM_PATH={env.get('DRJIT_LIBLLVM_PATH')})"
+                   if r.returncode in (-6, 134) else f"failed with exit status {r.returncode}")
+            raise ReferenceFailed(f"Mitsuba worker ({op}, {variant}) {why}: {tail}")
         with np.load(jobdir / "out.npz", allow_pickle=False) as z:
             out = {k: z[k] for k in z.files}
         meta = json.loads((jobdir / "out.json").read_text())

@@ -12,6 +12,7 @@ import pytest
 
 from exporters import mitsuba as mx
 from reference import mitsuba as R
+from tracer.errors import ReferenceFailed
 from tracer.scene import scene_from_dict
 
 LLVM15 = "/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1"
@@ -67,9 +68,28 @@ def test02_llvm15_abort_falls_back_to_scalar(mitsuba):
     variant, reason = R.select_variant(llvm_path=LLVM15, refresh=True)
     assert variant == R.SCALAR_VARIANT
     assert "falling back" in reason and "llvm_ad_rgb probe" in reason
-    # the harness survived the abort, and scalar_rgb really works with that library loaded
+    # the harness survived the probe's abort and goes on working
     s = make_scene([{"shape": "sphere"}])
-    r = R.ray_oracle(s, np.array([[0.0, 0.0, -5.0]]), np.array([[0.0, 0.0, 1.0]]), variant=variant)
+    r = R.ray_oracle(s, np.array([[0.0, 0.0, -5.0]]), np.array([[0.0, 0.0, 1.0]]), variant=variant, no_cache=True)
+    assert r["t"][0] == pytest.approx(4.0, rel=1e-6)
+
+
+@pytest.mark.skipif(not os.path.exists(LLVM15), reason="LLVM 15 is not installed here")
+def test02b_worker_abort_is_a_reference_failure(mitsuba, monkeypatch, tmp_path):
+    """llvm_ad_rgb on LLVM 15 aborts a worker on a min/max kernel: the caller gets ReferenceFailed.
+
+    (Ray casts and AOV renders happen not to use llvm.minimum/maximum and survive LLVM 15;
+    the probe and this self-test do.) scalar_rgb keeps working with that library loaded.
+    """
+    monkeypatch.setenv("DRJIT_LIBLLVM_PATH", LLVM15)
+    monkeypatch.setenv("DRJIT_CACHE_DIR", str(tmp_path))  # no cached kernel: LLVM must compile
+    with pytest.raises(ReferenceFailed, match="aborted"):
+        R._run_worker("selftest", None, R.LLVM_VARIANT, timeout=120)
+    out, _, _ = R._run_worker("selftest", None, R.SCALAR_VARIANT, timeout=120)
+    assert out["lo"][0] == 1.0 and out["hi"][0] == 2.0
+    s = make_scene([{"shape": "sphere"}])
+    r = R.ray_oracle(s, np.array([[0.0, 0.0, -5.0]]), np.array([[0.0, 0.0, 1.0]]), variant=R.SCALAR_VARIANT,
+                     no_cache=True)
     assert r["t"][0] == pytest.approx(4.0, rel=1e-6)
 
 
@@ -287,12 +307,15 @@ def test08_calibration_markers_land_on_predicted_pixels(mitsuba):
 # ---- Direct light vs closed form ------------------------------------------------------------
 
 
-def closed_form(scene):
-    """Our local shading at pixel centres for a sphere over a plane: (rgb, object, mask of safe pixels)."""
+def closed_form(scene, offset=(0.5, 0.5)):
+    """Our local shading at one sample position per pixel (default: the centre) for a sphere over a plane.
+
+    Returns (rgb, object, mask of safe pixels).
+    """
     cam = scene.camera
     nc, nr = cam.resolution
     rows, cols = np.mgrid[0:nr, 0:nc]
-    d = cam.directions(cols.ravel() + 0.5, rows.ravel() + 0.5)
+    d = cam.directions(cols.ravel() + offset[0], rows.ravel() + offset[1])
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     e = np.broadcast_to(np.asarray(cam.eye, float), d.shape)
     t, nrm, obj, grazing = analytic_hits(scene, e, d)
@@ -367,3 +390,23 @@ def test09_direct_render_matches_closed_form(mitsuba, falloff):
         assert np.array_equal(img[objs == -1], ref[objs == -1])  # background exact
         assert rr.variant == variant and rr.trace_time > 0 and len(rr.light_times) == 2
         assert not any("falloff" in m for m in rr.mismatches)
+
+
+def test10_direct_render_k_by_k_is_our_sample_grid(mitsuba):
+    """spp = k**2 with the jitter-free stratified sampler averages the k x k grid our tracer uses."""
+    lights = [{"position": [3, 5, 4], "color": [36, 34, 32], "falloff": "inverse_square"}]
+    s = make_scene(lights=lights, **SPHERE_OVER_PLANE)
+    k = 2
+    parts = [closed_form(s, ((a + 0.5) / k, (b + 0.5) / k)) for a in range(k) for b in range(k)]
+    ref = sum(p[0] for p in parts) / len(parts)
+    objs = parts[0][1]
+    safe = np.logical_and.reduce([p[2] for p in parts] + [p[1] == objs for p in parts])
+    rr = R.render_direct(s, spp=k * k, variant=mitsuba)
+    img = np.stack([rr.frame[c] for c in "RGB"], -1)
+    rel = np.abs(img - ref) / np.maximum(ref, 1e-3)
+    assert safe.sum() > 0.6 * safe.size
+    assert np.max(rel[safe]) < 1e-4
+    # the silhouette pixels are mixtures: the k x k average, not the centre sample
+    centre = closed_form(s)[0]
+    mixed = ~safe & (np.abs(ref - centre).max(-1) > 1e-2)
+    assert mixed.any() and np.median(np.abs(img - ref).max(-1)[mixed]) < np.median(np.abs(img - centre).max(-1)[mixed])
