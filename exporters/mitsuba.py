@@ -581,8 +581,13 @@ def _leaf_box(leaf: Node) -> tuple[np.ndarray, np.ndarray] | None:
     return p.min(0), p.max(0)
 
 
-def _scene_extent(scene: Scene) -> tuple[np.ndarray, float, float]:
-    """(centre, radius) of a ball around all bounded leaves and the eye, and the scale S."""
+def _scene_extent(scene: Scene) -> tuple[np.ndarray, float, float, float]:
+    """Ball (centre, radius) around the bounded leaves, lights and eye; the scale S; the largest coordinate.
+
+    S is the scene's size seen from the eye (the farthest bounded corner or
+    light), so that clip distances and plane tiles do not depend on where the
+    scene sits in world coordinates.
+    """
     eye = np.asarray(scene.camera.eye, float)
     boxes = [b for b in (_leaf_box(l) for l in scene.leaves()) if b is not None]
     pts = [eye[None]] + [np.stack(b) for b in boxes] + [np.asarray(l.position, float)[None] for l in scene.lights]
@@ -590,10 +595,8 @@ def _scene_extent(scene: Scene) -> tuple[np.ndarray, float, float]:
     lo, hi = pts.min(0), pts.max(0)
     centre = (lo + hi) / 2
     radius = float(np.linalg.norm(hi - lo) / 2)
-    geo = [np.stack(b) for b in boxes]
-    s = max(radius, float(np.max(np.abs(np.concatenate(geo)))) if geo else 0.0,
-            float(np.linalg.norm(eye)), scene.camera.distance)
-    return centre, max(radius, 1e-9), s if s > 0 else 1.0
+    s = max(float(np.max(np.linalg.norm(pts - eye, axis=1))), scene.camera.distance)
+    return centre, max(radius, 1e-9), s if s > 0 else 1.0, float(np.max(np.abs(pts)))
 
 
 # ---- Camera ----------------------------------------------------------------------
@@ -725,8 +728,12 @@ def to_dict(scene: Scene, *, shading: str = "full", spp: int = 1, tolerance: flo
     k = math.isqrt(int(spp))
     if k * k != spp or spp < 1:
         raise UsageError(f"spp must be a perfect square (k x k pixel grid), got {spp}")
-    centre, radius, scale = _scene_extent(scene)
+    centre, radius, scale, largest = _scene_extent(scene)
     mismatches: list[str] = []
+    if largest > 100.0 * scale:
+        mismatches.append(f"coordinates: the scene sits {largest:g} from the world origin but spans {scale:g}; "
+                          f"Mitsuba works in float32, so expect errors near {largest * 6e-8:.2g} (absolute), "
+                          f"{largest * 6e-8 / scale:.2g} relative to the scene")
     sd: dict = {"type": "scene", "sensor": _sensor(scene, scale, spp)}
     if shading == "local":
         sd["integrator"] = {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0}

@@ -355,3 +355,15 @@ def test14_export_is_deterministic():
     s = make_scene([{"shape": "torus"}, {"shape": "difference", "children": [{"shape": "cube"}, {"shape": "sphere"}]}])
     a, b = mx.to_xml(s, rel_tolerance=1e-3), mx.to_xml(s, rel_tolerance=1e-3)
     assert a[0] == b[0] and a[1] == b[1]
+
+
+def test15_clip_distances_follow_the_scene_not_its_position():
+    far = [1e6, 2e6, -3e6]
+    cam = {"eye": [far[0], far[1], far[2] + 6], "look_at": far, "fov": 40, "resolution": [32, 24]}
+    s = make_scene([{"shape": "sphere", "transform": [{"translate": far}]}], camera=cam,
+                   lights=[{"position": [far[0] + 3, far[1] + 5, far[2] + 4]}])
+    exp = mx.to_dict(s)
+    near = exp.scene_dict["sensor"]["near_clip"]
+    assert near < 1e-3 and exp.camera["scale"] < 20
+    assert any("float32" in m and "coordinates" in m for m in exp.mismatches)
+    assert not any("coordinates" in m for m in mx.to_dict(make_scene([{"shape": "sphere"}])).mismatches)
