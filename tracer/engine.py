@@ -22,12 +22,14 @@ import numpy as np
 
 from . import transforms as tf
 from .csg import TList, combine_all, first_hit
+from .errors import RenderError
 from .scene import Node, Scene
 from .shapes import Shape, make_shape, slab
 
 __all__ = ["Engine", "Hits", "ObjectStats", "intersect_rays", "object_tlists"]
 
 INF = np.inf
+FLOAT32_MAX_CONDITION = 1e6  # ~ 1 / (16 eps32): beyond it float32 object-space rays carry no correct digit
 
 
 @dataclass
@@ -152,6 +154,15 @@ class Engine:
         if node.is_csg:
             return _Csg(node.shape, [self._compile(c, local_from_world) for c in node.children])
         local_from_object = local_from_world @ node.world_from_object
+        inv = tf.inverse(local_from_object)
+        if self.dtype == np.float32:
+            # In float32 a transform this ill-conditioned leaves no correct digit in
+            # object space, and its squares overflow into inf and NaN hits (S14): say so.
+            cond = tf.condition_number(local_from_object)
+            if not cond <= FLOAT32_MAX_CONDITION:
+                raise RenderError(f"{self.scene.source}: {node.path or 'object'}.transform: condition number "
+                                  f"{cond:.3g} is beyond float32 (limit {FLOAT32_MAX_CONDITION:g}); "
+                                  "render with precision: float64")
         leaf = _Leaf(node, make_shape(node), tf.inverse(local_from_object), node.leaf_index,
                      float(np.linalg.norm(node.world_from_object[:3, :3], 2)))
         self.leaves.append(leaf)
@@ -371,7 +382,9 @@ class _Query:
                 near = a if near is None else np.fmax(near, a)
                 far = b if far is None else np.fmin(far, b)
         eps = np.finfo(far.dtype).eps
-        far = far + np.abs(far) * (4 * eps)  # Ize 2013: never lose a true hit to rounding (S07)
+        # Ize 2013: widen by 4 ulps so rounding never loses a true hit (S07);
+        # the product form keeps -inf (an empty slab) from becoming NaN (S05).
+        far = far * (1 + 4 * eps * np.sign(far))
         return near, far
 
     def cull(self, idx, lo, hi):

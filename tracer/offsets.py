@@ -7,7 +7,7 @@ S03). Instead the origin moves off the surface along the *geometric* normal,
 to the side the new ray leaves on, by a bound on the hit point's rounding
 error (pbrt's error-bound offset, PBR 3rd ed. 3.9.5; no absolute epsilon):
 
-    delta = OFFSET_ULPS * eps * (max_i |p_i| + t * max_i |d_i|) + 4 * err
+    delta = OFFSET_ULPS * eps * (max_i |p_i| + t * max_i |d_i|) + 4 * err   (OFFSET_ULPS = 64)
 
 where ``err`` is the hit point's measured distance from its surface (the
 primitive's residual, carried to world space): ill-conditioned places such
@@ -29,7 +29,7 @@ import numpy as np
 
 __all__ = ["OFFSET_ULPS", "FEELER_END_ULPS", "offset_distance", "spawn_ray", "feeler_t_max"]
 
-OFFSET_ULPS = 128
+OFFSET_ULPS = 64
 FEELER_END_ULPS = 16
 
 

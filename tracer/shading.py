@@ -34,11 +34,46 @@ from .engine import Engine, Hits
 from .offsets import feeler_t_max, offset_distance, spawn_ray
 from .plan import Plan
 
-__all__ = ["Integrator", "PrimaryInfo"]
+__all__ = ["Integrator", "PrimaryInfo", "refract"]
 
 NL_MIN = 1e-10  # POV-Ray's EPSILON for the N.L test
 MAX_SHADOW_CROSSINGS = 64  # filtered shadows: surfaces a feeler may cross
 MAX_CONTINUATIONS = 64  # ior = 1 pass-throughs along one path
+
+
+def refract(d: np.ndarray, n: np.ndarray, eta) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Refracted directions by Snell's law (Heckbert's form, as POV-Ray).
+
+    Parameters
+    ----------
+    d : (n, 3) float
+        Unit incident directions.
+    n : (n, 3) float
+        Unit normals, either orientation (turned to face the incident ray).
+    eta : float or (n,) float
+        n_from / n_to.
+
+    Returns
+    -------
+    t : (n, 3) float
+        Unit refracted directions; the mirror direction where ``tir``.
+    tir : (n,) bool
+        Total internal reflection: ``k < 0``.
+    k : (n,) float
+        ``1 + eta^2 (c^2 - 1)`` with ``c = -d . n``; never square-rooted when
+        negative, so no NaN near the critical angle (catalogue S17).
+    """
+    # Either side's normal may come in: turn it to face the ray (S17).
+    n = np.where((np.einsum("ij,ij->i", d, n) > 0)[:, None], -n, n)
+    c = -np.einsum("ij,ij->i", d, n)
+    eta = np.broadcast_to(np.asarray(eta, d.dtype), c.shape)
+    k = 1.0 + eta * eta * (c * c - 1.0)
+    tir = k < 0
+    t = eta[:, None] * d + (eta * c - np.sqrt(np.maximum(k, 0.0)))[:, None] * n
+    mirror = d + 2.0 * c[:, None] * n
+    t = np.where(tir[:, None], mirror, t)
+    # Unit by construction, but only to rounding: renormalise (S17: |t| = 1 +- 4 eps).
+    return t / np.sqrt(np.einsum("ij,ij->i", t, t))[:, None], tir, k
 
 
 class PrimaryInfo:
@@ -213,11 +248,9 @@ class Integrator:
                 entering = cos_out[tr] < 0
                 eta = np.where(entering, 1.0 / ior[tr], ior[tr])
                 straight = ior[tr] == 1.0
-                cc = -_dot(D[tr], N[tr])
-                kk = 1.0 + eta * eta * (cc * cc - 1.0)
-                tir_here = (kk < 0) & ~straight
+                T, tir_all, _ = refract(D[tr], N[tr], eta)
+                tir_here = tir_all & ~straight
                 tir[tr] = tir_here
-                T = eta[:, None] * D[tr] + (eta * cc - np.sqrt(np.maximum(kk, 0.0)))[:, None] * N[tr]
                 T = np.where(straight[:, None], D[tr], T)
                 go = ~tir_here
                 if continuations >= MAX_CONTINUATIONS:

@@ -95,7 +95,7 @@ def slab(o, d, lo, hi):
     t_near = t_lo[rows, near_axis]
     t_far = t_hi[rows, far_axis]
     eps = np.finfo(t_far.dtype).eps
-    t_far = np.where(np.isfinite(t_far), t_far + np.abs(t_far) * (4 * eps), t_far)
+    t_far = t_far * (1 + 4 * eps * np.sign(t_far))  # t + |t| 4 eps, and no inf - inf
     return t_near, t_far, near_axis, far_axis
 
 
@@ -144,30 +144,72 @@ class Shape:
             tf = np.where(np.isfinite(t), t, -INF)
             k1 = np.argmax(tf, axis=1)
             t0, t1 = t[rows, k0], tf[rows, k1]
-            miss = ~np.isfinite(t0)
+            # One crossing, or entry = exit: a touch, not a piece of the solid (S13, S19).
+            with np.errstate(invalid="ignore"):
+                miss = ~np.isfinite(t0) | ~(t1 - t0 > 4 * np.finfo(t.dtype).eps * np.abs(t1))
+            t0 = np.where(miss, INF, t0)
             t1 = np.where(miss, INF, t1)
             return np.stack([t0, t1], 1), np.stack([np.where(miss, -1, part[rows, k0]),
                                                     np.where(miss, -1, part[rows, k1])], 1)
-        return _pair_sorted(t, part)
+        return _pair_sorted(t, part, self.facing(d, part))
+
+    def facing(self, d, part):
+        """sign(d . n) per crossing for shapes that know it (meshes), else None."""
+        return None
 
 
-def _pair_sorted(t, part):
-    # Sort the crossings, merge duplicates (a ray through a shared mesh edge is
-    # reported by both triangles) and pair them into entry/exit intervals.
+def _pair_sorted(t, part, facing=None):
+    """Sorted crossings to entry/exit intervals: (t (n, 2m), part (n, 2m)).
+
+    With ``facing`` (n, k) = sign(d . n_face) (meshes), crossings are counted
+    like a winding number: entering faces (-1) step in, leaving faces (+1)
+    step out, and an interval is where the count is positive. A ray grazing a
+    silhouette edge enters and leaves at the same t and opens nothing; a ray
+    through a shared edge, reported by both triangles facing the same way,
+    counts once (catalogue S08, S19). Without it (the torus), crossings pair
+    up in order.
+    """
     order = np.argsort(t, axis=1, kind="stable")
     t = np.take_along_axis(t, order, 1)
     part = np.take_along_axis(part, order, 1)
-    if t.shape[1] > 1:
+    n = len(t)
+    if facing is not None:
+        fac = np.take_along_axis(facing, order, 1)
+        step = np.where(np.isfinite(t), -fac, 0).astype(np.int32)
+        # Crossings at one t (a shared edge, a vertex: several triangles report the
+        # same point) are one event: its net step says enter (+), leave (-) or a
+        # touch (0). Only the last crossing of each cluster carries it.
         eps = np.finfo(t.dtype).eps
         with np.errstate(invalid="ignore"):
-            dup = np.zeros_like(t, dtype=bool)
-            dup[:, 1:] = np.isfinite(t[:, 1:]) & (t[:, 1:] - t[:, :-1] <= 4 * eps * np.abs(t[:, 1:]))
-        if dup.any():
-            t = np.where(dup, INF, t)
+            same = np.zeros(t.shape, bool)
+            same[:, 1:] = np.isfinite(t[:, 1:]) & (t[:, 1:] - t[:, :-1] <= 4 * eps * np.abs(t[:, 1:]))
+        if same.any():
+            new = ~same
+            last = np.ones(t.shape, bool)
+            last[:, :-1] = new[:, 1:]
+            cs = np.cumsum(step, axis=1)
+            first = np.maximum.accumulate(np.where(new, np.arange(t.shape[1])[None, :], 0), axis=1)
+            before = np.take_along_axis(cs - step, first, 1)
+            step = np.where(last, np.sign(cs - before), 0).astype(np.int32)
+            t = np.where(last & (step != 0), t, np.where(np.isfinite(t), INF, t))
+            step = np.where(np.isfinite(t), step, 0)
             order = np.argsort(t, axis=1, kind="stable")
-            t = np.take_along_axis(t, order, 1)
-            part = np.take_along_axis(part, order, 1)
-    count = np.isfinite(t).sum(1)
+            t, part, step = (np.take_along_axis(x, order, 1) for x in (t, part, step))
+        depth = np.cumsum(step, axis=1)
+        # A ray that starts inside meets a leaving face first: it was inside from -inf.
+        base = np.maximum(0, -np.min(np.concatenate([np.zeros((n, 1), np.int32), depth], 1), axis=1))
+        depth = depth + base[:, None]
+        prev = np.concatenate([base[:, None], depth[:, :-1]], 1)
+        keep = ((prev <= 0) & (depth > 0)) | ((prev > 0) & (depth <= 0))
+        starts_inside = base > 0
+        t = np.concatenate([np.where(starts_inside, -INF, INF)[:, None], t], 1)
+        part = np.concatenate([np.full((n, 1), -1, part.dtype), part], 1)
+        keep = np.concatenate([starts_inside[:, None], keep], 1)
+        order = np.argsort(~keep, axis=1, kind="stable")
+        t, part, keep = (np.take_along_axis(x, order, 1) for x in (t, part, keep))
+        t = np.where(keep, t, INF)
+        part = np.where(keep, part, -1)
+    count = (np.isfinite(t) | (t < 0)).sum(1)
     # An odd count means a tangent crossing was lost or doubled; drop the last
     # crossing so that the parity stays even (catalogue S19).
     odd = count % 2 == 1
@@ -184,6 +226,18 @@ def _pair_sorted(t, part):
         part = np.concatenate([part, np.full((len(t), pad), -1, part.dtype)], 1)
     t = t[:, :m]
     part = np.where(np.isfinite(t), part[:, :m], -1)
+    # Zero-length intervals are touches, not solid (catalogue S19).
+    t0, t1 = t[:, 0::2], t[:, 1::2]
+    with np.errstate(invalid="ignore"):
+        touch = np.isfinite(t0) & (t1 - t0 <= 16 * np.finfo(t.dtype).eps * np.abs(t1))
+    if touch.any():
+        t0 = np.where(touch, INF, t0)
+        t1 = np.where(touch, INF, t1)
+        t = np.stack([t0, t1], 2).reshape(len(t), -1)
+        part = np.where(np.isfinite(t), part, -1)
+        gone = np.isposinf(t0)  # dropped touches and padding; a -inf start stays
+        order = np.argsort(np.repeat(gone, 2, axis=1), axis=1, kind="stable")
+        t, part = (np.take_along_axis(x, order, 1) for x in (t, part))
     return t, part
 
 
@@ -265,10 +319,13 @@ class TaperedCylinder(Shape):
         t0, t1 = solve_quadratic(A, B, C)
         cols = [t0, t1]
         parts = [0, 0]
+        # z in [0, 1], closed, with a few ulps of slack: a ray through the cone's
+        # apex (z = 1 exactly, rounded either way) must keep its exit (S13).
+        zt = 8 * np.finfo(o.dtype).eps
         with np.errstate(invalid="ignore"):
             for k in range(2):
                 z = sz + dz * cols[k]
-                cols[k] = np.where((z >= 0) & (z <= 1) & np.isfinite(cols[k]), cols[k], INF)
+                cols[k] = np.where((z >= -zt) & (z <= 1 + zt) & np.isfinite(cols[k]), cols[k], INF)
         if not self.open:
             with np.errstate(divide="ignore", invalid="ignore"):
                 for zc, rad, part in ((0.0, 1.0, 1), (1.0, s, 2)):
@@ -424,6 +481,9 @@ class Mesh(Shape):
         tri = self.vertices[self.faces]
         self.v0, self.v1, self.v2 = tri[:, 0], tri[:, 1], tri[:, 2]
         n = np.cross(self.v1 - self.v0, self.v2 - self.v0)
+        # Zero-area faces bound nothing and are never hit (S09); the rest keep
+        # their indices.
+        self.live = np.nonzero(np.any(n != 0, axis=1))[0]
         self.face_normals = n
 
     def bounds(self):
@@ -431,7 +491,8 @@ class Mesh(Shape):
 
     def candidates(self, o, d):
         n = len(o)
-        k = len(self.faces)
+        live = self.live
+        k = len(live)
         dt = o.dtype
         # Per ray: the dominant axis becomes z, winding kept by swapping x and y.
         kz = np.argmax(np.abs(d), axis=1)
@@ -448,7 +509,7 @@ class Mesh(Shape):
         best_part = []
         chunk = max(1, min(k, 2_000_000 // max(n, 1)))
         for start in range(0, k, chunk):
-            sl = slice(start, min(k, start + chunk))
+            sl = live[start:min(k, start + chunk)]
             tri = [v[sl].astype(dt) for v in (self.v0, self.v1, self.v2)]
             comps = []
             for v in tri:
@@ -467,7 +528,9 @@ class Mesh(Shape):
                 t = (u * az + v * bz + w * cz) / det
             ok = inside & (det != 0) & np.isfinite(t)
             best_t.append(np.where(ok, t, INF))
-            best_part.append(np.where(ok, np.arange(sl.start, sl.stop)[None, :], -1))
+            best_part.append(np.where(ok, sl[None, :], -1))
+        if not best_t:
+            return np.full((n, 1), INF, dt), np.full((n, 1), -1, np.int32)
         t = np.concatenate(best_t, 1)
         part = np.concatenate(best_part, 1).astype(np.int32)
         # Keep only columns that some ray uses; a mesh usually has few hits per ray.
@@ -481,6 +544,11 @@ class Mesh(Shape):
 
     def normal(self, p, part):
         return self.face_normals[part].astype(p.dtype)
+
+    def facing(self, d, part):
+        nf = self.face_normals[np.maximum(part, 0)].astype(d.dtype)
+        f = np.sign(np.einsum("ijk,ik->ij", nf, d)).astype(np.int32)
+        return np.where(part >= 0, f, 0)
 
 
 def make_shape(node) -> Shape:
