@@ -32,7 +32,18 @@ by d**2 under ``inverse_square``), with ``alpha = 1 - transmit``. So we export
 so that ``pi * K * Lc / d**2 * eval`` is exactly our local term of that light.
 Mitsuba has no ambient term: :attr:`MitsubaExport.ambient_albedo` holds per
 shape ``k_a * alpha * C``; the runner renders it as the albedo AOV of a scene
-whose BSDFs are ``diffuse`` with that reflectance and adds ``I_a`` times it.
+whose BSDFs are ``diffuse`` with that reflectance (divided by
+``ambient_scale``, multiplied back afterwards) and adds ``I_a`` times it. The
+albedo AOV of the real BSDFs would give ``diffuse * alpha * C``, which is not
+the ambient colour (and is zero where ``diffuse`` is).
+
+Camera
+------
+``perspective`` with ``fov = 2 atan(W/N)`` on the x axis, ``to_world`` the
+rotation with columns ``(-u, v, -n)`` at the eye (Mitsuba's camera +x points
+to image-left), box filter, stratified sampler without jitter (pixel centres
+at 1 spp, our k x k grid at k**2 spp), ``near_clip = 1e-5 S``,
+``far_clip = 1e5 S``. Non-square pixels raise :class:`MitsubaUnsupported`.
 
 Geometry
 --------
@@ -60,6 +71,11 @@ Geometry
   from the winding, which such a transform turns inward); meshes are written in
   world coordinates with their winding corrected.
 
+Tessellated primitives aim at a sag of ``rel_tolerance`` times their size
+divided by the transform's condition number (shading-normal errors grow with
+it), and carry analytic shading normals at every triangle corner (per leaf in
+CSG results), so Mitsuba's shading normal is within about the sag of ours.
+
 Tessellation error bounds are rigorous two-sided bounds (Hausdorff distance
 between the mesh and the true surface, in world units) for primitives:
 the chord sag for spheres and frusta, Waldron's linear-interpolation bound for
@@ -73,7 +89,6 @@ of Mitsuba's vertex storage (about 6e-8 relative) is not included.
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -509,7 +524,8 @@ def _bsdf(mat: Material, shading: str, where: str, mismatches: list[str], factor
             mismatches.append(f"{where}: reflect {mat.reflect:g} not rendered (local shading export: ambient, "
                               "diffuse and Phong terms only)")
         if mat.transmit > 0.0:
-            mismatches.append(f"{where}: transmit {mat.transmit:g} not rendered (local shading export)")
+            mismatches.append(f"{where}: transmit {mat.transmit:g} not rendered (local shading export: ambient, "
+                              "diffuse and Phong terms only, scaled by alpha = 1 - transmit as ours are)")
         return _local_bsdf(mat, factor)
     refl = min(mat.reflect, 1.0)
     if mat.reflect > 1.0:
