@@ -67,7 +67,7 @@ PROBE_TIMEOUT = 120.0
 DEFAULT_TIMEOUT = 300.0
 _LIB_DIRS = ("/usr/lib/x86_64-linux-gnu", "/usr/lib/aarch64-linux-gnu", "/usr/lib/wsl/lib", "/usr/lib64", "/usr/lib")
 _REPO = Path(__file__).resolve().parent.parent
-_VARIANTS: dict = {}  # per-process decision, by the libLLVM path probed
+_VARIANTS: dict = {}  # per-process decision, by (libLLVM path probed, RAYCHECK_MITSUBA_VARIANT)
 
 
 @dataclass
@@ -175,6 +175,9 @@ def select_variant(*, llvm_path: str | None = None, refresh: bool = False,
     refresh : bool
         Probe again instead of using this process's earlier decision.
 
+    ``RAYCHECK_MITSUBA_VARIANT`` forces a variant (``scalar_rgb`` skips the
+    LLVM probe; any other name must pass the probe).
+
     Returns
     -------
     (variant, reason)
@@ -192,10 +195,10 @@ def select_variant(*, llvm_path: str | None = None, refresh: bool = False,
             llvm_path, _ = find_libllvm()
             if llvm_path:
                 os.environ["DRJIT_LIBLLVM_PATH"] = llvm_path
-    key = llvm_path or ""
+    forced = os.environ.get("RAYCHECK_MITSUBA_VARIANT")
+    key = (llvm_path or "", forced or "")
     if not refresh and key in _VARIANTS:
         return _VARIANTS[key]
-    forced = os.environ.get("RAYCHECK_MITSUBA_VARIANT")
     env = _worker_env(llvm_path)
     reasons = []
     if forced not in (None, "", SCALAR_VARIANT):
