@@ -34,6 +34,7 @@ def _private_cache(tmp_path_factory, monkeypatch):
 
 
 def variants(best):
+    """The chosen variant, plus scalar_rgb (the fallback must be right too)."""
     return [best] if best == R.SCALAR_VARIANT else [best, R.SCALAR_VARIANT]
 
 
@@ -53,7 +54,8 @@ def make_scene(objects, *, camera=None, lights=None, materials=None, render=None
 # ---- Variant choice -----------------------------------------------------------------
 
 
-def test01_variant_probe(mitsuba):
+def test01_variant_probe(mitsuba, monkeypatch):
+    monkeypatch.delenv("RAYCHECK_MITSUBA_VARIANT", raising=False)  # test the probe, not a forced choice
     variant, reason = R.select_variant()
     assert variant in (R.LLVM_VARIANT, R.SCALAR_VARIANT)
     assert variant in reason
@@ -64,7 +66,8 @@ def test01_variant_probe(mitsuba):
 
 
 @pytest.mark.skipif(not os.path.exists(LLVM15), reason="LLVM 15 is not installed here")
-def test02_llvm15_abort_falls_back_to_scalar(mitsuba):
+def test02_llvm15_abort_falls_back_to_scalar(mitsuba, monkeypatch):
+    monkeypatch.delenv("RAYCHECK_MITSUBA_VARIANT", raising=False)
     variant, reason = R.select_variant(llvm_path=LLVM15, refresh=True)
     assert variant == R.SCALAR_VARIANT
     assert "falling back" in reason and "llvm_ad_rgb probe" in reason
@@ -93,7 +96,8 @@ def test02b_worker_abort_is_a_reference_failure(mitsuba, monkeypatch, tmp_path):
     assert r["t"][0] == pytest.approx(4.0, rel=1e-6)
 
 
-def test03_missing_libllvm_falls_back(mitsuba):
+def test03_missing_libllvm_falls_back(mitsuba, monkeypatch):
+    monkeypatch.delenv("RAYCHECK_MITSUBA_VARIANT", raising=False)
     variant, reason = R.select_variant(llvm_path="/nonexistent/libLLVM.so.99", refresh=True)
     assert variant == R.SCALAR_VARIANT and "falling back" in reason
 
