@@ -12,7 +12,7 @@ import pytest
 
 from exporters import mitsuba as mx
 from reference import mitsuba as R
-from tracer.errors import ReferenceFailed
+from tracer.errors import ReferenceFailed, ReferenceMissing
 from tracer.scene import scene_from_dict
 
 LLVM15 = "/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1"
@@ -52,6 +52,14 @@ def make_scene(objects, *, camera=None, lights=None, materials=None, render=None
 
 
 # ---- Variant choice -----------------------------------------------------------------
+
+
+def test00_missing_mitsuba_is_reported_with_the_install_hint(monkeypatch):
+    monkeypatch.setattr(R, "_mitsuba_installed", lambda: False)
+    ok, reason = R.available()
+    assert not ok and "pip install mitsuba" in reason
+    with pytest.raises(ReferenceMissing, match="not installed"):
+        R.render_aov(make_scene([{"shape": "sphere"}]))
 
 
 def test01_variant_probe(mitsuba, monkeypatch):
