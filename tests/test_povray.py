@@ -285,7 +285,9 @@ def test_sandbox_blocks_writes_and_reads_outside_the_run_folder(povray, tmp_path
     for m in modes:
         monkeypatch.setenv("RAYCHECK_POVRAY_SANDBOX", m)
         for target in (outside / f"{m}.txt", "../escape.txt", "/usr/escape.txt"):
-            with pytest.raises(ReferenceFailed, match="Cannot open|Parse Error"):
+            # The failure shows as "Cannot open" or as a parse error, by POV-Ray build and path;
+            # what matters is that it fails and that nothing lands outside (checked below).
+            with pytest.raises(ReferenceFailed, match="Cannot open|Parse Error|Cannot parse input"):
                 povray.run_sdl(_writer_sdl(str(target)))
         with pytest.raises(ReferenceFailed):
             povray.run_sdl(f'#version 3.7;\n#fopen F "{secret}" read\n#read(F, X)\n#fclose F\n')
