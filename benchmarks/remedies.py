@@ -1,0 +1,73 @@
+"""Each stability remedy, switched off: the case it protects, with and without.
+
+    python benchmarks/remedies.py
+
+For every remedy the matching catalogue case runs (fast subset) on the tracer
+as it is and on a copy of the code path with the remedy removed, and the two
+result lines are printed. This is the demonstration the stability issue asks
+for; tests/test_stability.py gates only the "with" side.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import numpy as np
+
+import tracer.offsets as offsets
+import tracer.shapes as shapes
+from reference.stability import run_case
+
+
+@contextlib.contextmanager
+def patched(obj, name, value):
+    old = getattr(obj, name)
+    setattr(obj, name, value)
+    try:
+        yield
+    finally:
+        setattr(obj, name, old)
+
+
+def naive_sphere(self, o, d):
+    a = np.einsum("ij,ij->i", d, d)
+    b = np.einsum("ij,ij->i", o, d)
+    c = np.einsum("ij,ij->i", o, o) - 1.0
+    t0, t1 = shapes._roots_from_disc(a, b, c, b * b - a * c)  # the textbook discriminant
+    t = np.stack([t0, t1], 1)
+    return t, np.where(np.isfinite(t), 0, -1).astype(np.int32)
+
+
+def no_offset(p, t, d, err=None):
+    return np.zeros(len(p), p.dtype)
+
+
+def no_zero_area_check(self, vertices, faces):
+    orig_init(self, vertices, faces)
+    self.live = np.arange(len(self.faces))
+
+
+orig_init = shapes.Mesh.__init__
+
+REMEDIES = [
+    ("R1 stable discriminant (closest-approach form)", "S01", "float32",
+     lambda: patched(shapes.Sphere, "candidates", naive_sphere)),
+    ("R3 error-bound offsets for spawned rays", "S02", "float64",
+     lambda: patched(offsets, "offset_distance", no_offset)),
+    ("R3 error-bound offsets (shadow acne on a plane)", "S03", "float64",
+     lambda: patched(offsets, "offset_distance", no_offset)),
+    ("S09 zero-area faces never hit", "S09", "float64",
+     lambda: patched(shapes.Mesh, "__init__", no_zero_area_check)),
+]
+
+
+def main():
+    for label, cid, prec, off in REMEDIES:
+        with_ = run_case(cid, precision=prec, fast=True)
+        with off():
+            without = run_case(cid, precision=prec, fast=True)
+        print(f"{label}\n  with:    {with_.line()}\n  without: {without.line()}")
+
+
+if __name__ == "__main__":
+    main()
