@@ -358,27 +358,10 @@ def _run_povray(scene, o, d, shape, ours, options, gates, rec, ctx, size, have_l
     rec["metrics"]["povray"] = {"hits": extra["metrics"]}
     ctx.save_u8("hits_povray", _mask_image(*extra["masks"]["hits"][:2]))
     timings = {"trace_oracle_s": t_oracle}
-    # Shadow rays from our hit points.
-    if scene.lights and have_lit:
-        hit = np.asarray(ours["id"]).ravel() >= 0
-        pts = np.stack([np.asarray(ours[f"P.{c}"]).ravel() for c in "XYZ"], -1)
-        occ = np.zeros((hit.size, len(scene.lights)), bool)
-        t0 = time.perf_counter()
-        occ[hit] = povray.shadow_oracle(scene, pts[hit], no_cache=options.no_cache)
-        timings["shadow_oracle_s"] = time.perf_counter() - t0
-        sg, sx = G.shadow_gates(scene, ours, occ.reshape(shape + (len(scene.lights),)), "povray",
-                                interior=extra["interior"], same=extra["same"])
-        gates += sg
-        rec["metrics"]["povray"]["shadows"] = sx.get("metrics")
-        for key, (a, b, _) in sx.get("masks", {}).items():
-            ctx.save_u8(f"{key.replace('shadows', 'shadows_povray')}", _mask_image(a, b))
-    # CSG silhouettes and t-lists.
+    _shadow_and_csg_gates(scene, ours, frame, "povray", extra["interior"], extra, gates, rec, ctx, timings,
+                          have_lit, csg_ids,
+                          lambda pts, nrm: povray.shadow_oracle(scene, pts, no_cache=options.no_cache))
     if csg_ids:
-        cg, cx = G.csg_gates(scene, ours, frame, "povray")
-        gates += cg
-        rec["metrics"]["povray"]["csg"] = cx["metrics"]
-        for key, (a, b, _) in cx["masks"].items():
-            ctx.save_u8(key.replace("csg", "csg_povray"), _mask_image(a, b))
         t0 = time.perf_counter()
         if options.tracer_cmd and tracer is None:
             gates.append(G.skipped("csg_tlists", "povray", "an external tracer reports no t-lists"))
@@ -417,6 +400,32 @@ def _run_povray(scene, o, d, shape, ours, options, gates, rec, ctx, size, have_l
             rec["metrics"]["povray"]["delta_e2000_error"] = str(e)
     info["times"] = timings
     return frame
+
+
+def _shadow_and_csg_gates(scene, ours, frame, reference, interior, extra, gates, rec, ctx, timings, have_lit,
+                          csg_ids, occluded):
+    """Shadow rays from our hit points (``occluded(points, normals) -> (n, L) bool``) and CSG silhouettes."""
+    if scene.lights and have_lit:
+        hit = np.asarray(ours["id"]).ravel() >= 0
+        pts = np.stack([np.asarray(ours[f"P.{c}"]).ravel() for c in "XYZ"], -1)
+        nrm = np.stack([np.asarray(ours[f"N.{c}"]).ravel() for c in "XYZ"], -1)
+        occ = np.zeros((hit.size, len(scene.lights)), bool)
+        t0 = time.perf_counter()
+        occ[hit] = occluded(pts[hit], nrm[hit])
+        timings["shadow_oracle_s"] = time.perf_counter() - t0
+        shape = np.asarray(ours["id"]).shape
+        sg, sx = G.shadow_gates(scene, ours, occ.reshape(shape + (len(scene.lights),)), reference,
+                                interior=interior, same=extra["same"])
+        gates += sg
+        rec["metrics"][reference]["shadows"] = sx.get("metrics")
+        for key, (a, b, _) in sx.get("masks", {}).items():
+            ctx.save_u8(key.replace("shadows", f"shadows_{reference}"), _mask_image(a, b))
+    if csg_ids:
+        cg, cx = G.csg_gates(scene, ours, frame, reference)
+        gates += cg
+        rec["metrics"][reference]["csg"] = cx["metrics"]
+        for key, (a, b, _) in cx["masks"].items():
+            ctx.save_u8(key.replace("csg", f"csg_{reference}"), _mask_image(a, b))
 
 
 def _tlists_povray(scene, ours, frame, o, d, csg_ids, options, tlister=None):
@@ -469,28 +478,10 @@ def _run_mitsuba(scene, shape, ours, options, gates, rec, ctx, size, have_lit, c
     gates += hg
     rec["metrics"]["mitsuba"] = {"hits": extra["metrics"], "tessellation_error": exp.tessellation_error}
     ctx.save_u8("hits_mitsuba", _mask_image(*extra["masks"]["hits"][:2]))
-    if scene.lights and have_lit:
-        hit = np.asarray(ours["id"]).ravel() >= 0
-        pts = np.stack([np.asarray(ours[f"P.{c}"]).ravel() for c in "XYZ"], -1)
-        nrm = np.stack([np.asarray(ours[f"N.{c}"]).ravel() for c in "XYZ"], -1)
-        occ = np.zeros((hit.size, len(scene.lights)), bool)
-        t0 = time.perf_counter()
-        occ[hit] = mitsuba.shadow_oracle(scene, pts[hit], normals=nrm[hit], no_cache=options.no_cache)
-        timings["shadow_oracle_s"] = time.perf_counter() - t0
-        # Tessellated objects cast slightly different shadows: judge only pixels
-        # whose own object is exact.
-        sg, sx = G.shadow_gates(scene, ours, occ.reshape(shape + (len(scene.lights),)), "mitsuba",
-                                interior=extra["interior"] & exact, same=extra["same"])
-        gates += sg
-        rec["metrics"]["mitsuba"]["shadows"] = sx.get("metrics")
-        for key, (a, b, _) in sx.get("masks", {}).items():
-            ctx.save_u8(f"{key.replace('shadows', 'shadows_mitsuba')}", _mask_image(a, b))
-    if csg_ids:
-        cg, cx = G.csg_gates(scene, ours, frame, "mitsuba")
-        gates += cg
-        rec["metrics"]["mitsuba"]["csg"] = cx["metrics"]
-        for key, (a, b, _) in cx["masks"].items():
-            ctx.save_u8(key.replace("csg", "csg_mitsuba"), _mask_image(a, b))
+    # Tessellated objects cast slightly different shadows: judge only pixels whose own object is exact.
+    _shadow_and_csg_gates(scene, ours, frame, "mitsuba", extra["interior"] & exact, extra, gates, rec, ctx,
+                          timings, have_lit, csg_ids,
+                          lambda pts, nrm: mitsuba.shadow_oracle(scene, pts, normals=nrm, no_cache=options.no_cache))
     # Shading: Mitsuba's direct light against our local terms, only where exact.
     reasons = _direct_blockers(to_dict(scene, shading="local"))
     if any(e > 0 for e in exp.tessellation_error.values()):

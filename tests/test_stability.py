@@ -13,10 +13,6 @@ import pytest
 from reference.stability import CASES, run_case
 
 KNOWN_FAILURES = {
-    ("S08", "float64"): "rays exactly through mesh vertices on a silhouette: the watertight test counts every "
-                        "incident triangle (inclusive edges, no top-left tie rule), so a vertex graze can open "
-                        "an interval; 6 of 400 edge-aimed rays",
-    ("S08", "float32"): "as float64; 2 of 400 edge-aimed rays",
     ("S13", "float32"): "float32 rays through the cone's apex: 5 of 400 t-lists differ from the oracle",
 }
 
@@ -44,6 +40,8 @@ def test_stability_cli_exit_status(tmp_path, capsys):
     rec = json.loads(out.read_text())
     assert {r["case"] for r in rec["cases"]} == {"S01", "S05"}
     assert rec["regimes"], "the JSON record carries the regime sweeps"
-    assert main(["stability", "--cases", "S08", "--precision", "float64", "--fast"]) == 1
+    # A failing case gives exit status 1 (S13 in float32 is a known failure, see KNOWN_FAILURES).
+    assert ("S13", "float32") in KNOWN_FAILURES
+    assert main(["stability", "--cases", "S13", "--precision", "float32", "--fast"]) == 1
     assert main(["stability", "--cases", "S99"]) == 2
     assert "unknown case 'S99'" in capsys.readouterr().err

@@ -522,8 +522,17 @@ class Mesh(Shape):
             u = cx * by - cy * bx
             v = ax * cy - ay * cx
             w = bx * ay - by * ax
-            inside = ((u >= 0) & (v >= 0) & (w >= 0)) | ((u <= 0) & (v <= 0) & (w <= 0))
             det = u + v + w
+            # Orient every triangle counter-clockwise in ray space, then count a
+            # point on an edge or vertex for exactly one triangle of each sheet
+            # (the top-left rule): a shared edge is counted once, a silhouette
+            # graze opens nothing (S08). Neighbours compute the same edge
+            # functions with opposite signs, bit for bit.
+            flip = np.where(det < 0, -1.0, 1.0).astype(dt)
+            u, v, w = u * flip, v * flip, w * flip
+            inside = (_edge_ok(u, (cx - bx) * flip, (cy - by) * flip) & _edge_ok(v, (ax - cx) * flip, (ay - cy) * flip)
+                      & _edge_ok(w, (bx - ax) * flip, (by - ay) * flip))
+            u, v, w = u * flip, v * flip, w * flip
             with np.errstate(divide="ignore", invalid="ignore"):
                 t = (u * az + v * bz + w * cz) / det
             ok = inside & (det != 0) & np.isfinite(t)
@@ -549,6 +558,12 @@ class Mesh(Shape):
         nf = self.face_normals[np.maximum(part, 0)].astype(d.dtype)
         f = np.sign(np.einsum("ijk,ik->ij", nf, d)).astype(np.int32)
         return np.where(part >= 0, f, 0)
+
+
+def _edge_ok(e, ex, ey):
+    """Inside an edge: strictly, or exactly on it when it is a top-left edge."""
+    top_left = (ey < 0) | ((ey == 0) & (ex > 0))
+    return (e > 0) | ((e == 0) & top_left)
 
 
 def make_shape(node) -> Shape:
