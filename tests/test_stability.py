@@ -12,9 +12,7 @@ import pytest
 
 from reference.stability import CASES, run_case
 
-KNOWN_FAILURES = {
-    ("S13", "float32"): "float32 rays through the cone's apex: 5 of 400 t-lists differ from the oracle",
-}
+KNOWN_FAILURES: dict = {}  # (case, precision) -> reason; empty since the cone's apex is solved in float64
 
 PARAMS = [pytest.param(cid, p, id=f"{cid}-{p}",
                        marks=[pytest.mark.xfail(reason=KNOWN_FAILURES[(cid, p)], strict=True)]
@@ -32,16 +30,40 @@ def test_case_fast_subset(case_id, precision):
     json.dumps(r.to_dict(), allow_nan=False)  # the record is plain, finite JSON
 
 
-def test_stability_cli_exit_status(tmp_path, capsys):
+def _naive_sphere(self, o, d):
+    import numpy as np
+
+    from tracer import shapes
+
+    a = np.einsum("ij,ij->i", d, d)
+    b = np.einsum("ij,ij->i", o, d)
+    c = np.einsum("ij,ij->i", o, o) - 1.0
+    t0, t1 = shapes._roots_from_disc(a, b, c, b * b - a * c)  # the textbook discriminant
+    t = np.stack([t0, t1], 1)
+    return t, np.where(np.isfinite(t), 0, -1).astype(np.int32)
+
+
+def test_stable_discriminant_is_what_passes_s01(monkeypatch):
+    # The remedy, removed: S01 in float32 must fail without the closest-approach discriminant.
+    from tracer import shapes
+
+    assert run_case("S01", precision="float32", fast=True).passed
+    monkeypatch.setattr(shapes.Sphere, "candidates", _naive_sphere)
+    r = run_case("S01", precision="float32", fast=True)
+    assert r.passed is False and r.wrong_outside_band > 0, r.line()
+
+
+def test_stability_cli_exit_status(tmp_path, capsys, monkeypatch):
     from raycheck.cli import main
+    from tracer import shapes
 
     out = tmp_path / "s.json"
     assert main(["stability", "--cases", "S01,S05", "--precision", "float64", "--fast", "--json", str(out)]) == 0
     rec = json.loads(out.read_text())
     assert {r["case"] for r in rec["cases"]} == {"S01", "S05"}
     assert rec["regimes"], "the JSON record carries the regime sweeps"
-    # A failing case gives exit status 1 (S13 in float32 is a known failure, see KNOWN_FAILURES).
-    assert ("S13", "float32") in KNOWN_FAILURES
-    assert main(["stability", "--cases", "S13", "--precision", "float32", "--fast"]) == 1
     assert main(["stability", "--cases", "S99"]) == 2
     assert "unknown case 'S99'" in capsys.readouterr().err
+    # A failing case gives exit status 1: S01 with the textbook discriminant planted.
+    monkeypatch.setattr(shapes.Sphere, "candidates", _naive_sphere)
+    assert main(["stability", "--cases", "S01", "--precision", "float32", "--fast"]) == 1

@@ -308,6 +308,11 @@ class TaperedCylinder(Shape):
 
     def candidates(self, o, d):
         s = self.s
+        dtype = o.dtype
+        # The side's quadratic degenerates near a cone's apex (a double root whose
+        # error grows like sqrt(eps)): solve it in float64 even for float32 rays (S13).
+        o = o.astype(np.float64, copy=False)
+        d = d.astype(np.float64, copy=False)
         sx, sy, sz = o[:, 0], o[:, 1], o[:, 2]
         dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
         # Side: the seed's A t^2 + 2 B t + C = 0 with e = (s-1) dz, F = 1 + (s-1) Sz.
@@ -321,7 +326,7 @@ class TaperedCylinder(Shape):
         parts = [0, 0]
         # z in [0, 1], closed, with a few ulps of slack: a ray through the cone's
         # apex (z = 1 exactly, rounded either way) must keep its exit (S13).
-        zt = 8 * np.finfo(o.dtype).eps
+        zt = 8 * np.finfo(dtype).eps
         with np.errstate(invalid="ignore"):
             for k in range(2):
                 z = sz + dz * cols[k]
@@ -335,7 +340,7 @@ class TaperedCylinder(Shape):
                     ok = np.isfinite(tc) & (x * x + y * y <= rad * rad) & (rad > 0)
                     cols.append(np.where(ok, tc, INF))
                     parts.append(part)
-        t = np.stack(cols, 1)
+        t = np.stack(cols, 1).astype(dtype)
         part = np.where(np.isfinite(t), np.array(parts, np.int32)[None, :], -1).astype(np.int32)
         return t, part
 
