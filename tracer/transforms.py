@@ -106,7 +106,9 @@ def transform_normals(object_from_world: np.ndarray, n_obj: np.ndarray) -> np.nd
     ``object_from_world`` is M^-1; the normal transforms by its transpose.
     """
     n = _apply(object_from_world[:3, :3].T, n_obj)
-    return n / np.sqrt(n[:, 0] ** 2 + n[:, 1] ** 2 + n[:, 2] ** 2)[:, None]
+    length = np.sqrt(n[:, 0] ** 2 + n[:, 1] ** 2 + n[:, 2] ** 2)[:, None]
+    # A degenerate normal (no gradient) stays 0 rather than becoming NaN.
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
 def aabb_of_box(m: np.ndarray, lo, hi) -> tuple[np.ndarray, np.ndarray]:
