@@ -26,6 +26,8 @@ import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+from .html import fmt
+
 __all__ = ["write_junit", "junit_xml", "markdown_summary", "write_markdown", "verdict"]
 
 EXIT_MEANING = {
@@ -40,24 +42,8 @@ _STATUS_RANK = {"fail": 0, "error": 0, "skip": 1, "pass": 2}
 
 
 def _fmt(x) -> str:
-    if x is None:
-        return "–"
-    if isinstance(x, bool):
-        return "yes" if x else "no"
-    if isinstance(x, int):
-        return str(x)
-    if isinstance(x, float):
-        if math.isnan(x):
-            return "NaN"
-        if math.isinf(x):
-            return "inf" if x > 0 else "-inf"
-        if x == 0:
-            return "0"
-        if 1e-3 <= abs(x) < 1e5:
-            return f"{x:.4g}"
-        m, e = f"{x:.2e}".split("e")
-        return f"{m.rstrip('0').rstrip('.')}e{int(e)}"
-    return str(x)
+    """reports.html.fmt in plain ASCII (JUnit and Markdown are read in terminals and CI logs)."""
+    return fmt(x).replace("∞", "inf").replace("−", "-")
 
 
 def _x(s) -> str:
