@@ -176,17 +176,16 @@ def cmd_export(a) -> int:
         _write_text(a.output, exp.text)
         mismatches = exp.mismatches
     else:
-        from exporters.mitsuba import to_xml
+        from exporters.mitsuba import to_dict, to_xml
 
-        xml, files = to_xml(scene)
+        exp = to_dict(scene)  # once: the XML and the list of differences come from the same export
+        xml, files = to_xml(exp)
         out = Path(a.output)
         for name, data in files.items():
             (out.parent / name).parent.mkdir(parents=True, exist_ok=True)
             (out.parent / name).write_bytes(data)
         _write_text(a.output, xml)
-        from exporters.mitsuba import to_dict
-
-        mismatches = to_dict(scene).mismatches
+        mismatches = exp.mismatches
     for m in mismatches:
         print(f"raycheck: export differs: {m}", file=sys.stderr)
     return 0
