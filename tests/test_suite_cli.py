@@ -97,3 +97,19 @@ def test_compare_prints_the_metric_table(tmp_path, capsys, povray_present):
     out = capsys.readouterr().out
     for gate in ("hits", "positions", "normals", "shadows", "csg", "csg_tlists", "shading"):
         assert f"\n{gate} " in out
+
+
+def test_export_commands_write_sdl_and_xml(tmp_path, capsys):
+    scene = BUILTIN_SUITE / "19_csg_drilled_cube.yaml"
+    assert main(["export", str(scene), "--to", "povray", "-o", str(tmp_path / "s.pov")]) == 0
+    sdl = (tmp_path / "s.pov").read_text()
+    assert "difference" in sdl and "matrix" in sdl and "drilled" not in sdl  # names never reach the SDL
+    assert main(["export", str(scene), "--to", "mitsuba", "-o", str(tmp_path / "m" / "s.xml")]) == 0
+    root = ET.parse(tmp_path / "m" / "s.xml").getroot()
+    plys = [e.get("value") for e in root.iter("string") if e.get("name") == "filename"]
+    assert plys and all((tmp_path / "m" / p).exists() for p in plys)
+    assert "export differs" in capsys.readouterr().err  # the tessellated CSG is reported
+    assert main(["export", str(BUILTIN_SUITE / "25_nonsquare_pixels.yaml"), "--to", "mitsuba",
+                 "-o", str(tmp_path / "n.xml")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "square pixels" in err[0] and not (tmp_path / "n.xml").exists()
