@@ -338,7 +338,8 @@ def objects_sdl(scene, *, textured: bool = True, writer: _Writer | None = None) 
     return "\n".join(decls + body) + "\n", w
 
 
-def to_sdl(scene, *, width: int | None = None, height: int | None = None, samples: int = 1) -> PovExport:
+def to_sdl(scene, *, width: int | None = None, height: int | None = None, samples: int = 1,
+           shadowless: bool = False) -> PovExport:
     """Write ``scene`` as POV-Ray 3.7 SDL.
 
     Parameters
@@ -387,7 +388,9 @@ def to_sdl(scene, *, width: int | None = None, height: int | None = None, sample
     ]
     for i, light in enumerate(scene.lights):
         out.append(f"// light {i}")
-        out.append(f"light_source {{ {_vec(light.position)} color rgb {_vec(light.color)} }}")
+        # shadowless: the lights-on/off shadow masks of the suite compare renders with and without shadows.
+        flag = " shadowless" if shadowless else ""
+        out.append(f"light_source {{ {_vec(light.position)} color rgb {_vec(light.color)}{flag} }}")
         if light.falloff != "none":
             mismatches.append(
                 f"light {i}: falloff {light.falloff!s:.20} has no exact POV-Ray equivalent (fade_distance/"

@@ -546,7 +546,7 @@ def _read_exr(data: bytes) -> np.ndarray:
 
 
 def render(scene, *, samples: int | None = 1, timeout: float = DEFAULT_TIMEOUT, no_cache: bool = False,
-           threads: int | None = None, memory: int = DEFAULT_MEMORY) -> ReferenceRender:
+           threads: int | None = None, memory: int = DEFAULT_MEMORY, shadowless: bool = False) -> ReferenceRender:
     """Render ``scene`` with POV-Ray, AA off, pixel-centre (or k x k box-filtered) samples.
 
     Parameters
@@ -576,7 +576,7 @@ def render(scene, *, samples: int | None = 1, timeout: float = DEFAULT_TIMEOUT, 
     k = int(scene.render.samples if samples is None else samples)
     if k < 1:
         raise UsageError("samples must be at least 1")
-    exp = to_sdl(scene, samples=k)
+    exp = to_sdl(scene, samples=k, shadowless=shadowless)
     ver = version()
     nc, nr = scene.camera.resolution
     w, h = nc * k, nr * k

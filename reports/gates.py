@@ -28,6 +28,7 @@ DEFAULTS: dict[str, dict[str, float]] = {
     "positions": {"povray": 1e-9, "mitsuba": 1e-5},
     "normals": {"povray": 1e-6, "mitsuba": 2e-3},
     "shadows": {"povray": 1e-3, "mitsuba": 5e-3},
+    "shadows_on_off": {"povray": 1e-3},
     "csg": {"povray": 1.0, "mitsuba": 1.5},
     "csg_tlists": {"povray": 1e-9},
     "shading": {"povray": 2.0 / 65535.0, "mitsuba": 1e-4},
@@ -42,6 +43,9 @@ GATE_DOCS: dict[str, str] = {
     "normals": "Largest angle in radians between the two outward normals at the first hit, interior pixels.",
     "shadows": "Per light, the fraction of interior lit-facing pixels where our shadow feeler's verdict differs "
                "from the reference's shadow ray from the same hit point.",
+    "shadows_on_off": "Per light, the fraction of judged pixels where our occlusion (1 - lit.K) differs by more "
+                      "than 0.1 from POV-Ray's, read off its own renders with the light off, on without shadows "
+                      "and on with shadows (diffuse, non-mirror, non-transparent objects only).",
     "csg": "For each CSG object, the Hausdorff distance in pixels between the two silhouettes' boundaries "
            "(the IoU is reported beside it and must stay above 0.99).",
     "csg_tlists": "For each CSG object, the largest relative difference between our entry/exit t-lists and "
@@ -324,7 +328,8 @@ def gates_markdown() -> str:
                   f"{CSG_MIN_IOU['mitsuba']} (Mitsuba).", "", "## Which gates a scene gets", "",
               "- Every scene gets `hits`, `positions` and `normals` against each reference it asks for "
               "(`suite.references`, default both).",
-              "- `shadows` only with lights (and `lit.K` channels); `csg` and `csg_tlists` only with CSG objects.",
+              "- `shadows` (and `shadows_on_off`, POV-Ray only) only with lights and `lit.K` channels; `csg` and "
+              "`csg_tlists` only with CSG objects.",
               "- `shading` against POV-Ray only where the SDL export is faithful (no inverse-square lights: POV-Ray "
               "cannot express them), against Mitsuba only where its direct-light render is exact (analytic shapes, "
               "no transmission, no filtered shadows).",
@@ -335,7 +340,7 @@ def gates_markdown() -> str:
               "    shading: {povray: 3.0e-5}", "```", "", "## Proof that each gate can fail", "",
               "`tests/test_gate_defects.py` plants defects in our tracer and requires the gate to fail while the "
               "clean tracer passes: a sphere moved by 1e-3 (`positions`), a dropped shadow feeler (`shadows`, "
-              "`shading`), a swapped CSG operation (`csg`, `csg_tlists`), a half-pixel camera shift (`positions`; "
+              "`shadows_on_off`, `shading`), a swapped CSG operation (`csg`, `csg_tlists`), a half-pixel camera shift (`positions`; "
               "`hits` by design sees it only in the band) and an extent 20% too small (`hits`). Each also checks "
               "that the outlier is named `ours` where both references agree.", "", "## Outliers", "",
               "With both references, the suite also compares POV-Ray with Mitsuba. If our tracer disagrees with "

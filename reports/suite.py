@@ -361,6 +361,11 @@ def _run_povray(scene, o, d, shape, ours, options, gates, rec, ctx, size, have_l
     _shadow_and_csg_gates(scene, ours, frame, "povray", extra["interior"], extra, gates, rec, ctx, timings,
                           have_lit, csg_ids,
                           lambda pts, nrm: povray.shadow_oracle(scene, pts, no_cache=options.no_cache))
+    if scene.lights and have_lit:
+        t0 = time.perf_counter()
+        g = _shadows_on_off(scene, ours, extra, options, ctx)
+        timings["shadows_on_off_s"] = time.perf_counter() - t0
+        gates.append(g)
     if csg_ids:
         t0 = time.perf_counter()
         if options.tracer_cmd and tracer is None:
@@ -426,6 +431,49 @@ def _shadow_and_csg_gates(scene, ours, frame, reference, interior, extra, gates,
         rec["metrics"][reference]["csg"] = cx["metrics"]
         for key, (a, b, _) in cx["masks"].items():
             ctx.save_u8(key.replace("csg", f"csg_{reference}"), _mask_image(a, b))
+
+
+def _shadows_on_off(scene, ours, extra, options, ctx) -> G.GateResult:
+    """Shadows seen in POV-Ray's own renders: each light alone, with and without shadows.
+
+    For light k, C0 is the render with no light, B with light k ``shadowless``
+    and A with light k casting shadows. Where the light adds something visible
+    (B - C0 over 16 steps in 65535, B not clipped), POV-Ray's occlusion is
+    (B - A) / (B - C0): 1 in full shadow, the filter product's complement
+    under filtered shadows. Ours is 1 - lit.K. Only pixels whose object is
+    diffuse, not mirror and not transparent are judged (their colour holds
+    nothing but their own local light).
+    """
+    import dataclasses
+
+    from reference import povray
+
+    ids = np.asarray(ours["id"])
+    plain = np.zeros(len(scene.objects) + 1, bool)
+    for j, ob in enumerate(scene.objects):
+        mats = [leaf.material for leaf in ob.leaves()]
+        plain[j] = all(m.diffuse > 0 and m.reflect == 0 and m.transmit == 0 for m in mats)
+    own = plain[np.where(ids >= 0, ids, len(scene.objects))]
+    c0 = stack_rgb(povray.render(dataclasses.replace(scene, lights=[]), no_cache=options.no_cache).frame)
+    worst, rows = 0.0, []
+    for k, light in enumerate(scene.lights):
+        alone = dataclasses.replace(scene, lights=[light])
+        b = stack_rgb(povray.render(alone, shadowless=True, no_cache=options.no_cache).frame)
+        a = stack_rgb(povray.render(alone, no_cache=options.no_cache).frame)
+        lit_part = (b - c0).max(-1)
+        region = extra["interior"] & extra["same"] & own & (lit_part > 16 / 65535) & (b.max(-1) < 0.999)
+        pov_occ = np.clip((b - a).max(-1) / np.where(lit_part > 0, lit_part, 1.0), 0.0, 1.0)
+        our_occ = 1.0 - np.asarray(ours[f"lit.{k}"], float)
+        diff = region & (np.abs(pov_occ - our_occ) > 0.1)
+        frac = diff.sum() / max(int(region.sum()), 1)
+        rows.append({"light": k, "pixels": int(region.sum()), "mismatch": int(diff.sum()), "fraction": float(frac),
+                     "pov_shadowed": int((region & (pov_occ > 0.5)).sum()),
+                     "ours_shadowed": int((region & (our_occ > 0.5)).sum())})
+        ctx.save_u8(f"shadows_onoff_povray_{k}", _mask_image(region & (our_occ > 0.5), region & (pov_occ > 0.5)))
+        worst = max(worst, frac)
+    return G._judge("shadows_on_off", "povray", "worst light: pixels whose occlusion differs by over 0.1 from "
+                    "POV-Ray's lights-on/off renders (fraction)", worst,
+                    G.threshold(scene, "shadows_on_off", "povray"), details={"lights": rows})
 
 
 def _tlists_povray(scene, ours, frame, o, d, csg_ids, options, tlister=None):

@@ -72,6 +72,7 @@ def test_dropped_shadow_feeler_fails_shadows():
 
     rec = _run("09_shadow", tracer=no_feelers)
     assert _status(rec, "shadows", "povray") == "fail"
+    assert _status(rec, "shadows_on_off", "povray") == "fail"
     assert _status(rec, "shadows", "mitsuba") == "fail"
     assert _status(rec, "shading", "povray") == "fail"
 
