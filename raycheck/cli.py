@@ -74,8 +74,22 @@ def cmd_render(a) -> int:
     aovs = a.aov if a.aov is not None else ("all" if out.suffix.lower() == ".exr" else None)
     frame = render(scene, samples=a.samples, aovs=aovs, stats=stats, progress=not a.quiet)
     write_image(out, frame, metadata={"scene": a.scene, "samples": stats.samples})
+    report = None
+    if a.extents_report:
+        from tracer.render import extent_report
+
+        report = extent_report(scene, samples=a.samples)
+        print(f"{'object':<28} {'N':>9} {'f':>6} {'m':>7} {'predicted':>9} {'measured':>9}", file=sys.stderr)
+        for r in report:
+            pred = "-" if r["predicted_speedup"] is None else f"{r['predicted_speedup']:.2f}"
+            meas = "-" if r["measured_speedup"] is None else f"{r['measured_speedup']:.2f}"
+            m = "-" if r["m"] is None else f"{r['m']:.2f}"
+            print(f"{r['name'][:28]:<28} {r['N']:>9} {r['f']:>6.3f} {m:>7} {pred:>9} {meas:>9}", file=sys.stderr)
     if a.stats:
-        _json_out(stats.as_dict(), a.stats)
+        d = stats.as_dict()
+        if report is not None:
+            d["extent_report"] = report
+        _json_out(d, a.stats)
     if not a.quiet:
         d = stats.as_dict()
         print(f"wrote {out} ({scene.camera.resolution[0]}x{scene.camera.resolution[1]}, "
@@ -234,6 +248,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--samples", type=int, help="k: k x k rays per pixel")
     r.add_argument("--stats", help="write render statistics (JSON) to this file")
     r.add_argument("--aov", help="comma-separated AOVs: Z,P,N,id,lit or all (default: all for EXR)")
+    r.add_argument("--extents-report", action="store_true",
+                   help="also render without extents and print the seed's predicted and measured speedups")
     r.add_argument("-q", "--quiet", action="store_true")
     r.set_defaults(func=cmd_render)
 

@@ -203,3 +203,16 @@ def test_plan_of_a_single_sphere_leaves_out_what_it_does_not_need():
     render(scene, stats=st)
     assert st.rays.get("shadow", 0) == 0 and st.rays.get("reflection", 0) == 0
     assert st.rays["primary"] == 32 * 32
+
+
+def test_extent_report_applies_the_seed_cost_model():
+    from tracer.render import extent_report
+
+    scene = _shadow_scene()
+    rows = extent_report(scene)
+    plane, ball = rows
+    assert plane["predicted_speedup"] is None and plane["measured_speedup"] is None  # no extent
+    assert ball["N"] == plane["N"] > 0 and 0 < ball["f"] < 1
+    assert ball["m"] > 0
+    assert ball["predicted_speedup"] == pytest.approx(ball["m"] / (1 + ball["f"] * ball["m"]))
+    assert ball["measured_speedup"] > 0

@@ -79,7 +79,7 @@ class ObjectStats:
         per_prim = self.t_primitive / self.primitive_tests if self.primitive_tests else 0.0
         m = per_prim / per_box if per_box > 0 else 0.0
         predicted = m / (1.0 + f * m) if m > 0 else 0.0
-        return {"N": self.rays, "f": f, "m": m, "predicted_speedup": predicted,
+        return {"N": self.rays, "f": f, "m": m, "predicted_speedup": predicted, "extent_hits": self.extent_hits,
                 "t_extent_s": self.t_extent, "t_primitive_s": self.t_primitive,
                 "primitive_tests": self.primitive_tests}
 

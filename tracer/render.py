@@ -17,7 +17,7 @@ from .plan import AOV_GROUPS, Plan, make_plan
 from .scene import Scene
 from .shading import Integrator, PrimaryInfo
 
-__all__ = ["render", "primary_rays", "RenderStats", "CHUNK_RAYS"]
+__all__ = ["render", "primary_rays", "RenderStats", "CHUNK_RAYS", "extent_report"]
 
 # Rays traced together. Large enough to amortise numpy's per-call overhead,
 # small enough that 1920x1080 at 4x4 samples stays far below 2 GB.
@@ -186,7 +186,7 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
                               "nothing was written (please report this scene)")
     if stats is not None:
         stats.rays = dict(rays_total)
-        stats.objects = [{"object": ob.index, "name": ob.node.name, **acc.summary()}
+        stats.objects = [{"object": ob.index, "name": ob.node.name, "bounded": ob.bounded, **acc.summary()}
                          for ob, acc in zip(eng.objects, obj_stats)]
         stats.seconds = elapsed
         stats.pixels = nc * nr
@@ -264,3 +264,46 @@ def _aovs(n_rows, nc, info: PrimaryInfo, eng: Engine, d_world) -> dict:
             "N": np.where(hit[:, None], info.n_out.astype(float), 0.0).reshape(shape + (3,)),
             "id": h.obj.reshape(shape),
             "lit": np.where(hit[:, None], info.lit, 0.0).reshape(shape + (info.lit.shape[1],))}
+
+
+def extent_report(scene: Scene, *, samples: int | None = None) -> list[dict]:
+    """The seed's extent cost model, predicted and measured, per top-level object.
+
+    Renders twice, with extents and without. With extents, N rays meet the
+    object's box (T each) and a fraction f of them go on to the primitive (mT
+    each): t_E = NT(1 + fm). Without, every ray is tested against the
+    primitive: t_N = NmT. The seed's slide writes the ratio t_E/t_N as
+    m/(1 + fm); that is the speedup t_N/t_E, reported here beside the measured
+    t_N/t_E (the object's own intersection time in the two renders).
+
+    Returns
+    -------
+    list of dict
+        ``object``, ``name``, ``N``, ``f``, ``m``, ``predicted_speedup``,
+        ``measured_speedup``, ``t_with_s``, ``t_without_s``. Unbounded objects
+        (planes) have no extent and report neither speedup.
+    """
+    with_ext, without = RenderStats(), RenderStats()
+    render(scene.with_render(extents=True), samples=samples, stats=with_ext)
+    render(scene.with_render(extents=False), samples=samples, stats=without)
+    rows = []
+    for a, b in zip(with_ext.objects, without.objects):
+        t_e = a["t_extent_s"] + a["t_primitive_s"]
+        t_n = b["t_primitive_s"]
+        n_all = b["N"]  # every ray is tested when there are no extents
+        if not a["bounded"] or n_all == 0:
+            rows.append({"object": a["object"], "name": a["name"], "N": n_all, "f": 1.0, "m": None,
+                         "predicted_speedup": None, "measured_speedup": None, "t_with_s": t_e, "t_without_s": t_n,
+                         "note": "unbounded: no extent"})
+            continue
+        # The seed's model, per object: T per box test and mT per primitive test,
+        # both measured with extents on; f over all N rays of the render.
+        per_box = a["t_extent_s"] / a["N"] if a["N"] else 0.0
+        per_prim = a["t_primitive_s"] / a["primitive_tests"] if a["primitive_tests"] else 0.0
+        m = per_prim / per_box if per_box > 0 else 0.0
+        f = a["extent_hits"] / n_all if "extent_hits" in a else a["f"] * a["N"] / n_all
+        rows.append({"object": a["object"], "name": a["name"], "N": n_all, "f": f, "m": m,
+                     "predicted_speedup": m / (1 + f * m) if m > 0 else None,
+                     "measured_speedup": t_n / t_e if t_e > 0 else None, "t_with_s": t_e, "t_without_s": t_n,
+                     "note": "measured includes the hierarchy: only rays that reach an object's box test it"})
+    return rows
