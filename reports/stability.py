@@ -215,8 +215,6 @@ def run_stability_cli(a) -> int:
             raise UsageError(f"--cases: unknown case {c!r}; known: {', '.join(CASES)}")
     precisions = ("float64", "float32") if a.precision == "both" else (a.precision,)
     rec = run_stability(cases=cases, precisions=precisions, fast=a.fast, regimes=bool(a.report or a.json))
-    from reference.stability import CaseResult  # noqa: F401  (the lines below mirror CaseResult.line)
-
     for r in rec["cases"]:
         status = "SKIP" if r["passed"] is None else ("PASS" if r["passed"] else "FAIL")
         extra = r.get("skipped") or ""

@@ -723,8 +723,6 @@ def run_suite(paths: list[Path], options: SuiteOptions, *, jobs: int = 1,
                "exit_status": exit_status, "seconds": time.perf_counter() - t0,
                "missing_references": sorted({r for s in scenes for r, i in s["references"].items()
                                              if i.get("status") == "missing"})}
-    from tracer import __name__ as _t  # noqa: F401
-
     return {"raycheck_version": "0.1.0",
             "created": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
             "command": "raycheck " + " ".join(sys.argv[1:]) if sys.argv else "raycheck suite",

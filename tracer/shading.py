@@ -239,7 +239,6 @@ class Integrator:
             I += diff + spec
             if locals_ is not None:
                 locals_.append((k, s, diff, spec))
-        child_records = {}
         # Stage 5: refraction (and total internal reflection), then reflection.
         tir = np.zeros(len(idx), bool)
         if self.plan.refraction:
@@ -262,7 +261,7 @@ class Integrator:
                         continue
                     dirs = T[sel].astype(eng.dtype)
                     org = spawn_ray(p[j], n_out[j], dirs, delta=delta[j])
-                    rec = self._child_records(record, idx[j], label, child_records, org, dirs)
+                    rec = self._child_records(record, idx[j], label, org, dirs)
                     col = self.radiance(org, dirs, depth if same_depth else depth + 1, kind=label, record=rec,
                                         continuations=continuations + (1 if same_depth else 0))
                     I[j] += kt[j, None] * col
@@ -270,14 +269,14 @@ class Integrator:
                 if len(j):
                     dirs = Dn[j].astype(eng.dtype)
                     org = spawn_ray(p[j], n_out[j], dirs, delta=delta[j])
-                    rec = self._child_records(record, idx[j], "total internal reflection", child_records, org, dirs)
+                    rec = self._child_records(record, idx[j], "total internal reflection", org, dirs)
                     I[j] += self.radiance(org, dirs, depth + 1, kind="tir", record=rec)
         if self.plan.reflection:
             j = np.nonzero((kr > 0) & ~tir)[0]
             if len(j):
                 dirs = Dn[j].astype(eng.dtype)
                 org = spawn_ray(p[j], n_out[j], dirs, delta=delta[j])
-                rec = self._child_records(record, idx[j], "reflection", child_records, org, dirs)
+                rec = self._child_records(record, idx[j], "reflection", org, dirs)
                 I[j] += kr[j, None] * self.radiance(org, dirs, depth + 1, kind="reflection", record=rec)
         color[idx] = I
         if record is not None:
@@ -287,7 +286,7 @@ class Integrator:
 
     # ---- light-tree records (probe) ----------------------------------------------
 
-    def _child_records(self, record, rows, label, store, origins=None, directions=None):
+    def _child_records(self, record, rows, label, origins=None, directions=None):
         if record is None:
             return None
         out = []

@@ -431,7 +431,6 @@ def _quartic_roots(c3, c2, c1, c0):
     scale = 1.0 + np.abs(ev)
     real = np.abs(ev.imag) <= 1e-7 * scale
     t = np.where(real, ev.real, np.nan)
-    cs = [np.ones(m), c3, c2, c1, c0]
     for _ in range(2):
         f = ((((t + c3[:, None]) * t + c2[:, None]) * t + c1[:, None]) * t) + c0[:, None]
         df = ((4 * t + 3 * c3[:, None]) * t + 2 * c2[:, None]) * t + c1[:, None]
@@ -439,7 +438,6 @@ def _quartic_roots(c3, c2, c1, c0):
             step = np.where(df != 0, f / df, 0.0)
         # Accept a Newton step only when it stays small (near a double root it may not).
         t = np.where(np.abs(step) < 1e-3 * scale, t - step, t)
-    del cs
     return np.where(np.isfinite(t), t, INF)
 
 
