@@ -44,7 +44,9 @@ def _sphere_scene(centre, radius, eye, look_at):
     from tracer import scene_from_dict
 
     doc = {"camera": {"eye": list(eye), "look_at": list(look_at), "fov": 30, "resolution": [24, 24]},
-           "objects": [{"shape": "sphere", "transform": [{"scale": radius}, {"translate": list(centre)}]}]}
+           "materials": {"white": {"color": [1, 1, 1], "ambient": 1.0, "diffuse": 0.0}},
+           "objects": [{"shape": "sphere", "transform": [{"scale": radius}, {"translate": list(centre)}],
+                        "material": "white"}]}
     return scene_from_dict(doc)
 
 
@@ -107,6 +109,15 @@ def measure_regimes(*, regimes=None, references=("povray", "mitsuba"), fast: boo
                         answers[name] = mod.ray_oracle(scene, o, d)
                 except Exception as e:  # a reference that fails here is itself a finding
                     row[f"{name}_error"] = " ".join(str(e).split())[:300]
+            if "povray" in mods:
+                # trace() and the renderer's camera rays take different paths in POV-Ray (its
+                # depth limit and bounding boxes act on renders): count a flat white render too.
+                try:
+                    img = mods["povray"].render(scene).frame["R"].ravel()
+                    agree = ((img > 0.5) == np.asarray(ex["hit"], bool))[band]
+                    row["povray_render_agreement"] = float(agree.mean()) if agree.size else 1.0
+                except Exception as e:
+                    row["povray_render_error"] = " ".join(str(e).split())[:300]
             for name, res in answers.items():
                 hit = np.asarray(res["hit"], bool)
                 agree = (hit == np.asarray(ex["hit"], bool))[band]
@@ -173,6 +184,8 @@ def write_html(rec: dict, out_dir) -> Path:
                 ok = v["hit_agreement"] == 1.0 and v["position_error_rel"] < 1e-6
                 cells.append(f"<td class='{'pass' if ok else 'fail'}'>{v['hit_agreement'] * 100:.1f}% · "
                              f"{v['position_error_rel']:.2g}</td>")
+        ra = g.get("povray_render_agreement")
+        cells.append("<td>—</td>" if ra is None else f"<td class='{'pass' if ra == 1.0 else 'fail'}'>{ra * 100:.1f}%</td>")
         reg_rows.append(f"<tr><td>{esc(g['regime'])}</td><td>{g['value']:g}</td><td>{g['exact_hits']}/{g['rays']}"
                         f"</td>{''.join(cells)}</tr>")
     lim = "".join(f"<li>{esc(n)}: " + ", ".join(f"{esc(k)} {v:g}" for k, v in d.items()) + "</li>"
@@ -194,7 +207,8 @@ Cases took {rec['seconds_cases']:.1f} s.</p>
 <h2>Where each renderer gives way</h2>
 <p>Pixel rays of a 24×24 image against one sphere, judged by the exact oracle: hit/miss agreement outside a 1e-6
 band around the silhouette, and the worst position error relative to the radius.</p><ul>{desc}</ul>
-<table><tr><th>regime</th><th>value</th><th>exact hits</th><th>ours</th><th>POV-Ray</th><th>Mitsuba</th></tr>
+<table><tr><th>regime</th><th>value</th><th>exact hits</th><th>ours</th><th>POV-Ray trace()</th><th>Mitsuba</th>
+<th>POV-Ray render</th></tr>
 {''.join(reg_rows)}</table>
 <p>Limits the conformance suite keeps inside (from the notes, checked by the sweeps):</p><ul>{lim}</ul>
 </body></html>"""
@@ -226,6 +240,8 @@ def run_stability_cli(a) -> int:
         for name in ("ours", "povray", "mitsuba"):
             v = g.get(name)
             parts.append(f"{name} " + ("—" if v is None else f"{v['hit_agreement'] * 100:.1f}%/{v['position_error_rel']:.1g}"))
+        ra = g.get("povray_render_agreement")
+        parts.append("povray-render " + ("—" if ra is None else f"{ra * 100:.1f}%"))
         print(f"regime {g['regime']:<8} {g['value']:<8g} " + "  ".join(parts))
     s = rec["summary"]
     print(f"{s['passed']} passed, {len(s['failed'])} failed, {s['skipped']} skipped")
