@@ -244,6 +244,14 @@ def _mask_image(a, b):
     return metrics.mismatch_image(a, b)
 
 
+def _display_path(path: Path) -> str:
+    """The scene file as a reader wants it: relative to the working folder when inside it."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
 def run_scene(path: Path, options: SuiteOptions, *, refs: _Refs | None = None,
               tracer: Callable | None = None, scene=None) -> dict:
     """Run one scene through our tracer, the references and the gates.
@@ -268,7 +276,7 @@ def run_scene(path: Path, options: SuiteOptions, *, refs: _Refs | None = None,
     name = path.stem
     img_dir = options.report_dir / "img" / name if options.report_dir else None
     ctx = _Ctx(name, img_dir)
-    rec = {"name": name, "file": str(path), "description": (scene.suite or {}).get("description", ""),
+    rec = {"name": name, "file": _display_path(path), "description": (scene.suite or {}).get("description", ""),
            "plan": make_plan(scene, aovs=("Z", "P", "N", "id", "lit")).as_dict(),
            "left_out": [], "references": {}, "gates": [], "outlier": None, "timings": {}, "images": ctx.images,
            "metrics": {}, "error_vs_time": []}
@@ -762,10 +770,9 @@ def _finish_outputs(results: dict, a) -> None:
 
         write_junit(results, a.junit)
     if getattr(a, "markdown", None):
-        from .formats import markdown_summary
+        from .formats import write_markdown
 
-        Path(a.markdown).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.markdown).write_text(markdown_summary(results))
+        write_markdown(results, a.markdown)
     if a.report:
         from .html import write_html
 
