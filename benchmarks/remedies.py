@@ -33,9 +33,7 @@ def naive_sphere(self, o, d):
     a = np.einsum("ij,ij->i", d, d)
     b = np.einsum("ij,ij->i", o, d)
     c = np.einsum("ij,ij->i", o, o) - 1.0
-    t0, t1 = shapes._roots_from_disc(a, b, c, b * b - a * c)  # the textbook discriminant
-    t = np.stack([t0, t1], 1)
-    return t, np.where(np.isfinite(t), 0, -1).astype(np.int32)
+    return shapes._roots_from_disc(a, b, c, b * b - a * c)  # the textbook discriminant
 
 
 def no_offset(p, t, d, err=None):
@@ -51,7 +49,7 @@ orig_init = shapes.Mesh.__init__
 
 REMEDIES = [
     ("R1 stable discriminant (closest-approach form)", "S01", "float32",
-     lambda: patched(shapes.Sphere, "candidates", naive_sphere)),
+     lambda: patched(shapes.Sphere, "_roots", naive_sphere)),
     ("R3 error-bound offsets for spawned rays", "S02", "float64",
      lambda: patched(offsets, "offset_distance", no_offset)),
     ("R3 error-bound offsets (shadow acne on a plane)", "S03", "float64",

@@ -38,9 +38,7 @@ def _naive_sphere(self, o, d):
     a = np.einsum("ij,ij->i", d, d)
     b = np.einsum("ij,ij->i", o, d)
     c = np.einsum("ij,ij->i", o, o) - 1.0
-    t0, t1 = shapes._roots_from_disc(a, b, c, b * b - a * c)  # the textbook discriminant
-    t = np.stack([t0, t1], 1)
-    return t, np.where(np.isfinite(t), 0, -1).astype(np.int32)
+    return shapes._roots_from_disc(a, b, c, b * b - a * c)  # the textbook discriminant
 
 
 def test_stable_discriminant_is_what_passes_s01(monkeypatch):
@@ -48,7 +46,7 @@ def test_stable_discriminant_is_what_passes_s01(monkeypatch):
     from tracer import shapes
 
     assert run_case("S01", precision="float32", fast=True).passed
-    monkeypatch.setattr(shapes.Sphere, "candidates", _naive_sphere)
+    monkeypatch.setattr(shapes.Sphere, "_roots", _naive_sphere)
     r = run_case("S01", precision="float32", fast=True)
     assert r.passed is False and r.wrong_outside_band > 0, r.line()
 
@@ -65,5 +63,5 @@ def test_stability_cli_exit_status(tmp_path, capsys, monkeypatch):
     assert main(["stability", "--cases", "S99"]) == 2
     assert "unknown case 'S99'" in capsys.readouterr().err
     # A failing case gives exit status 1: S01 with the textbook discriminant planted.
-    monkeypatch.setattr(shapes.Sphere, "candidates", _naive_sphere)
+    monkeypatch.setattr(shapes.Sphere, "_roots", _naive_sphere)
     assert main(["stability", "--cases", "S01", "--precision", "float32", "--fast"]) == 1

@@ -244,7 +244,7 @@ def _pair_sorted(t, part, facing=None):
 class Sphere(Shape):
     kind = "sphere"
 
-    def candidates(self, o, d):
+    def _roots(self, o, d):
         a = np.einsum("ij,ij->i", d, d)
         b = np.einsum("ij,ij->i", o, d)
         c = np.einsum("ij,ij->i", o, o) - 1.0
@@ -252,9 +252,19 @@ class Sphere(Shape):
         # b^2 - a c = a (1 - |o - (b/a) d|^2) loses no digits far from the sphere.
         f = o - (b / a)[:, None] * d
         disc = a * (1.0 - np.einsum("ij,ij->i", f, f))
-        t0, t1 = _roots_from_disc(a, b, c, disc)
-        part = np.zeros((len(o), 2), np.int32)
-        return np.stack([t0, t1], 1), np.where(np.isfinite(np.stack([t0, t1], 1)), part, -1)
+        return _roots_from_disc(a, b, c, disc)
+
+    def candidates(self, o, d):
+        t = np.stack(self._roots(o, d), 1)
+        return t, np.where(np.isfinite(t), 0, -1).astype(np.int32)
+
+    def hit(self, o, d, t_min):
+        # The nearest root > t_min without stacking candidates (the hot path of
+        # every sphere): the same roots, so the same bits as candidates().
+        t0, t1 = self._roots(o, d)
+        t_min = np.reshape(t_min, (-1,)) if np.ndim(t_min) else t_min
+        t = np.where(t0 > t_min, t0, np.where(t1 > t_min, t1, INF))
+        return t, np.where(np.isfinite(t), 0, -1)
 
     def normal(self, p, part):
         return p
@@ -272,7 +282,7 @@ _AXIS_SIDE_TO_FACE = np.array([[3, 2], [1, 0], [5, 4]])  # [axis][side (0 low, 1
 class Cube(Shape):
     kind = "cube"
 
-    def candidates(self, o, d):
+    def _faces(self, o, d):
         lo = np.full(3, -1.0, o.dtype)
         hi = np.full(3, 1.0, o.dtype)
         t_near, t_far, ax_n, ax_f = slab(o, d, lo, hi)
@@ -283,9 +293,20 @@ class Cube(Shape):
         face_n = _AXIS_SIDE_TO_FACE[ax_n, (dn < 0).astype(int)]
         face_f = _AXIS_SIDE_TO_FACE[ax_f, (df > 0).astype(int)]
         hit = (t_near <= t_far) & np.isfinite(t_near) & np.isfinite(t_far)
-        t = np.stack([np.where(hit, t_near, INF), np.where(hit, t_far, INF)], 1)
+        return np.where(hit, t_near, INF), np.where(hit, t_far, INF), face_n, face_f, hit
+
+    def candidates(self, o, d):
+        t0, t1, face_n, face_f, hit = self._faces(o, d)
         part = np.stack([np.where(hit, face_n, -1), np.where(hit, face_f, -1)], 1).astype(np.int32)
-        return t, part
+        return np.stack([t0, t1], 1), part
+
+    def hit(self, o, d, t_min):
+        # Nearest face > t_min straight from the slab (no stacking): same bits as candidates().
+        t0, t1, face_n, face_f, _ = self._faces(o, d)
+        t_min = np.reshape(t_min, (-1,)) if np.ndim(t_min) else t_min
+        first = t0 > t_min
+        t = np.where(first, t0, np.where(t1 > t_min, t1, INF))
+        return t, np.where(np.isfinite(t), np.where(first, face_n, face_f), -1)
 
     def normal(self, p, part):
         return _FACE_NORMALS[part].astype(p.dtype)
