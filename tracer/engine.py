@@ -29,6 +29,7 @@ from .shapes import Shape, make_shape, slab
 __all__ = ["Engine", "Hits", "ObjectStats", "intersect_rays", "object_tlists"]
 
 INF = np.inf
+MATERIAL_FIELDS = ("ambient", "diffuse", "specular", "shininess", "reflect", "transmit", "ior")
 FLOAT32_MAX_CONDITION = 1e6  # ~ 1 / (16 eps32): beyond it float32 object-space rays carry no correct digit
 
 
@@ -183,8 +184,11 @@ class Engine:
     def _material_table(self):
         mats = [leaf.node.material for leaf in sorted(self.leaves, key=lambda l: l.index)]
         self.mat_color = np.array([m.color for m in mats], float).reshape(-1, 3)
-        for name in ("ambient", "diffuse", "specular", "shininess", "reflect", "transmit", "ior"):
+        for name in MATERIAL_FIELDS:
             setattr(self, "mat_" + name, np.array([getattr(m, name) for m in mats], float))
+        # One (leaves, 10) table as well: a single gather gives a hit batch every coefficient.
+        self.mat_table = np.column_stack([self.mat_color] + [getattr(self, "mat_" + n) for n in MATERIAL_FIELDS]) \
+            if mats else np.zeros((0, 10))
 
     # ---- coordinates -------------------------------------------------------------
 

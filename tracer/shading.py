@@ -199,9 +199,9 @@ class Integrator:
         cos_out = _dot(n64, D)
         N = np.where((cos_out > 0)[:, None], -n64, n64)  # facing the ray
         leaf = h.leaf
-        C = eng.mat_color[leaf]
-        ka, kd, ks = eng.mat_ambient[leaf], eng.mat_diffuse[leaf], eng.mat_specular[leaf]
-        shin, kr, kt, ior = eng.mat_shininess[leaf], eng.mat_reflect[leaf], eng.mat_transmit[leaf], eng.mat_ior[leaf]
+        mat = eng.mat_table[leaf]  # one gather: colour, then the fields of MATERIAL_FIELDS
+        C = mat[:, 0:3]
+        ka, kd, ks, shin, kr, kt, ior = (mat[:, 3 + i] for i in range(7))
         alpha = 1.0 - kt
         # Stage 3: ambient.
         I = (alpha * ka)[:, None] * C * self.ambient_light
@@ -233,8 +233,10 @@ class Integrator:
                 lcs = lcs / (dist * dist)[:, None]
             diff = np.where(facing, kd * nl, 0.0)[:, None] * alpha[:, None] * C * lcs
             c = _dot(Dn, Lh)
-            with np.errstate(invalid="ignore", divide="ignore", over="ignore", under="ignore"):
-                spec_w = np.where(facing & (c > 0) & (ks > 0), ks * np.power(np.maximum(c, 0.0), shin), 0.0)
+            spec_w = np.zeros(len(idx))
+            lit_hl = np.nonzero(facing & (c > 0) & (ks > 0))[0]  # the power only where a highlight can be
+            with np.errstate(over="ignore", under="ignore"):
+                spec_w[lit_hl] = ks[lit_hl] * np.power(c[lit_hl], shin[lit_hl])
             spec = spec_w[:, None] * lcs
             I += diff + spec
             if locals_ is not None:
