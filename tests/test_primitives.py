@@ -205,3 +205,45 @@ def test_torus_axis_plane_roots():
     # Far away (D = 1e4): the origin shift keeps the roots accurate.
     (iv,) = object_tlists(scene, [[-1e4, 0, 0]], [[1, 0, 0]], 0)
     assert np.allclose(iv - 1e4, [[-2.5, -1.5], [1.5, 2.5]], atol=1e-9)
+
+
+def _uv_sphere(n_lat=24, n_lon=48):
+    """A closed triangle mesh of the unit sphere (poles shared), counter-clockwise from outside."""
+    verts = [[0, 1, 0]]
+    for i in range(1, n_lat):
+        th = np.pi * i / n_lat
+        for j in range(n_lon):
+            ph = 2 * np.pi * j / n_lon
+            verts.append([np.sin(th) * np.cos(ph), np.cos(th), np.sin(th) * np.sin(ph)])
+    verts.append([0, -1, 0])
+    ring = lambda i, j: 1 + (i - 1) * n_lon + j % n_lon  # noqa: E731
+    faces = [[0, ring(1, j + 1), ring(1, j)] for j in range(n_lon)]
+    for i in range(1, n_lat - 1):
+        for j in range(n_lon):
+            a, b, c, d = ring(i, j), ring(i, j + 1), ring(i + 1, j), ring(i + 1, j + 1)
+            faces += [[a, b, d], [a, d, c]]
+    last = len(verts) - 1
+    faces += [[last, ring(n_lat - 1, j), ring(n_lat - 1, j + 1)] for j in range(n_lon)]
+    return np.array(verts, float), np.array(faces)
+
+
+def test_large_meshes_are_clustered_without_changing_any_crossing(rng, monkeypatch):
+    from tracer import shapes
+
+    v, f = _uv_sphere()
+    assert len(f) > shapes.CLUSTER_MIN
+    o = rng.normal(size=(3000, 3))
+    o = 4 * o / np.linalg.norm(o, axis=1, keepdims=True)
+    d = rng.uniform(-0.9, 0.9, (3000, 3)) - o
+    clustered = shapes.Mesh(v, f).candidates(o, d)
+    monkeypatch.setattr(shapes, "CLUSTER_MIN", 10 ** 9)
+    brute = shapes.Mesh(v, f).candidates(o, d)
+    for i in range(len(o)):
+        a = sorted(zip(clustered[0][i][np.isfinite(clustered[0][i])], clustered[1][i][clustered[1][i] >= 0]))
+        b = sorted(zip(brute[0][i][np.isfinite(brute[0][i])], brute[1][i][brute[1][i] >= 0]))
+        assert a == b, i
+    # and the mesh is a closed solid: its t-lists have even crossings, hits lie near the unit sphere
+    scene = make_scene([{"shape": "mesh", "vertices": v.tolist(), "faces": f.tolist(), "material": "m"}])
+    res = intersect_rays(scene, o, d)
+    assert res["hit"].mean() > 0.5
+    assert np.all(np.abs(np.linalg.norm(res["P"][res["hit"]], axis=1) - 1) < 0.02)

@@ -23,6 +23,8 @@ __all__ = ["Shape", "Sphere", "Cube", "TaperedCylinder", "Torus", "Plane", "Mesh
            "solve_quadratic", "slab"]
 
 INF = np.inf
+CLUSTER = 32  # triangles per cluster of a large mesh
+CLUSTER_MIN = 256  # meshes with more triangles than this are clustered
 
 
 def solve_quadratic(a, b, c):
@@ -513,12 +515,9 @@ class Mesh(Shape):
     def bounds(self):
         return self.vertices.min(0), self.vertices.max(0)
 
-    def candidates(self, o, d):
-        n = len(o)
-        live = self.live
-        k = len(live)
-        dt = o.dtype
+    def _ray_space(self, o, d):
         # Per ray: the dominant axis becomes z, winding kept by swapping x and y.
+        n = len(o)
         kz = np.argmax(np.abs(d), axis=1)
         kx = (kz + 1) % 3
         ky = (kx + 1) % 3
@@ -526,46 +525,106 @@ class Mesh(Shape):
         dz = d[rows, kz]
         swap = dz < 0
         kx, ky = np.where(swap, ky, kx), np.where(swap, kx, ky)
-        sx = d[rows, kx] / dz
-        sy = d[rows, ky] / dz
-        sz = 1.0 / dz
-        best_t = []
-        best_part = []
-        chunk = max(1, min(k, 2_000_000 // max(n, 1)))
-        for start in range(0, k, chunk):
-            sl = live[start:min(k, start + chunk)]
-            tri = [v[sl].astype(dt) for v in (self.v0, self.v1, self.v2)]
-            comps = []
-            for v in tri:
-                rel = v[None, :, :] - o[:, None, :]  # (n, c, 3)
-                vx = np.take_along_axis(rel, kx[:, None, None].repeat(rel.shape[1], 1), 2)[..., 0]
-                vy = np.take_along_axis(rel, ky[:, None, None].repeat(rel.shape[1], 1), 2)[..., 0]
-                vz = np.take_along_axis(rel, kz[:, None, None].repeat(rel.shape[1], 1), 2)[..., 0]
-                comps.append((vx - sx[:, None] * vz, vy - sy[:, None] * vz, sz[:, None] * vz))
-            (ax, ay, az), (bx, by, bz), (cx, cy, cz) = comps
-            u = cx * by - cy * bx
-            v = ax * cy - ay * cx
-            w = bx * ay - by * ax
-            det = u + v + w
-            # Orient every triangle counter-clockwise in ray space, then count a
-            # point on an edge or vertex for exactly one triangle of each sheet
-            # (the top-left rule): a shared edge is counted once, a silhouette
-            # graze opens nothing (S08). Neighbours compute the same edge
-            # functions with opposite signs, bit for bit.
-            flip = np.where(det < 0, -1.0, 1.0).astype(dt)
-            u, v, w = u * flip, v * flip, w * flip
-            inside = (_edge_ok(u, (cx - bx) * flip, (cy - by) * flip) & _edge_ok(v, (ax - cx) * flip, (ay - cy) * flip)
-                      & _edge_ok(w, (bx - ax) * flip, (by - ay) * flip))
-            u, v, w = u * flip, v * flip, w * flip
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = (u * az + v * bz + w * cz) / det
-            ok = inside & (det != 0) & np.isfinite(t)
-            best_t.append(np.where(ok, t, INF))
-            best_part.append(np.where(ok, sl[None, :], -1))
-        if not best_t:
+        return kx, ky, kz, d[rows, kx] / dz, d[rows, ky] / dz, 1.0 / dz
+
+    def _test(self, o, rs, faces):
+        """Rays (with ray-space data ``rs``) against ``faces``: t (r, c), inf where missed."""
+        kx, ky, kz, sx, sy, sz = rs
+        dt = o.dtype
+        comps = []
+        for v in (self.v0, self.v1, self.v2):
+            rel = v[faces].astype(dt)[None, :, :] - o[:, None, :]  # (r, c, 3)
+            vx = np.take_along_axis(rel, kx[:, None, None].repeat(rel.shape[1], 1), 2)[..., 0]
+            vy = np.take_along_axis(rel, ky[:, None, None].repeat(rel.shape[1], 1), 2)[..., 0]
+            vz = np.take_along_axis(rel, kz[:, None, None].repeat(rel.shape[1], 1), 2)[..., 0]
+            comps.append((vx - sx[:, None] * vz, vy - sy[:, None] * vz, sz[:, None] * vz))
+        (ax, ay, az), (bx, by, bz), (cx, cy, cz) = comps
+        u = cx * by - cy * bx
+        v = ax * cy - ay * cx
+        w = bx * ay - by * ax
+        det = u + v + w
+        # Orient every triangle counter-clockwise in ray space, then count a
+        # point on an edge or vertex for exactly one triangle of each sheet
+        # (the top-left rule): a shared edge is counted once, a silhouette
+        # graze opens nothing (S08). Neighbours compute the same edge
+        # functions with opposite signs, bit for bit.
+        flip = np.where(det < 0, -1.0, 1.0).astype(dt)
+        u, v, w = u * flip, v * flip, w * flip
+        inside = (_edge_ok(u, (cx - bx) * flip, (cy - by) * flip) & _edge_ok(v, (ax - cx) * flip, (ay - cy) * flip)
+                  & _edge_ok(w, (bx - ax) * flip, (by - ay) * flip))
+        u, v, w = u * flip, v * flip, w * flip
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (u * az + v * bz + w * cz) / det
+        return np.where(inside & (det != 0) & np.isfinite(t), t, INF)
+
+    def _clusters(self):
+        # Spatially sorted groups of CLUSTER faces with their boxes: rays test a
+        # cluster's triangles only when they meet its box. Built on first use.
+        if not hasattr(self, "_cl"):
+            live = self.live
+            cen = (self.v0[live] + self.v1[live] + self.v2[live]) / 3
+            lo, hi = cen.min(0), cen.max(0)
+            q = np.clip(((cen - lo) / np.where(hi > lo, hi - lo, 1) * 1023).astype(np.int64), 0, 1023)
+            code = np.zeros(len(live), np.int64)
+            for bit in range(10):  # Morton order: interleave the bits of the three axes
+                for axis in range(3):
+                    code |= ((q[:, axis] >> bit) & 1) << (3 * bit + axis)
+            order = live[np.argsort(code, kind="stable")]
+            groups = [order[i:i + CLUSTER] for i in range(0, len(order), CLUSTER)]
+            tri = np.stack([self.v0, self.v1, self.v2], 1)
+            self._cl = [(g, tri[g].min((0, 1)), tri[g].max((0, 1))) for g in groups]
+        return self._cl
+
+    def candidates(self, o, d):
+        n = len(o)
+        live = self.live
+        k = len(live)
+        dt = o.dtype
+        rs = self._ray_space(o, d)
+        if k == 0 or n == 0:
             return np.full((n, 1), INF, dt), np.full((n, 1), -1, np.int32)
-        t = np.concatenate(best_t, 1)
-        part = np.concatenate(best_part, 1).astype(np.int32)
+        if k <= CLUSTER_MIN:
+            # Few triangles: every ray against every triangle, in blocks.
+            ts, parts = [], []
+            chunk = max(1, min(k, 2_000_000 // max(n, 1)))
+            for start in range(0, k, chunk):
+                sl = live[start:start + chunk]
+                t = self._test(o, rs, sl)
+                ts.append(t)
+                parts.append(np.where(np.isfinite(t), sl[None, :], -1))
+            t = np.concatenate(ts, 1)
+            part = np.concatenate(parts, 1).astype(np.int32)
+        else:
+            # Many triangles: clusters first, triangles only for the rays that meet a cluster's box.
+            hit_ray, hit_t, hit_tri = [], [], []
+            for faces, lo, hi in self._clusters():
+                t_near, t_far, _, _ = slab(o, d, lo.astype(dt), hi.astype(dt))
+                # Rays that meet the box ahead of them (closed test: a flat cluster is a box of zero width).
+                rows = np.nonzero((t_near <= t_far) & (t_far >= 0))[0]
+                if len(rows) == 0:
+                    continue
+                t = self._test(o[rows], tuple(x[rows] for x in rs), faces)
+                r, c = np.nonzero(np.isfinite(t))
+                hit_ray.append(rows[r])
+                hit_t.append(t[r, c])
+                hit_tri.append(faces[c])
+            if not hit_ray:
+                return np.full((n, 1), INF, dt), np.full((n, 1), -1, np.int32)
+            ray = np.concatenate(hit_ray)
+            tt = np.concatenate(hit_t)
+            tri = np.concatenate(hit_tri)
+            # Scatter the sparse hits into (n, m) columns, in a fixed (ray, triangle) order.
+            order = np.lexsort((tri, ray))
+            ray, tt, tri = ray[order], tt[order], tri[order]
+            counts = np.bincount(ray, minlength=n)
+            start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+            col = np.arange(len(ray)) - start[ray]
+            m = int(counts.max())
+            t = np.full((n, m), INF, dt)
+            part = np.full((n, m), -1, np.int32)
+            t[ray, col] = tt
+            part[ray, col] = tri
+            return t, part
         # Keep only columns that some ray uses; a mesh usually has few hits per ray.
         hits = np.isfinite(t)
         m = int(hits.sum(1).max()) if n else 0
