@@ -572,7 +572,14 @@ class Mesh(Shape):
             order = live[np.argsort(code, kind="stable")]
             groups = [order[i:i + CLUSTER] for i in range(0, len(order), CLUSTER)]
             tri = np.stack([self.v0, self.v1, self.v2], 1)
-            self._cl = [(g, tri[g].min((0, 1)), tri[g].max((0, 1))) for g in groups]
+            clusters = [(g, tri[g].min((0, 1)), tri[g].max((0, 1))) for g in groups]
+            # A second level: runs of CLUSTER consecutive clusters (still Morton-coherent).
+            self._cl = []
+            for i in range(0, len(clusters), CLUSTER):
+                run = clusters[i:i + CLUSTER]
+                lo = np.min([c[1] for c in run], 0)
+                hi = np.max([c[2] for c in run], 0)
+                self._cl.append((lo, hi, run))
         return self._cl
 
     def candidates(self, o, d):
@@ -597,17 +604,24 @@ class Mesh(Shape):
         else:
             # Many triangles: clusters first, triangles only for the rays that meet a cluster's box.
             hit_ray, hit_t, hit_tri = [], [], []
-            for faces, lo, hi in self._clusters():
-                t_near, t_far, _, _ = slab(o, d, lo.astype(dt), hi.astype(dt))
+
+            def meets(rows, lo, hi):
                 # Rays that meet the box ahead of them (closed test: a flat cluster is a box of zero width).
-                rows = np.nonzero((t_near <= t_far) & (t_far >= 0))[0]
-                if len(rows) == 0:
-                    continue
-                t = self._test(o[rows], tuple(x[rows] for x in rs), faces)
-                r, c = np.nonzero(np.isfinite(t))
-                hit_ray.append(rows[r])
-                hit_t.append(t[r, c])
-                hit_tri.append(faces[c])
+                t_near, t_far, _, _ = slab(o[rows], d[rows], lo.astype(dt), hi.astype(dt))
+                return rows[(t_near <= t_far) & (t_far >= 0)]
+
+            everyone = np.arange(n)
+            for lo2, hi2, run in self._clusters():
+                near = meets(everyone, lo2, hi2)
+                for faces, lo, hi in run if len(near) else ():
+                    rows = meets(near, lo, hi)
+                    if len(rows) == 0:
+                        continue
+                    t = self._test(o[rows], tuple(x[rows] for x in rs), faces)
+                    r, c = np.nonzero(np.isfinite(t))
+                    hit_ray.append(rows[r])
+                    hit_t.append(t[r, c])
+                    hit_tri.append(faces[c])
             if not hit_ray:
                 return np.full((n, 1), INF, dt), np.full((n, 1), -1, np.int32)
             ray = np.concatenate(hit_ray)
