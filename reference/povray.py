@@ -529,20 +529,15 @@ def _read_png16(data: bytes) -> np.ndarray:
 
 
 def _read_exr(data: bytes) -> np.ndarray:
-    import OpenImageIO as oiio
+    from tracer.imageio import read_exr, stack_rgb
 
     with tempfile.NamedTemporaryFile(suffix=".exr") as f:
         f.write(data)
         f.flush()
-        inp = oiio.ImageInput.open(f.name)
-        if inp is None:
-            raise ReferenceFailed(f"cannot read POV-Ray's EXR ({oiio.geterror()})")
         try:
-            spec = inp.spec()
-            px = inp.read_image(format=oiio.FLOAT)
-        finally:
-            inp.close()
-    return np.asarray(px, np.float64).reshape(spec.height, spec.width, spec.nchannels)[..., :3]
+            return stack_rgb(read_exr(f.name))
+        except (UsageError, KeyError) as e:
+            raise ReferenceFailed(f"cannot read POV-Ray's EXR ({e})") from None
 
 
 def render(scene, *, samples: int | None = 1, timeout: float = DEFAULT_TIMEOUT, no_cache: bool = False,

@@ -10,6 +10,23 @@ import pytest
 from tracer import scene_from_dict
 
 
+def require_reference(name: str):
+    """The runner module of a reference ('povray' or 'mitsuba'), or skip with the reason.
+
+    Under RAYCHECK_STRICT=1 (CI) a missing reference fails the test instead.
+    """
+    import importlib
+    import os
+
+    mod = importlib.import_module(f"reference.{name}")
+    ok, why = mod.available()
+    if not ok:
+        if os.environ.get("RAYCHECK_STRICT") == "1":
+            pytest.fail(f"{name} is required (RAYCHECK_STRICT=1): {why}")
+        pytest.skip(f"{name}: {why}")
+    return mod
+
+
 def scene_doc(objects, *, lights=None, materials=None, camera=None, render=None):
     """A scene document with sensible defaults (a camera on +z looking at the origin)."""
     doc = {

@@ -16,6 +16,8 @@ from reports.suite import BUILTIN_SUITE, SuiteOptions, run_scene
 from tracer import Camera, make_plan, render
 from tracer import transforms as tf
 
+from conftest import require_reference
+
 pytestmark = pytest.mark.usefixtures("references_available")
 
 OPTS = SuiteOptions(error_vs_time=False)
@@ -23,15 +25,8 @@ OPTS = SuiteOptions(error_vs_time=False)
 
 @pytest.fixture
 def references_available():
-    from reference import mitsuba, povray
-    import os
-
-    for mod, name in ((povray, "POV-Ray"), (mitsuba, "Mitsuba")):
-        ok, why = mod.available()
-        if not ok:
-            if os.environ.get("RAYCHECK_STRICT") == "1":
-                pytest.fail(f"{name} is missing in strict mode: {why}")
-            pytest.skip(f"{name}: {why}")
+    require_reference("povray")
+    require_reference("mitsuba")
 
 
 def _status(rec, gate, reference):

@@ -10,6 +10,8 @@ import os
 import numpy as np
 import pytest
 
+from conftest import require_reference
+
 from exporters import mitsuba as mx
 from reference import mitsuba as R
 from tracer.errors import ReferenceFailed, ReferenceMissing
@@ -20,12 +22,7 @@ LLVM15 = "/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1"
 
 @pytest.fixture(scope="session")
 def mitsuba():
-    ok, reason = R.available()
-    if not ok:
-        if os.environ.get("RAYCHECK_STRICT") == "1":
-            pytest.fail(f"Mitsuba is required (RAYCHECK_STRICT=1): {reason}")
-        pytest.skip(reason)
-    return R.select_variant()[0]
+    return require_reference("mitsuba").select_variant()[0]
 
 
 @pytest.fixture(autouse=True)

@@ -9,11 +9,12 @@ here, independent of our tracer.
 from __future__ import annotations
 
 import copy
-import os
 import time
 
 import numpy as np
 import pytest
+
+from conftest import require_reference
 
 from reference import povray as pv
 from tracer.errors import ReferenceFailed, ReferenceMissing
@@ -25,12 +26,7 @@ LSB = 1.0 / 65535.0
 
 @pytest.fixture(scope="session")
 def povray():
-    ok, why = pv.available()
-    if not ok:
-        if os.environ.get("RAYCHECK_STRICT") == "1":
-            pytest.fail(f"RAYCHECK_STRICT=1 and POV-Ray is not usable: {why}")
-        pytest.skip(why)
-    return pv
+    return require_reference("povray")
 
 
 @pytest.fixture(autouse=True)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import sys
 import xml.etree.ElementTree as ET
@@ -14,6 +13,8 @@ import yaml
 
 from raycheck.cli import main
 from reports.suite import BUILTIN_SUITE
+
+from conftest import require_reference
 
 
 def _scene(tmp_path, name="02_sphere", **suite):
@@ -27,13 +28,7 @@ def _scene(tmp_path, name="02_sphere", **suite):
 
 @pytest.fixture
 def povray_present():
-    from reference import povray
-
-    ok, why = povray.available()
-    if not ok:
-        if os.environ.get("RAYCHECK_STRICT") == "1":
-            pytest.fail(why)
-        pytest.skip(why)
+    require_reference("povray")
 
 
 def test_passing_scene_exits_0_and_writes_every_output(tmp_path, capsys, povray_present):
