@@ -32,6 +32,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from tracer.transforms import scale as _S, translate as _T
+
 from . import exact as X
 
 __all__ = [
@@ -330,15 +332,6 @@ class TracerAPI:
 # ---------------------------------------------------------------------------
 
 
-def _T(v):
-    m = np.eye(4)
-    m[:3, 3] = v
-    return m
-
-
-def _S(s):
-    s = np.broadcast_to(np.asarray(s, float), (3,))
-    return np.diag([s[0], s[1], s[2], 1.0])
 
 
 def _R(axis, deg):

@@ -15,6 +15,7 @@ import pytest
 
 from reference import exact as X
 from reference import stability as S
+from tracer.transforms import scale as Sc, translate as T
 
 mp = X.mp
 SQ = mp.sqrt
@@ -26,15 +27,6 @@ def close40(a, b):
     return abs(a - b) <= mp.mpf(10) ** -40 * max(1, abs(b))
 
 
-def T(v):
-    m = np.eye(4)
-    m[:3, 3] = v
-    return m
-
-
-def Sc(s):
-    s = np.broadcast_to(np.asarray(s, float), (3,))
-    return np.diag([s[0], s[1], s[2], 1.0])
 
 
 SPHERE = {"shape": "sphere"}
