@@ -506,10 +506,10 @@ def _tlists_povray(scene, ours, frame, o, d, csg_ids, options, tlister=None):
 
 
 def _run_mitsuba(scene, shape, ours, options, gates, rec, ctx, size, have_lit, csg_ids, info, tracer):
-    from exporters.mitsuba import to_dict
     from reference import mitsuba
 
-    exp = to_dict(scene)
+    # Exports are remembered per scene by reference.mitsuba, so the runs below reuse them.
+    exp = mitsuba.export(scene)
     info["version"] = mitsuba.version()
     info["mismatches"] = list(exp.mismatches)
     variant, why = mitsuba.select_variant()
@@ -539,7 +539,7 @@ def _run_mitsuba(scene, shape, ours, options, gates, rec, ctx, size, have_lit, c
                           timings, have_lit, csg_ids,
                           lambda pts, nrm: mitsuba.shadow_oracle(scene, pts, normals=nrm, no_cache=options.no_cache))
     # Shading: Mitsuba's direct light against our local terms, only where exact.
-    reasons = _direct_blockers(to_dict(scene, shading="local"))
+    reasons = _direct_blockers(mitsuba.export(scene, shading="local"))
     if any(e > 0 for e in exp.tessellation_error.values()):
         reasons.append("some objects are tessellated for Mitsuba (their shading normals and silhouettes differ)")
     if options.tracer_cmd and tracer is None:
@@ -627,10 +627,9 @@ def _error_vs_time(scene, refs, wanted, options) -> list[dict]:
     # undone per pixel, so a curve over sample counts needs inverse-square lights.
     inverse_square = all(l.falloff == "inverse_square" for l in scene.lights)
     if "mitsuba" in wanted and refs.ok("mitsuba") and scene.camera.square_pixels and inverse_square:
-        from exporters.mitsuba import to_dict
         from reference import mitsuba
 
-        exp = to_dict(scene, shading="local")
+        exp = mitsuba.export(scene, shading="local")
         if not _direct_blockers(exp) and not any(e > 0 for e in exp.tessellation_error.values()):
             plan = make_plan(scene)
             plan.reflection = plan.refraction = False
