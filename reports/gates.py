@@ -135,9 +135,7 @@ def hits_gates(scene, ours: dict, ref: dict, reference: str, *, scene_size: floa
                              "band_pixels": int(band.sum())})]
     same = interior & hit_a & hit_b & (a["id"] == b["id"])
     err = np.linalg.norm(a["P"] - b["P"], axis=-1)
-    allowed = np.zeros(err.shape) if tolerance_map is None else np.array(tolerance_map, float)
-    if "_storage" in ours:
-        allowed = allowed + ours["_storage"]
+    allowed = np.zeros(err.shape) if tolerance_map is None else np.asarray(tolerance_map, float)
     if relative_to == "distance":
         eye = np.asarray(scene.camera.eye, float)
         view = a["P"] - eye

@@ -143,18 +143,20 @@ def _external_tracer(cmd: str, scene_path: Path, scene, timeout: float) -> dict:
     return {k: np.asarray(v, float) if k != "id" else v for k, v in frame.items()}
 
 
-def _ours(scene, path: Path, options: SuiteOptions, tracer: Callable | None) -> tuple[dict, float]:
+def _ours(scene, path: Path, options: SuiteOptions, tracer: Callable | None):
+    """Our (or the user's) frame, its time, and the position slack its storage needs (or None)."""
     t0 = time.perf_counter()
+    slack = None
     if tracer is not None:
         frame = tracer(scene)
     elif options.tracer_cmd:
         frame = _external_tracer(options.tracer_cmd, path, scene, options.timeout)
         # An EXR holds float32: positions are only as exact as their storage.
         p = np.stack([frame[f"P.{c}"] for c in "XYZ"], -1)
-        frame["_storage"] = 2.0 * np.sqrt(3.0) * np.spacing(np.abs(p).max(-1).astype(np.float32)).astype(float)
+        slack = 2.0 * np.sqrt(3.0) * np.spacing(np.abs(p).max(-1).astype(np.float32)).astype(float)
     else:
         frame = render(scene, aovs="all")
-    return frame, time.perf_counter() - t0
+    return frame, time.perf_counter() - t0, slack
 
 
 def _local_render(scene, tracer: Callable | None) -> dict:
@@ -284,12 +286,12 @@ def run_scene(path: Path, options: SuiteOptions, *, refs: _Refs | None = None,
     gates: list[G.GateResult] = []
 
     # Stage 1: our tracer.
-    ours, t_ours = _ours(scene, path, options, tracer)
+    ours, t_ours, slack = _ours(scene, path, options, tracer)
     rec["timings"]["ours"] = t_ours
     nc, nr = scene.camera.resolution
     shape = (nr, nc)
     ctx.save_rgb("ours", stack_rgb(ours))
-    if "_storage" in ours:
+    if slack is not None:
         left.append({"what": "double-precision positions", "why": "the tracer's EXR stores float32: position "
                                                                   "gates allow its rounding"})
     o, d = primary_rays(scene)
@@ -313,6 +315,7 @@ def run_scene(path: Path, options: SuiteOptions, *, refs: _Refs | None = None,
         left.append({"what": "csg gates", "why": "the scene has no CSG object"})
 
     ref_frames: dict[str, dict] = {}
+    mitsuba_tolerance = None  # (allowed position error, exactly represented) maps of Mitsuba's geometry
     for ref in wanted:
         info = {"status": "ran", "reason": "", "version": "", "mismatches": [], "seconds": 0.0}
         rec["references"][ref] = info
@@ -325,10 +328,10 @@ def run_scene(path: Path, options: SuiteOptions, *, refs: _Refs | None = None,
         try:
             if ref == "povray":
                 ref_frames[ref] = _run_povray(scene, o, d, shape, ours, options, gates, rec, ctx, size,
-                                              have_lit, csg_ids, info, tracer)
+                                              have_lit, csg_ids, info, tracer, slack)
             else:
-                ref_frames[ref] = _run_mitsuba(scene, shape, ours, options, gates, rec, ctx, size, have_lit,
-                                               csg_ids, info, tracer)
+                ref_frames[ref], *mitsuba_tolerance = _run_mitsuba(scene, shape, ours, options, gates, rec, ctx,
+                                                                   size, have_lit, csg_ids, info, tracer, slack)
         except (ReferenceFailed, ReferenceMissing) as e:
             info.update(status="error", reason=str(e))
             gates.append(G.GateResult("reference", ref, "fail", why=str(e)))
@@ -336,7 +339,7 @@ def run_scene(path: Path, options: SuiteOptions, *, refs: _Refs | None = None,
         rec["timings"][ref] = info["seconds"]
 
     # Stage 3: who is the odd one out?
-    rec["outlier"] = _outlier(scene, gates, ref_frames, size)
+    rec["outlier"] = _outlier(scene, gates, ref_frames, size, mitsuba_tolerance)
 
     # Stage 4: error against run time, for the scenes that ask for it.
     if options.error_vs_time and (scene.suite or {}).get("error_vs_time") and tracer is None \
@@ -351,7 +354,7 @@ def run_scene(path: Path, options: SuiteOptions, *, refs: _Refs | None = None,
     return _jsonable(rec)
 
 
-def _run_povray(scene, o, d, shape, ours, options, gates, rec, ctx, size, have_lit, csg_ids, info, tracer):
+def _run_povray(scene, o, d, shape, ours, options, gates, rec, ctx, size, have_lit, csg_ids, info, tracer, slack):
     from exporters.povray import to_sdl
     from reference import povray
 
@@ -361,7 +364,7 @@ def _run_povray(scene, o, d, shape, ours, options, gates, rec, ctx, size, have_l
     res = povray.trace_oracle(scene, o, d, no_cache=options.no_cache)
     t_oracle = time.perf_counter() - t0
     frame = _pov_frame(res, d, shape)
-    hg, extra = G.hits_gates(scene, ours, frame, "povray", scene_size=size)
+    hg, extra = G.hits_gates(scene, ours, frame, "povray", scene_size=size, tolerance_map=slack)
     gates += hg
     rec["metrics"]["povray"] = {"hits": extra["metrics"]}
     ctx.save_u8("hits_povray", _mask_image(*extra["masks"]["hits"][:2]))
@@ -505,7 +508,8 @@ def _tlists_povray(scene, ours, frame, o, d, csg_ids, options, tlister=None):
     return G.tlist_gate(scene, ours_lists, ref_lists, steps)
 
 
-def _run_mitsuba(scene, shape, ours, options, gates, rec, ctx, size, have_lit, csg_ids, info, tracer):
+def _run_mitsuba(scene, shape, ours, options, gates, rec, ctx, size, have_lit, csg_ids, info, tracer, slack):
+    """Mitsuba's gates; returns its frame and the (allowed error, exact) maps of its geometry."""
     from reference import mitsuba
 
     # Exports are remembered per scene by reference.mitsuba, so the runs below reuse them.
@@ -525,7 +529,8 @@ def _run_mitsuba(scene, shape, ours, options, gates, rec, ctx, size, have_lit, c
     ref_normals = "Ns" if "Ns.X" in frame else "N"
     # Normals of tessellated objects are only as good as their facets: judge exact objects only.
     exact = tess[np.where(ids >= 0, ids, len(scene.objects))] == 0
-    hg, extra = G.hits_gates(scene, ours, frame, "mitsuba", scene_size=size, tolerance_map=allowed,
+    hg, extra = G.hits_gates(scene, ours, frame, "mitsuba", scene_size=size,
+                             tolerance_map=allowed if slack is None else allowed + slack,
                              ref_normals=ref_normals, relative_to="distance", exact_normals=exact)
     if not exact[ids >= 0].all():
         rec["left_out"].append({"what": "mitsuba normals of tessellated objects",
@@ -561,8 +566,7 @@ def _run_mitsuba(scene, shape, ours, options, gates, rec, ctx, size, have_lit, c
 
         ctx.save_u8("diff_mitsuba", metrics.heatmap(rel, vmax=1e-3))
     info["times"] = timings
-    frame["_allowed"], frame["_exact"] = allowed, exact  # for the reference-against-reference check
-    return frame
+    return frame, allowed, exact
 
 
 # Export notes that do not affect a 1-spp, one-light-at-a-time direct render
@@ -575,7 +579,7 @@ def _direct_blockers(exp) -> list[str]:
     return [m for m in exp.mismatches if not any(k in m for k in _DIRECT_OK)]
 
 
-def _outlier(scene, gates, ref_frames, size):
+def _outlier(scene, gates, ref_frames, size, mitsuba_tolerance):
     from reference import metrics
 
     geometric = {"hits", "positions", "normals", "shadows", "csg", "csg_tlists"}
@@ -588,7 +592,7 @@ def _outlier(scene, gates, ref_frames, size):
         mf = ref_frames["mitsuba"]
         pg, _ = G.hits_gates(scene, ref_frames["povray"], mf, "mitsuba", scene_size=size,
                              ref_normals="Ns" if "Ns.X" in mf else "N", relative_to="distance",
-                             tolerance_map=mf.get("_allowed"), exact_normals=mf.get("_exact"))
+                             tolerance_map=mitsuba_tolerance[0], exact_normals=mitsuba_tolerance[1])
         fails[("povray", "mitsuba")] = any(g.status == "fail" for g in pg)
     if len(fails) < 3:
         if fails.get(("ours", "povray")) or fails.get(("ours", "mitsuba")):
