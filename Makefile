@@ -37,7 +37,7 @@ bench: $(STAMP)
 # Regenerate the pages that are generated from code (tests check they are current).
 docs: $(STAMP)
 	$(BIN)/raycheck schema --markdown > docs/scene-format.md
-	$(BIN)/python -c "from reports.gates import gates_markdown; print(gates_markdown())" > docs/gates.md
+	$(BIN)/python -c "from raycheck.reports.gates import gates_markdown; print(gates_markdown())" > docs/gates.md
 
 # Re-resolve the pinned, hashed dependency set after editing pyproject.toml.
 lock:

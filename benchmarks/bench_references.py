@@ -15,8 +15,8 @@ import argparse
 import dataclasses
 import time
 
-from reports.suite import BUILTIN_SUITE
-from tracer import load_scene, render
+from raycheck.reports.suite import BUILTIN_SUITE
+from raycheck.tracer import load_scene, render
 
 SCENES = ["02_sphere", "09_shadow", "13_mirror", "19_csg_drilled_cube", "26_showcase", "27_many_objects"]
 
@@ -45,7 +45,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--scenes", default=",".join(SCENES))
     a = ap.parse_args()
-    from reference import mitsuba, povray
+    from raycheck.reference import mitsuba, povray
 
     pov_ok, pov_why = povray.available()
     mi_ok, mi_why = mitsuba.available()

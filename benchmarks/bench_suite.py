@@ -15,7 +15,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-from reports.suite import BUILTIN_SUITE, SuiteOptions, discover, run_suite
+from raycheck.reports.suite import BUILTIN_SUITE, SuiteOptions, discover, run_suite
 
 
 def once(label, report_dir):
@@ -23,7 +23,7 @@ def once(label, report_dir):
     results = run_suite(discover([str(BUILTIN_SUITE)]), SuiteOptions(report_dir=Path(report_dir)))
     t_suite = time.perf_counter() - t0
     t0 = time.perf_counter()
-    from reports.html import write_html
+    from raycheck.reports.html import write_html
 
     write_html(results, Path(report_dir))
     t_report = time.perf_counter() - t0

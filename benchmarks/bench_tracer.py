@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from tracer import RenderStats, render, scene_from_dict
+from raycheck.tracer import RenderStats, render, scene_from_dict
 
 
 def ten_spheres(res=(512, 512), samples=1):

@@ -14,9 +14,9 @@ import contextlib
 
 import numpy as np
 
-import tracer.offsets as offsets
-import tracer.shapes as shapes
-from reference.stability import run_case
+import raycheck.tracer.offsets as offsets
+import raycheck.tracer.shapes as shapes
+from raycheck.reference.stability import run_case
 
 
 @contextlib.contextmanager

@@ -93,8 +93,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tracer.errors import ReferenceFailed, UsageError
-from tracer.scene import Material, Node, Scene
+from raycheck.tracer.errors import ReferenceFailed, UsageError
+from raycheck.tracer.scene import Material, Node, Scene
 
 __all__ = [
     "MitsubaExport",

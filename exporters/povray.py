@@ -252,7 +252,7 @@ class _Writer:
 
 def _object_box(node) -> tuple[np.ndarray, np.ndarray]:
     """A world AABB containing a primitive or CSG node (union of its leaves; planes are unbounded)."""
-    from tracer.transforms import aabb_of_box
+    from raycheck.tracer.transforms import aabb_of_box
 
     if node.is_csg:
         boxes = [_object_box(c) for c in node.children]

@@ -17,7 +17,7 @@ import os
 import sys
 from pathlib import Path
 
-from tracer.errors import RaycheckError, UsageError
+from raycheck.tracer.errors import RaycheckError, UsageError
 
 __all__ = ["main"]
 
@@ -63,8 +63,8 @@ def _write_text(path: str, text: str):
 
 
 def cmd_render(a) -> int:
-    from tracer import RenderStats, load_scene, render
-    from tracer.imageio import write_image
+    from raycheck.tracer import RenderStats, load_scene, render
+    from raycheck.tracer.imageio import write_image
 
     scene = load_scene(a.scene)
     out = Path(a.output)
@@ -76,7 +76,7 @@ def cmd_render(a) -> int:
     write_image(out, frame, metadata={"scene": a.scene, "samples": stats.samples})
     report = None
     if a.extents_report:
-        from tracer.render import extent_report
+        from raycheck.tracer.render import extent_report
 
         report = extent_report(scene, samples=a.samples)
         print(f"{'object':<28} {'N':>9} {'f':>6} {'m':>7} {'predicted':>9} {'measured':>9}", file=sys.stderr)
@@ -98,8 +98,8 @@ def cmd_render(a) -> int:
 
 
 def cmd_probe(a) -> int:
-    from tracer import load_scene
-    from tracer.probe import pixel_ray, probe_ray
+    from raycheck.tracer import load_scene
+    from raycheck.tracer.probe import pixel_ray, probe_ray
 
     scene = load_scene(a.scene)
     if a.pixel is not None:
@@ -158,7 +158,7 @@ def _print_tree(node, depth):
 
 
 def cmd_plan(a) -> int:
-    from tracer import load_scene, make_plan
+    from raycheck.tracer import load_scene, make_plan
 
     scene = load_scene(a.scene)
     plan = make_plan(scene, aovs=tuple(a.aov.split(",")) if a.aov else ())
@@ -170,7 +170,7 @@ def cmd_plan(a) -> int:
 
 
 def cmd_schema(a) -> int:
-    from tracer.spec import json_schema, markdown_reference
+    from raycheck.tracer.spec import json_schema, markdown_reference
 
     if a.markdown:
         print(markdown_reference())
@@ -180,17 +180,17 @@ def cmd_schema(a) -> int:
 
 
 def cmd_export(a) -> int:
-    from tracer import load_scene
+    from raycheck.tracer import load_scene
 
     scene = load_scene(a.scene)
     if a.to == "povray":
-        from exporters.povray import to_sdl
+        from raycheck.exporters.povray import to_sdl
 
         exp = to_sdl(scene)
         _write_text(a.output, exp.text)
         mismatches = exp.mismatches
     else:
-        from exporters.mitsuba import to_dict, to_xml
+        from raycheck.exporters.mitsuba import to_dict, to_xml
 
         exp = to_dict(scene)  # once: the XML and the list of differences come from the same export
         xml, files = to_xml(exp)
@@ -206,9 +206,9 @@ def cmd_export(a) -> int:
 
 
 def cmd_reference(a) -> int:
-    from tracer import load_scene
-    from tracer.imageio import write_image
-    from reference.runner import reference_frame
+    from raycheck.tracer import load_scene
+    from raycheck.tracer.imageio import write_image
+    from raycheck.reference.runner import reference_frame
 
     scene = load_scene(a.scene)
     frame, info = reference_frame(scene, renderer=a.renderer, oracle=a.oracle, samples=a.samples,
@@ -221,19 +221,19 @@ def cmd_reference(a) -> int:
 
 
 def cmd_suite(a) -> int:
-    from reports.suite import run_suite_cli
+    from raycheck.reports.suite import run_suite_cli
 
     return run_suite_cli(a)
 
 
 def cmd_compare(a) -> int:
-    from reports.suite import run_compare_cli
+    from raycheck.reports.suite import run_compare_cli
 
     return run_compare_cli(a)
 
 
 def cmd_stability(a) -> int:
-    from reports.stability import run_stability_cli
+    from raycheck.reports.stability import run_stability_cli
 
     return run_stability_cli(a)
 

@@ -39,9 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
-from exporters import mitsuba as mx
-from tracer.errors import ReferenceFailed, ReferenceMissing
-from tracer.scene import Scene
+from raycheck.exporters import mitsuba as mx
+from raycheck.tracer.errors import ReferenceFailed, ReferenceMissing
+from raycheck.tracer.scene import Scene
 
 from . import cache
 
@@ -66,7 +66,6 @@ SCALAR_VARIANT = "scalar_rgb"
 PROBE_TIMEOUT = 120.0
 DEFAULT_TIMEOUT = 300.0
 _LIB_DIRS = ("/usr/lib/x86_64-linux-gnu", "/usr/lib/aarch64-linux-gnu", "/usr/lib/wsl/lib", "/usr/lib64", "/usr/lib")
-_REPO = Path(__file__).resolve().parent.parent
 _VARIANTS: dict = {}  # per-process decision, by (libLLVM path probed, RAYCHECK_MITSUBA_VARIANT)
 
 
@@ -142,8 +141,8 @@ print('RAYCHECK-PROBE', sys.argv[1], repr(t), '.'.join(str(v) for v in ver))
 
 def _probe(variant: str, env: dict, timeout: float) -> tuple[bool, str]:
     try:
-        r = subprocess.run([sys.executable, "-c", _PROBE, variant], env=env, capture_output=True, text=True,
-                           timeout=timeout, cwd=str(_REPO))
+        r = subprocess.run([sys.executable, "-P", "-c", _PROBE, variant], env=env, capture_output=True,
+                           text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
         return False, f"{variant} probe timed out after {timeout:g} s"
     lines = [l for l in r.stdout.splitlines() if l.startswith("RAYCHECK-PROBE")]
@@ -251,7 +250,6 @@ def _worker_env(llvm_path: str | None) -> dict:
     env = dict(os.environ)
     if llvm_path:
         env["DRJIT_LIBLLVM_PATH"] = llvm_path
-    env["PYTHONPATH"] = str(_REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     return env
 
 
@@ -276,8 +274,8 @@ def _run_worker(op: str, exp: mx.MitsubaExport | None, variant: str, *, options:
         np.savez(jobdir / "in.npz", **(arrays or {}))
         env = _worker_env(os.environ.get("DRJIT_LIBLLVM_PATH") or find_libllvm()[0])
         try:
-            r = subprocess.run([sys.executable, "-m", "reference._mitsuba_worker", str(jobdir)], env=env,
-                               cwd=str(_REPO), capture_output=True, text=True, timeout=timeout)
+            r = subprocess.run([sys.executable, "-P", "-m", "raycheck.reference._mitsuba_worker", str(jobdir)],
+                               env=env, cwd=str(jobdir), capture_output=True, text=True, timeout=timeout)
         except subprocess.TimeoutExpired:
             raise ReferenceFailed(f"Mitsuba worker ({op}, {variant}) timed out after {timeout:g} s") from None
         if r.returncode != 0 or not (jobdir / "out.npz").exists():

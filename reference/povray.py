@@ -67,8 +67,8 @@ from pathlib import Path
 
 import numpy as np
 
-from exporters.povray import fmt_num, objects_sdl, object_identifier, to_sdl
-from tracer.errors import ReferenceFailed, ReferenceMissing, UsageError
+from raycheck.exporters.povray import fmt_num, objects_sdl, object_identifier, to_sdl
+from raycheck.tracer.errors import ReferenceFailed, ReferenceMissing, UsageError
 
 from . import cache
 
@@ -529,7 +529,7 @@ def _read_png16(data: bytes) -> np.ndarray:
 
 
 def _read_exr(data: bytes) -> np.ndarray:
-    from tracer.imageio import read_exr, stack_rgb
+    from raycheck.tracer.imageio import read_exr, stack_rgb
 
     with tempfile.NamedTemporaryFile(suffix=".exr") as f:
         f.write(data)

@@ -6,8 +6,8 @@ import time
 
 import numpy as np
 
-from tracer import primary_rays
-from tracer.errors import UsageError
+from raycheck.tracer import primary_rays
+from raycheck.tracer.errors import UsageError
 
 __all__ = ["reference_frame", "oracle_frame"]
 
@@ -22,7 +22,7 @@ def oracle_frame(scene, renderer: str, *, no_cache: bool = False) -> dict:
     shape = (nr, nc)
     o, d = primary_rays(scene)
     if renderer == "povray":
-        from reference import povray
+        from raycheck.reference import povray
 
         res = povray.trace_oracle(scene, o, d, no_cache=no_cache)
         hit = np.asarray(res["hit"], bool)
@@ -31,7 +31,7 @@ def oracle_frame(scene, renderer: str, *, no_cache: bool = False) -> dict:
         P, N = np.asarray(res["P"]), np.asarray(res["N"])
         occ_fn = povray.shadow_oracle
     elif renderer == "mitsuba":
-        from reference import mitsuba
+        from raycheck.reference import mitsuba
 
         frame = dict(mitsuba.render_aov(scene, no_cache=no_cache))
         hit = np.asarray(frame["id"]).ravel() >= 0
@@ -65,7 +65,7 @@ def reference_frame(scene, *, renderer: str, oracle: bool = False, samples: int 
     if oracle:
         frame = oracle_frame(scene, renderer, no_cache=no_cache)
     elif renderer == "povray":
-        from reference import povray
+        from raycheck.reference import povray
 
         r = povray.render(scene, samples=samples, no_cache=no_cache)
         frame = dict(r.frame)
@@ -73,7 +73,7 @@ def reference_frame(scene, *, renderer: str, oracle: bool = False, samples: int 
         for m in r.mismatches:
             info.setdefault("mismatches", []).append(m)
     elif renderer == "mitsuba":
-        from reference import mitsuba
+        from raycheck.reference import mitsuba
 
         if samples < 1:
             raise UsageError("samples must be at least 1")

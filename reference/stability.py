@@ -32,7 +32,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from tracer.transforms import scale as _S, translate as _T
+from raycheck.tracer.transforms import scale as _S, translate as _T
 
 from . import exact as X
 
@@ -209,20 +209,20 @@ class TracerAPI:
 
     def intersect(self, scene, origins, directions, *, t_min=0.0, precision="float64", extents=None) -> dict:
         """Nearest hits: dict with ``t`` (inf on a miss), ``hit``, ``id``, ``P``, ``N``."""
-        from tracer.engine import intersect_rays
+        from raycheck.tracer.engine import intersect_rays
 
         kw = {} if extents is None else {"extents": extents}
         return intersect_rays(scene, origins, directions, t_min=t_min, precision=precision, **kw)
 
     def tlists(self, scene, origins, directions, *, object_index=0, precision="float64") -> list:
         """Entry/exit t-lists of one top-level object: list of (k, 2) arrays."""
-        from tracer.engine import object_tlists
+        from raycheck.tracer.engine import object_tlists
 
         return object_tlists(scene, origins, directions, object_index, precision=precision)
 
     def slab(self, origins, directions, lo, hi, *, precision="float64"):
         """The bounding-box slab test: (t_near, t_far), hit where t_near <= t_far."""
-        from tracer.shapes import slab
+        from raycheck.tracer.shapes import slab
 
         dt = _DT[precision]
         out = slab(np.asarray(origins).astype(dt), np.asarray(directions).astype(dt),
@@ -232,7 +232,7 @@ class TracerAPI:
     def bbox(self, scene, origins, directions, lo, hi, *, precision="float64"):
         """The engine's own bounding-box test (the one culling uses): (near, far)."""
         try:
-            from tracer.engine import Engine, _Query
+            from raycheck.tracer.engine import Engine, _Query
 
             eng = Engine(scene, precision=precision)
             o = eng.to_local(origins)
@@ -259,8 +259,8 @@ class TracerAPI:
         Returns ``t``, ``hit`` of the new rays and ``origin_local``, ``shift``
         (the world origin is exactly ``shift + origin_local``).
         """
-        from tracer.engine import Engine
-        from tracer.offsets import offset_distance, spawn_ray
+        from raycheck.tracer.engine import Engine
+        from raycheck.tracer.offsets import offset_distance, spawn_ray
 
         eng = Engine(scene, precision=precision)
         p = eng.to_local(points)
@@ -280,8 +280,8 @@ class TracerAPI:
         Returns ``hit``, ``id``, ``t``, ``p_local``, ``N``, feeler ``origin_local``,
         ``shift`` (world = shift + local, exactly) and ``occluded`` (n,) bool.
         """
-        from tracer.engine import Engine
-        from tracer.offsets import feeler_t_max, offset_distance, spawn_ray
+        from raycheck.tracer.engine import Engine
+        from raycheck.tracer.offsets import feeler_t_max, offset_distance, spawn_ray
 
         eng = Engine(scene, precision=precision)
         o = eng.to_local(origins)
@@ -306,14 +306,14 @@ class TracerAPI:
 
     def lit(self, scene, *, precision="float64", light=0) -> dict:
         """Render the scene's camera; ``lit`` (rows, cols) in [0, 1] and ``id``."""
-        from tracer import render
+        from raycheck.tracer import render
 
         f = render(scene, aovs="lit,id", precision=precision)
         return {"lit": np.asarray(f[f"lit.{light}"], float), "id": np.asarray(f["id"])}
 
     def refract(self, d, n, eta, *, precision="float64"):
         """Refraction (dir (n, 3), tir (n,)): the tracer's standalone function, if any."""
-        for mod, name in (("tracer.shading", "refract"), ("tracer.optics", "refract")):
+        for mod, name in (("raycheck.tracer.shading", "refract"), ("raycheck.tracer.optics", "refract")):
             try:
                 m = __import__(mod, fromlist=[name])
             except ImportError:
@@ -358,7 +358,7 @@ def _rand_unit(rng, n):
 
 
 def _node(shape, m=None, params=None, children=None, name=None):
-    from tracer.scene import DEFAULT_MATERIAL, Node
+    from raycheck.tracer.scene import DEFAULT_MATERIAL, Node
 
     m = np.eye(4) if m is None else np.asarray(m, float)
     csg = children is not None
@@ -368,7 +368,7 @@ def _node(shape, m=None, params=None, children=None, name=None):
 
 def _scene(objects, *, eye=(0.0, 0.0, 0.0), precision="float64", extents=True, lights=(), look_at=None,
            resolution=(1, 1), half=(1.0, 1.0), distance=1.0, up=(0.0, 1.0, 0.0)):
-    from tracer.scene import Camera, Light, RenderSettings, Scene
+    from raycheck.tracer.scene import Camera, Light, RenderSettings, Scene
 
     k = 0
     for o in objects:
@@ -1644,7 +1644,7 @@ def _trace_s14(ci, api):
 
 
 def _check_s14(ci, tr):
-    from tracer.errors import RaycheckError
+    from raycheck.tracer.errors import RaycheckError
 
     out = []
     for c in ci.configs:

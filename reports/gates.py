@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from reference import metrics
+from raycheck.reference import metrics
 
 __all__ = ["DEFAULTS", "GATE_DOCS", "GateResult", "threshold", "hits_gates", "shadow_gates", "csg_gates",
            "tlist_gate", "shading_gate_povray", "shading_gate_mitsuba"]

@@ -44,7 +44,7 @@ def format_failures(rec: dict) -> str:
 def check_scene(path, *, strict: bool = False, tracer=None, tracer_cmd: str | None = None,
                 report_dir: str | None = None) -> dict:
     """Run one scene through every gate; raise AssertionError or skip, return the record."""
-    from reports.suite import SuiteOptions, run_scene
+    from raycheck.reports.suite import SuiteOptions, run_scene
 
     options = SuiteOptions(strict=strict, tracer_cmd=tracer_cmd, error_vs_time=False,
                            report_dir=Path(report_dir) if report_dir else None)

@@ -41,7 +41,7 @@ REGIMES = {
 
 
 def _sphere_scene(centre, radius, eye, look_at):
-    from tracer import scene_from_dict
+    from raycheck.tracer import scene_from_dict
 
     doc = {"camera": {"eye": list(eye), "look_at": list(look_at), "fov": 30, "resolution": [24, 24]},
            "materials": {"white": {"color": [1, 1, 1], "ambient": 1.0, "diffuse": 0.0}},
@@ -73,14 +73,14 @@ def measure_regimes(*, regimes=None, references=("povray", "mitsuba"), fast: boo
         position error relative to the radius (or ``None`` where the renderer
         is missing, with its reason under ``missing``).
     """
-    from reference.exact import exact_hits
-    from tracer import intersect_rays, primary_rays
+    from raycheck.reference.exact import exact_hits
+    from raycheck.tracer import intersect_rays, primary_rays
 
     mods = {}
     missing = {}
     for name in references:
         try:
-            mod = __import__(f"reference.{name}", fromlist=["available"])
+            mod = __import__(f"raycheck.reference.{name}", fromlist=["available"])
             ok, why = mod.available()
         except ImportError as e:
             ok, why = False, str(e)
@@ -132,7 +132,7 @@ def measure_regimes(*, regimes=None, references=("povray", "mitsuba"), fast: boo
 
 def run_stability(*, cases=None, precisions=("float64", "float32"), fast=False, regimes=True) -> dict:
     """Run the catalogue cases (and the regime sweeps): the stability record."""
-    from reference.stability import CASES, run_cases
+    from raycheck.reference.stability import CASES, run_cases
 
     ids = list(CASES) if not cases else cases
     t0 = time.perf_counter()
@@ -220,8 +220,8 @@ band around the silhouette, and the worst position error relative to the radius.
 
 
 def run_stability_cli(a) -> int:
-    from reference.stability import CASES
-    from tracer.errors import UsageError
+    from raycheck.reference.stability import CASES
+    from raycheck.tracer.errors import UsageError
 
     cases = [c.strip().upper() for c in a.cases.split(",")] if a.cases else None
     for c in cases or []:

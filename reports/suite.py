@@ -34,9 +34,9 @@ from typing import Callable
 
 import numpy as np
 
-from tracer import Engine, load_scene, make_plan, primary_rays, render
-from tracer.errors import RaycheckError, ReferenceFailed, ReferenceMissing, SceneError, UsageError
-from tracer.imageio import read_exr, stack_rgb, write_image
+from raycheck.tracer import Engine, load_scene, make_plan, primary_rays, render
+from raycheck.tracer.errors import RaycheckError, ReferenceFailed, ReferenceMissing, SceneError, UsageError
+from raycheck.tracer.imageio import read_exr, stack_rgb, write_image
 
 from . import gates as G
 
@@ -193,10 +193,10 @@ class _Refs:
 
 def _module(name):
     if name == "povray":
-        from reference import povray
+        from raycheck.reference import povray
 
         return povray
-    from reference import mitsuba
+    from raycheck.reference import mitsuba
 
     return mitsuba
 
@@ -241,7 +241,7 @@ def _srgb_to_linear(x):
 
 
 def _mask_image(a, b):
-    from reference import metrics
+    from raycheck.reference import metrics
 
     return metrics.mismatch_image(a, b)
 
@@ -355,8 +355,8 @@ def run_scene(path: Path, options: SuiteOptions, *, refs: _Refs | None = None,
 
 
 def _run_povray(scene, o, d, shape, ours, options, gates, rec, ctx, size, have_lit, csg_ids, info, tracer, slack):
-    from exporters.povray import to_sdl
-    from reference import povray
+    from raycheck.exporters.povray import to_sdl
+    from raycheck.reference import povray
 
     info["version"] = povray.version()
     info["mismatches"] = list(to_sdl(scene).mismatches)
@@ -401,7 +401,7 @@ def _run_povray(scene, o, d, shape, ours, options, gates, rec, ctx, size, have_l
             g.why = "values above 1 were compared through POV-Ray's half-float EXR (precision 2^-11)"
         gates.append(g)
         rec["metrics"]["povray"]["shading"] = g.details
-        from reference import metrics
+        from raycheck.reference import metrics
 
         ctx.save_u8("diff_povray", metrics.heatmap(err, vmax=8.0))
         try:
@@ -457,7 +457,7 @@ def _shadows_on_off(scene, ours, extra, options, ctx) -> G.GateResult:
     """
     import dataclasses
 
-    from reference import povray
+    from raycheck.reference import povray
 
     ids = np.asarray(ours["id"])
     plain = np.zeros(len(scene.objects) + 1, bool)
@@ -488,8 +488,8 @@ def _shadows_on_off(scene, ours, extra, options, ctx) -> G.GateResult:
 
 
 def _tlists_povray(scene, ours, frame, o, d, csg_ids, options, tlister=None):
-    from reference import povray
-    from tracer import object_tlists
+    from raycheck.reference import povray
+    from raycheck.tracer import object_tlists
 
     tlister = tlister or (lambda sc, oo, dd, j: object_tlists(sc, oo, dd, j))
     rng = np.random.default_rng(1234)
@@ -510,7 +510,7 @@ def _tlists_povray(scene, ours, frame, o, d, csg_ids, options, tlister=None):
 
 def _run_mitsuba(scene, shape, ours, options, gates, rec, ctx, size, have_lit, csg_ids, info, tracer, slack):
     """Mitsuba's gates; returns its frame and the (allowed error, exact) maps of its geometry."""
-    from reference import mitsuba
+    from raycheck.reference import mitsuba
 
     # Exports are remembered per scene by reference.mitsuba, so the runs below reuse them.
     exp = mitsuba.export(scene)
@@ -562,7 +562,7 @@ def _run_mitsuba(scene, shape, ours, options, gates, rec, ctx, size, have_lit, c
         local = stack_rgb(_local_render(scene, tracer))
         g, rel = G.shading_gate_mitsuba(scene, local, ref_rgb, extra["interior"] & extra["same"])
         gates.append(g)
-        from reference import metrics
+        from raycheck.reference import metrics
 
         ctx.save_u8("diff_mitsuba", metrics.heatmap(rel, vmax=1e-3))
     info["times"] = timings
@@ -580,7 +580,7 @@ def _direct_blockers(exp) -> list[str]:
 
 
 def _outlier(scene, gates, ref_frames, size, mitsuba_tolerance):
-    from reference import metrics
+    from raycheck.reference import metrics
 
     geometric = {"hits", "positions", "normals", "shadows", "csg", "csg_tlists"}
     fails = {}
@@ -619,8 +619,8 @@ def _error_vs_time(scene, refs, wanted, options) -> list[dict]:
         out.append({"renderer": "ours", "samples": k, "seconds": time.perf_counter() - t0,
                     "error": float(np.sqrt(np.mean((img - conv) ** 2)))})
     if "povray" in wanted and refs.ok("povray"):
-        from exporters.povray import to_sdl
-        from reference import povray
+        from raycheck.exporters.povray import to_sdl
+        from raycheck.reference import povray
 
         if not to_sdl(scene).mismatches:
             for k in EVT_SAMPLES + (EVT_CONVERGED,):
@@ -631,7 +631,7 @@ def _error_vs_time(scene, refs, wanted, options) -> list[dict]:
     # undone per pixel, so a curve over sample counts needs inverse-square lights.
     inverse_square = all(l.falloff == "inverse_square" for l in scene.lights)
     if "mitsuba" in wanted and refs.ok("mitsuba") and scene.camera.square_pixels and inverse_square:
-        from reference import mitsuba
+        from raycheck.reference import mitsuba
 
         exp = mitsuba.export(scene, shading="local")
         if not _direct_blockers(exp) and not any(e > 0 for e in exp.tessellation_error.values()):

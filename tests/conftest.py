@@ -7,7 +7,7 @@ import copy
 import numpy as np
 import pytest
 
-from tracer import scene_from_dict
+from raycheck.tracer import scene_from_dict
 
 
 def require_reference(name: str):
@@ -18,7 +18,7 @@ def require_reference(name: str):
     import importlib
     import os
 
-    mod = importlib.import_module(f"reference.{name}")
+    mod = importlib.import_module(f"raycheck.reference.{name}")
     ok, why = mod.available()
     if not ok:
         if os.environ.get("RAYCHECK_STRICT") == "1":

@@ -115,7 +115,7 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, tmp_path, capsys)
 
 
 def test_oversized_file(tmp_path, capsys, monkeypatch):
-    from tracer import spec
+    from raycheck.tracer import spec
 
     monkeypatch.setitem(spec.LIMITS, "scene_file_bytes", 1000)
     scene = tmp_path / "big.yaml"

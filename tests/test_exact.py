@@ -13,9 +13,9 @@ import mpmath
 import numpy as np
 import pytest
 
-from reference import exact as X
-from reference import stability as S
-from tracer.transforms import scale as Sc, translate as T
+from raycheck.reference import exact as X
+from raycheck.reference import stability as S
+from raycheck.tracer.transforms import scale as Sc, translate as T
 
 mp = X.mp
 SQ = mp.sqrt
@@ -398,7 +398,7 @@ def test_csg_regularised_sets_and_flipped_normals():
 
 
 def test_node_and_spec_agree_and_scene_picks_the_nearest():
-    from tracer.scene import DEFAULT_MATERIAL, Node
+    from raycheck.tracer.scene import DEFAULT_MATERIAL, Node
 
     m = T([0.0, 0.0, -5.0])
     node = Node("sphere", "s", m, m, DEFAULT_MATERIAL, {}, [], "", 0)

@@ -12,9 +12,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from reports.suite import BUILTIN_SUITE, SuiteOptions, run_scene
-from tracer import Camera, make_plan, render
-from tracer import transforms as tf
+from raycheck.reports.suite import BUILTIN_SUITE, SuiteOptions, run_scene
+from raycheck.tracer import Camera, make_plan, render
+from raycheck.tracer import transforms as tf
 
 from conftest import require_reference
 
@@ -87,7 +87,7 @@ class _SwappedCsg:
         return render(_swap_op(scene, 1, self.op), aovs="all")
 
     def tlists(self, scene, o, d, j):
-        from tracer import object_tlists
+        from raycheck.tracer import object_tlists
 
         return object_tlists(_swap_op(scene, 1, self.op), o, d, j)
 
@@ -124,8 +124,8 @@ def test_half_pixel_camera_shift_fails_positions():
 def test_too_small_extent_fails_hits(monkeypatch):
     import importlib
 
-    tr = importlib.import_module("tracer.render")  # the module, not the function of the same name
-    from tracer.engine import Engine, _build_bvh
+    tr = importlib.import_module("raycheck.tracer.render")  # the module, not the function of the same name
+    from raycheck.tracer.engine import Engine, _build_bvh
 
     assert _run("02_sphere")["status"] == "pass"
 

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from reference import metrics as M
+from raycheck.reference import metrics as M
 
 
 # ---------------------------------------------------------------------------

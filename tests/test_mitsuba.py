@@ -12,10 +12,10 @@ import pytest
 
 from conftest import require_reference
 
-from exporters import mitsuba as mx
-from reference import mitsuba as R
-from tracer.errors import ReferenceFailed, ReferenceMissing
-from tracer.scene import scene_from_dict
+from raycheck.exporters import mitsuba as mx
+from raycheck.reference import mitsuba as R
+from raycheck.tracer.errors import ReferenceFailed, ReferenceMissing
+from raycheck.tracer.scene import scene_from_dict
 
 LLVM15 = "/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1"
 

@@ -6,8 +6,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from exporters import mitsuba as mx
-from tracer.scene import scene_from_dict
+from raycheck.exporters import mitsuba as mx
+from raycheck.tracer.scene import scene_from_dict
 
 
 def make_scene(objects, *, camera=None, lights=None, materials=None, render=None):

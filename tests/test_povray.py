@@ -16,10 +16,10 @@ import pytest
 
 from conftest import require_reference
 
-from reference import povray as pv
-from tracer.errors import ReferenceFailed, ReferenceMissing
-from tracer.scene import scene_from_dict
-from tracer.transforms import inverse
+from raycheck.reference import povray as pv
+from raycheck.tracer.errors import ReferenceFailed, ReferenceMissing
+from raycheck.tracer.scene import scene_from_dict
+from raycheck.tracer.transforms import inverse
 
 LSB = 1.0 / 65535.0
 
@@ -489,7 +489,7 @@ def _rays_through(center, rng, n, spread, radius=6.0):
 
 
 def test_tlist_oracle_nested_csg_matches_interval_arithmetic(povray, rng):
-    from reference.metrics import tlist_agreement
+    from raycheck.reference.metrics import tlist_agreement
 
     scene = csg_scene()
     for idx, center, spread in ((0, [-0.9, 0.1, 0.6], 0.6), (1, [0.9, 0.55, 1.6], 0.6)):

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from exporters.povray import PovExport, fmt_num, to_sdl
-from tracer.scene import load_scene, scene_from_dict
+from raycheck.exporters.povray import PovExport, fmt_num, to_sdl
+from raycheck.tracer.scene import load_scene, scene_from_dict
 
 GOLDEN = Path(__file__).parent / "golden" / "povray"
 

@@ -11,7 +11,7 @@ import pytest
 
 from test_povray import LSB, _private_cache, csg_scene, povray, primitives_scene, shading_scene  # noqa: F401
 
-pytest.importorskip("tracer.engine")
+pytest.importorskip("raycheck.tracer.engine")
 
 
 def _pixel_rays(scene):
@@ -23,7 +23,7 @@ def _pixel_rays(scene):
 
 @pytest.mark.parametrize("make", [csg_scene, shading_scene])
 def test_trace_hits_agree_with_our_tracer(povray, make):
-    from tracer.engine import intersect_rays
+    from raycheck.tracer.engine import intersect_rays
 
     scene = make()
     o, d = _pixel_rays(scene)
@@ -39,7 +39,7 @@ def test_trace_hits_agree_with_our_tracer(povray, make):
 
 def test_primitives_agree_with_our_tracer(povray, rng):
     from test_povray import _rays_at, analytic_hits
-    from tracer.engine import intersect_rays
+    from raycheck.tracer.engine import intersect_rays
 
     scene = primitives_scene()
     os_, ds = [], []
@@ -61,7 +61,7 @@ def test_primitives_agree_with_our_tracer(povray, rng):
 
 
 def test_shaded_render_agrees_with_our_tracer(povray):
-    from tracer.render import render
+    from raycheck.tracer.render import render
 
     scene = shading_scene()
     ref = povray.render(scene)

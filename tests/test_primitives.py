@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st, HealthCheck
 
-from tracer import intersect_rays
-from tracer.transforms import inverse
+from raycheck.tracer import intersect_rays
+from raycheck.tracer.transforms import inverse
 
 from conftest import make_scene
 
@@ -126,7 +126,7 @@ def test_hits_lie_on_surface_with_outward_unit_normals(name, tr, seed):
 @settings(max_examples=10, deadline=None)
 @given(tr=transforms, seed=st.integers(0, 2**32 - 1))
 def test_spawned_rays_do_not_rehit_the_surface(name, tr, seed):
-    from tracer.offsets import offset_distance, spawn_ray
+    from raycheck.tracer.offsets import offset_distance, spawn_ray
 
     rot, sc, tl = tr
     scene = make_scene([_obj(name, [{"scale": sc}, {"rotate": rot}, {"translate": tl}])])
@@ -196,7 +196,7 @@ def test_axis_parallel_rays_hit_cylinder_caps_without_nan():
 def test_torus_axis_plane_roots():
     # Along x through the centre: crossings at -(R+r), -(R-r), R-r, R+r.
     scene = make_scene([{"shape": "torus", "major_radius": 2.0, "minor_radius": 0.5, "material": "m"}])
-    from tracer import object_tlists
+    from raycheck.tracer import object_tlists
 
     (iv,) = object_tlists(scene, [[-10, 0, 0]], [[1, 0, 0]], 0)
     assert iv.tolist() == [pytest.approx([7.5, 8.5]), pytest.approx([11.5, 12.5])] or np.allclose(
@@ -228,7 +228,7 @@ def _uv_sphere(n_lat=24, n_lon=48):
 
 
 def test_large_meshes_are_clustered_without_changing_any_crossing(rng, monkeypatch):
-    from tracer import shapes
+    from raycheck.tracer import shapes
 
     v, f = _uv_sphere()
     assert len(f) > shapes.CLUSTER_MIN

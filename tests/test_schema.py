@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from raycheck.cli import main
-from tracer.spec import markdown_reference
+from raycheck.tracer.spec import markdown_reference
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -38,7 +38,7 @@ def test_schema_rejects_what_the_loader_rejects(bad, capsys):
     schema = _schema(capsys)
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(bad, schema)
-    from tracer import SceneError, scene_from_dict
+    from raycheck.tracer import SceneError, scene_from_dict
 
     with pytest.raises(SceneError):
         scene_from_dict(bad)
@@ -50,7 +50,7 @@ def test_reference_page_is_generated_from_the_spec():
 
 
 def test_gates_page_is_generated_from_the_gate_table():
-    from reports.gates import gates_markdown
+    from raycheck.reports.gates import gates_markdown
 
     page = (ROOT / "docs" / "gates.md").read_text()
     assert page.strip() == gates_markdown().strip(), "run: make docs"

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from tracer import intersect_rays, object_tlists, primary_rays
-from tracer.csg import TList, combine
-from tracer.probe import probe_ray
+from raycheck.tracer import intersect_rays, object_tlists, primary_rays
+from raycheck.tracer.csg import TList, combine
+from raycheck.tracer.probe import probe_ray
 
 from conftest import make_scene
 
@@ -37,7 +37,7 @@ def test_ellipsoid_matrix_and_inverse():
     m = scene.objects[0].world_from_object
     expected = np.array([[1, 0, 0, 2], [0, 4, 0, 4], [0, 0, 4, 9], [0, 0, 0, 1]], float)
     assert np.array_equal(m, expected)
-    from tracer.transforms import inverse
+    from raycheck.tracer.transforms import inverse
 
     inv = inverse(m)
     assert inv == pytest.approx(np.array([[1, 0, 0, -2], [0, 0.25, 0, -1], [0, 0, 0.25, -9 / 4], [0, 0, 0, 1]]),

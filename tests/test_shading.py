@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tracer import make_plan, primary_rays, render, RenderStats
-from tracer.probe import probe_ray
+from raycheck.tracer import make_plan, primary_rays, render, RenderStats
+from raycheck.tracer.probe import probe_ray
 
 from conftest import make_scene
 
@@ -171,7 +171,7 @@ def test_ior_one_continues_without_using_depth():
 
 
 def test_extents_do_not_change_the_image():
-    from tracer import load_scene
+    from raycheck.tracer import load_scene
 
     scene = load_scene("scenes/showcase.yaml").with_camera(resolution=(96, 72))
     on = render(scene.with_render(extents=True, samples=1), aovs="all")
@@ -181,7 +181,7 @@ def test_extents_do_not_change_the_image():
 
 
 def test_plan_omissions_change_nothing():
-    from tracer import load_scene
+    from raycheck.tracer import load_scene
 
     scenes = [load_scene("scenes/showcase.yaml").with_camera(resolution=(64, 48)),
               make_scene([{"shape": "sphere", "material": "m"}]),
@@ -206,7 +206,7 @@ def test_plan_of_a_single_sphere_leaves_out_what_it_does_not_need():
 
 
 def test_extent_report_applies_the_seed_cost_model():
-    from tracer.render import extent_report
+    from raycheck.tracer.render import extent_report
 
     scene = _shadow_scene()
     rows = extent_report(scene)

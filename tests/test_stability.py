@@ -10,7 +10,7 @@ import json
 
 import pytest
 
-from reference.stability import CASES, run_case
+from raycheck.reference.stability import CASES, run_case
 
 KNOWN_FAILURES: dict = {}  # (case, precision) -> reason; empty since the cone's apex is solved in float64
 
@@ -33,7 +33,7 @@ def test_case_fast_subset(case_id, precision):
 def _naive_sphere(self, o, d):
     import numpy as np
 
-    from tracer import shapes
+    from raycheck.tracer import shapes
 
     a = np.einsum("ij,ij->i", d, d)
     b = np.einsum("ij,ij->i", o, d)
@@ -43,7 +43,7 @@ def _naive_sphere(self, o, d):
 
 def test_stable_discriminant_is_what_passes_s01(monkeypatch):
     # The remedy, removed: S01 in float32 must fail without the closest-approach discriminant.
-    from tracer import shapes
+    from raycheck.tracer import shapes
 
     assert run_case("S01", precision="float32", fast=True).passed
     monkeypatch.setattr(shapes.Sphere, "_roots", _naive_sphere)
@@ -53,7 +53,7 @@ def test_stable_discriminant_is_what_passes_s01(monkeypatch):
 
 def test_stability_cli_exit_status(tmp_path, capsys, monkeypatch):
     from raycheck.cli import main
-    from tracer import shapes
+    from raycheck.tracer import shapes
 
     out = tmp_path / "s.json"
     assert main(["stability", "--cases", "S01,S05", "--precision", "float64", "--fast", "--json", str(out)]) == 0

@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from raycheck.cli import main
-from reports.suite import BUILTIN_SUITE
+from raycheck.reports.suite import BUILTIN_SUITE
 
 from conftest import require_reference
 

@@ -2,7 +2,7 @@
 
 Public API::
 
-    from tracer import load_scene, render, intersect_rays
+    from raycheck.tracer import load_scene, render, intersect_rays
     scene = load_scene("scene.yaml")
     frame = render(scene, aovs="all")          # dict of (rows, cols) arrays
 """

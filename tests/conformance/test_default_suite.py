@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 
-from reports.suite import BUILTIN_SUITE, discover
+from raycheck.reports.suite import BUILTIN_SUITE, discover
 
 SCENES = discover([str(BUILTIN_SUITE)])
 
