@@ -319,8 +319,21 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _process_setup() -> None:
+    """Children die with us: SIGTERM/SIGINT handlers, and stale run folders of dead runs are swept."""
+    import threading
+
+    from raycheck.tracer import procs
+
+    if threading.current_thread() is threading.main_thread():
+        procs.install_signal_handlers()
+    procs.sweep_stale_run_folders()
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
+        if argv is None:  # the real command line, not a test calling main([...])
+            _process_setup()
         args = _parser().parse_args(argv)
         return int(args.func(args) or 0)
     except RaycheckError as e:

@@ -31,7 +31,6 @@ import os
 import re
 import subprocess
 import sys
-import tempfile
 import time
 import weakref
 from dataclasses import dataclass, field
@@ -40,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from raycheck.exporters import mitsuba as mx
+from raycheck.tracer import procs
 from raycheck.tracer.errors import ReferenceFailed, ReferenceMissing
 from raycheck.tracer.scene import Scene
 
@@ -141,8 +141,8 @@ print('RAYCHECK-PROBE', sys.argv[1], repr(t), '.'.join(str(v) for v in ver))
 
 def _probe(variant: str, env: dict, timeout: float) -> tuple[bool, str]:
     try:
-        r = subprocess.run([sys.executable, "-P", "-c", _PROBE, variant], env=env, capture_output=True,
-                           text=True, timeout=timeout)
+        r = procs.run([sys.executable, "-P", "-c", _PROBE, variant], env=env, text=True, timeout=timeout,
+                      limits=_WORKER_LIMITS)
     except subprocess.TimeoutExpired:
         return False, f"{variant} probe timed out after {timeout:g} s"
     lines = [l for l in r.stdout.splitlines() if l.startswith("RAYCHECK-PROBE")]
@@ -245,6 +245,9 @@ def version() -> str:
 
 # ---- Worker ----------------------------------------------------------------------
 
+#: Resource limits of each worker process (the limits table's, see tracer.procs).
+_WORKER_LIMITS = procs.ChildLimits()
+
 
 def _worker_env(llvm_path: str | None) -> dict:
     env = dict(os.environ)
@@ -257,8 +260,7 @@ def _run_worker(op: str, exp: mx.MitsubaExport | None, variant: str, *, options:
                 arrays: dict | None = None, timeout: float = DEFAULT_TIMEOUT, xml: tuple | None = None):
     """Run one operation in a fresh worker process; returns (arrays, meta, wall seconds)."""
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="raycheck-mitsuba-") as tmp:
-        jobdir = Path(tmp)
+    with procs.run_folder("mitsuba") as jobdir:
         job: dict = {"op": op, "variant": variant, "options": options or {}}
         if exp is not None:
             job["scene"] = exp.scene_dict
@@ -274,8 +276,9 @@ def _run_worker(op: str, exp: mx.MitsubaExport | None, variant: str, *, options:
         np.savez(jobdir / "in.npz", **(arrays or {}))
         env = _worker_env(os.environ.get("DRJIT_LIBLLVM_PATH") or find_libllvm()[0])
         try:
-            r = subprocess.run([sys.executable, "-P", "-m", "raycheck.reference._mitsuba_worker", str(jobdir)],
-                               env=env, cwd=str(jobdir), capture_output=True, text=True, timeout=timeout)
+            # Own process group, parent-death signal and rlimits (tracer.procs).
+            r = procs.run([sys.executable, "-P", "-m", "raycheck.reference._mitsuba_worker", str(jobdir)],
+                          env=env, cwd=str(jobdir), text=True, timeout=timeout, limits=_WORKER_LIMITS)
         except subprocess.TimeoutExpired:
             raise ReferenceFailed(f"Mitsuba worker ({op}, {variant}) timed out after {timeout:g} s") from None
         if r.returncode != 0 or not (jobdir / "out.npz").exists():

@@ -39,10 +39,14 @@ What the ``namespace`` sandbox enforces, checked by
 of a host file all fail; the same write succeeds with the sandbox off): no
 writes outside the run folder, no reads outside ``/usr``, ``/etc/povray``,
 ``/etc/ld.so.cache``, the sandbox home and the run folder, no network, no
-view of host processes, no capabilities. Also enforced: ``RLIMIT_AS``
-(``memory``, default 8 GiB), ``RLIMIT_FSIZE`` 2 GiB per file, no core files,
-and a wall-clock timeout after which the whole process group is killed. Not
-enforced: CPU time beyond the wall clock, the number of threads, total disk
+view of host processes, no capabilities. Also enforced, through
+:mod:`tracer.procs`: ``RLIMIT_AS`` (``memory``, default 8 GiB),
+``RLIMIT_CPU`` (``LIMITS["child_cpu_seconds"]``), ``RLIMIT_FSIZE`` 2 GiB per
+file, no core files (each clamped to the hard limit raycheck runs under), a
+wall-clock timeout after which the whole process group is killed, and a
+parent-death signal: POV-Ray is killed when raycheck dies, however it dies
+(the sandbox script sets it again after ``setpriv``'s uid change, which
+clears it), and its run folder is removed. Not enforced: the number of threads, total disk
 use inside the run folder (each file <= 2 GiB), and there is no seccomp
 filter. Shell-outs (``Pre_Scene_Command`` etc.) are off anyway: no INI file
 sets them, the command line never does, and the system ``povray.conf``
@@ -55,10 +59,8 @@ import functools
 import math
 import os
 import re
-import resource
 import shlex
 import shutil
-import signal
 import subprocess
 import tempfile
 import time
@@ -68,7 +70,9 @@ from pathlib import Path
 import numpy as np
 
 from raycheck.exporters.povray import fmt_num, objects_sdl, object_identifier, to_sdl
+from raycheck.tracer import procs
 from raycheck.tracer.errors import ReferenceFailed, ReferenceMissing, UsageError
+from raycheck.tracer.spec import LIMITS
 
 from . import cache
 
@@ -90,10 +94,10 @@ __all__ = [
 
 INSTALL_HINT = "apt-get install povray"
 DEFAULT_TIMEOUT = 600.0
-#: Address-space limit of one POV-Ray process (bytes).
-DEFAULT_MEMORY = 8 * 1024 ** 3
+#: Address-space limit of one POV-Ray process (bytes); clamped to raycheck's own hard limit.
+DEFAULT_MEMORY = LIMITS["child_address_space"]
 #: Largest file one run may write (bytes).
-MAX_FILE_SIZE = 2 * 1024 ** 3
+MAX_FILE_SIZE = LIMITS["child_file_size"]
 #: uid/gid POV-Ray runs as in the ``namespace`` sandbox.
 SANDBOX_UID = 65534
 #: Rays per POV-Ray process in the oracles.
@@ -116,11 +120,11 @@ def _povray_path() -> str | None:
 
 @functools.lru_cache(maxsize=None)
 def _version_of(exe: str) -> str:
-    with tempfile.TemporaryDirectory(prefix="raycheck-povver-") as tmp:
-        home = _make_home(Path(tmp))
+    with procs.run_folder("povver") as tmp:
+        home = _make_home(tmp)
         try:
-            r = subprocess.run([exe, "--version"], capture_output=True, text=True, timeout=30, cwd=tmp,
-                               env=_base_env(home, Path(tmp) / "empty.ini"), stdin=subprocess.DEVNULL)
+            r = procs.run([exe, "--version"], text=True, timeout=30, cwd=tmp,
+                          env=_base_env(home, tmp / "empty.ini"), limits=_child_limits(DEFAULT_MEMORY))
         except (OSError, subprocess.TimeoutExpired) as e:
             raise ReferenceMissing(f"POV-Ray at {exe} does not run ({e}); install it with: {INSTALL_HINT}") from None
     m = re.search(r"POV-Ray\s+(\d+\.\d+(?:\.\d+)*)", r.stdout + r.stderr)
@@ -182,7 +186,7 @@ mount -o remount,ro "$R"
 if [ "$MODE" = namespace ]; then
   exec chroot "$R" /usr/bin/env -i -C /work PATH=/usr/bin HOME=/home POVINI=/work/empty.ini LANG=C \
     /usr/bin/setpriv --reuid=65534 --regid=65534 --clear-groups --no-new-privs \
-      --inh-caps=-all --bounding-set=-all -- "$@"
+      --inh-caps=-all --bounding-set=-all --pdeathsig KILL -- "$@"
 else
   exec chroot "$R" /usr/bin/env -i -C /work PATH=/usr/bin HOME=/home POVINI=/work/empty.ini LANG=C "$@"
 fi
@@ -217,12 +221,9 @@ def _base_env(home: Path, ini: Path) -> dict:
     return {"PATH": "/usr/bin:/bin:/usr/sbin:/sbin", "HOME": str(home), "POVINI": str(ini), "LANG": "C"}
 
 
-def _limits(memory: int):
-    def apply():
-        resource.setrlimit(resource.RLIMIT_AS, (memory, memory))
-        resource.setrlimit(resource.RLIMIT_FSIZE, (MAX_FILE_SIZE, MAX_FILE_SIZE))
-        resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
-    return apply
+def _child_limits(memory: int) -> procs.ChildLimits:
+    return procs.ChildLimits(cpu_seconds=LIMITS["child_cpu_seconds"], address_space=int(memory),
+                             file_size=MAX_FILE_SIZE, core=0)
 
 
 def _sandbox_argv(mode: str, tmp: Path, argv: list[str]) -> list[str]:
@@ -232,14 +233,19 @@ def _sandbox_argv(mode: str, tmp: Path, argv: list[str]) -> list[str]:
 
 
 def _prepare_dir(mode: str) -> Path:
-    tmp = Path(tempfile.mkdtemp(prefix="raycheck-povray-"))
-    (tmp / "work").mkdir()
-    (tmp / "root").mkdir()
-    _make_home(tmp)
-    shutil.move(str(tmp / "empty.ini"), str(tmp / "work" / "empty.ini"))
-    tmp.chmod(0o755)
-    if mode == "namespace":
-        os.chown(tmp / "work", SANDBOX_UID, SANDBOX_UID)
+    """A registered run folder (tracer.procs) laid out for the sandbox; remove it with procs.remove_run_folder."""
+    tmp = procs.make_run_folder("povray")
+    try:
+        (tmp / "work").mkdir()
+        (tmp / "root").mkdir()
+        _make_home(tmp)
+        shutil.move(str(tmp / "empty.ini"), str(tmp / "work" / "empty.ini"))
+        tmp.chmod(0o755)
+        if mode == "namespace":
+            os.chown(tmp / "work", SANDBOX_UID, SANDBOX_UID)
+    except BaseException:
+        procs.remove_run_folder(tmp)
+        raise
     return tmp
 
 
@@ -253,14 +259,14 @@ def _probe_mode(mode: str) -> tuple[bool, str]:
     try:
         probe = ["/bin/sh", "-c", "touch /work/ok && ! touch /home/x 2>/dev/null && ! touch /x 2>/dev/null "
                  "&& [ \"$(id -u)\" = " + (str(SANDBOX_UID) if mode == "namespace" else "0") + " ]"]
-        r = subprocess.run(_sandbox_argv(mode, tmp, probe), capture_output=True, text=True, timeout=30,
-                           env=_base_env(tmp / "home", tmp / "work" / "empty.ini"), stdin=subprocess.DEVNULL)
+        r = procs.run(_sandbox_argv(mode, tmp, probe), text=True, timeout=30, limits=_child_limits(DEFAULT_MEMORY),
+                      env=_base_env(tmp / "home", tmp / "work" / "empty.ini"))
         ok = r.returncode == 0 and (tmp / "work" / "ok").exists()
         return ok, ("works" if ok else (r.stderr.strip().splitlines() or ["failed"])[-1])
     except (OSError, subprocess.TimeoutExpired) as e:
         return False, str(e)
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        procs.remove_run_folder(tmp)
 
 
 _SANDBOX_DESC = {
@@ -333,32 +339,41 @@ class RunResult:
 def _start(job: _Job) -> None:
     exe = _require()
     job.tmp = _prepare_dir(job.mode)
-    work = job.tmp / "work"
-    for name, content in job.files.items():
-        if "/" in name or name.startswith("."):
-            raise UsageError(f"bad run file name {name!r}")
-        (work / name).write_bytes(content.encode() if isinstance(content, str) else content)
-        if job.mode == "namespace":
-            os.chown(work / name, SANDBOX_UID, SANDBOX_UID)
-    pov = ["/usr/bin/povray" if job.mode != "none" else exe] + job.args
-    job.argv = _sandbox_argv(job.mode, job.tmp, pov)
-    cwd = work
-    env = _base_env(job.tmp / "home", work / "empty.ini")
-    job.start = time.perf_counter()
     try:
-        job.proc = subprocess.Popen(job.argv, cwd=cwd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                    stderr=subprocess.PIPE, start_new_session=True,
-                                    preexec_fn=_limits(job.memory))
+        work = job.tmp / "work"
+        for name, content in job.files.items():
+            if "/" in name or name.startswith("."):
+                raise UsageError(f"bad run file name {name!r}")
+            (work / name).write_bytes(content.encode() if isinstance(content, str) else content)
+            if job.mode == "namespace":
+                os.chown(work / name, SANDBOX_UID, SANDBOX_UID)
+        pov = ["/usr/bin/povray" if job.mode != "none" else exe] + job.args
+        job.argv = _sandbox_argv(job.mode, job.tmp, pov)
+        env = _base_env(job.tmp / "home", work / "empty.ini")
+        job.start = time.perf_counter()
+        # Own process group, parent-death signal and rlimits (tracer.procs); the
+        # sandbox script sets the parent-death signal again after its uid change.
+        job.proc = procs.popen(job.argv, cwd=work, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, limits=_child_limits(job.memory))
     except OSError as e:
-        shutil.rmtree(job.tmp, ignore_errors=True)
+        procs.remove_run_folder(job.tmp)
         raise ReferenceFailed(f"cannot start POV-Ray ({e})") from None
+    except BaseException:
+        procs.remove_run_folder(job.tmp)
+        raise
 
 
 def _kill(proc: subprocess.Popen) -> None:
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)  # our own new session: unshare and everything under it
-    except ProcessLookupError:
-        pass
+    procs.kill_group(proc.pid)  # its own session: unshare and everything under it
+
+
+def _clamped_note(memory: int) -> str:
+    """Why POV-Ray may have failed: the address space it got was clamped below what was asked."""
+    got = _child_limits(memory).effective().get("as", (memory, memory))[0]
+    if got >= memory:
+        return ""
+    return (f" (it ran under an address-space limit of {got / 2 ** 20:.0f} MiB, the hard limit raycheck itself "
+            f"runs under, instead of {memory / 2 ** 30:g} GiB: raise ulimit -v)")
 
 
 def _finish(job: _Job, want: list[str]) -> RunResult:
@@ -377,7 +392,9 @@ def _finish(job: _Job, want: list[str]) -> RunResult:
         work = job.tmp / "work"
         if proc.returncode != 0:
             tail = " | ".join(l.strip() for l in text.strip().splitlines()[-4:])
-            raise ReferenceFailed(f"POV-Ray failed with exit status {proc.returncode}: {tail}")
+            note = _clamped_note(job.memory)
+            err_cls = procs.ChildStartFailed if note else ReferenceFailed
+            raise err_cls(f"POV-Ray failed with exit status {proc.returncode}{note}: {tail}")
         outputs = {}
         for name in want:
             p = work / name
@@ -394,10 +411,8 @@ def _finish(job: _Job, want: list[str]) -> RunResult:
                                             if "/usr/bin/povray" in job.argv else job.argv),
                          sandbox=job.mode, warnings=warnings)
     finally:
-        if proc.poll() is None:
-            _kill(proc)
-            proc.wait()
-        shutil.rmtree(job.tmp, ignore_errors=True)
+        procs.release(proc)
+        procs.remove_run_folder(job.tmp)
 
 
 def _mode() -> str:
@@ -719,11 +734,10 @@ def _run_batches(make, n: int, *, timeout: float, memory: int, jobs: int | None,
             parse += r.parse_time
     finally:
         for _, job in running:
-            if job.proc is not None and job.proc.poll() is None:
-                _kill(job.proc)
-                job.proc.wait()
+            if job.proc is not None:
+                procs.release(job.proc)
             if job.tmp is not None:
-                shutil.rmtree(job.tmp, ignore_errors=True)
+                procs.remove_run_folder(job.tmp)
     return [r or b"" for r in results], parse, time.perf_counter() - t0
 
 

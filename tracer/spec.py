@@ -40,6 +40,15 @@ LIMITS = {
     "csg_depth": 64,
     "mesh_triangles": 5_000_000,
     "condition_number": 1e12,
+    # Child processes (tracer/procs.py): per-process limits of every renderer
+    # raycheck starts; clamped to the hard limits raycheck itself runs under.
+    "child_cpu_seconds": 3600,
+    "child_address_space": 8 * 1024 ** 3,
+    "child_file_size": 2 * 1024 ** 3,
+    # One render of raycheck's own tracer (tracer/shading.py): wall seconds
+    # and rays of all kinds, checked as the light tree grows.
+    "render_seconds": 3600,
+    "render_rays": 2_000_000_000,
 }
 
 
