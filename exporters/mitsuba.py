@@ -172,6 +172,13 @@ class MitsubaExport:
         every path with one diffuse/Phong vertex, i.e. all of our local terms).
     ambient_scale : float
         The same for the ambient pass: reflectance ``ambient_albedo / ambient_scale``.
+    adc_bailout : float
+        ``render.adc_bailout``: a reflected or transmitted ray whose weight
+        (product of the reflect / transmit factors along its path) is below
+        this returns black (POV-Ray's adaptive depth control); for the
+        Whitted integrator. 0 turns it off.
+    max_depth : int
+        ``render.max_depth``: surface interactions along one path.
     """
 
     scene_dict: dict
@@ -187,6 +194,8 @@ class MitsubaExport:
     shading: str = "full"
     radiance_scale: float = 1.0
     ambient_scale: float = 1.0
+    adc_bailout: float = 1 / 255
+    max_depth: int = 5
 
     @property
     def emitter_keys(self) -> list[str]:
@@ -760,7 +769,9 @@ def to_dict(scene: Scene, *, shading: str = "full", spp: int = 1, tolerance: flo
                           "through glass; only mirror chains over diffuse surfaces match our Whitted tree")
     exp = MitsubaExport(scene_dict=sd, mismatches=mismatches, tessellation_error={}, shape_ids={},
                         ambient_light=tuple(float(x) for x in scene.render.ambient_light),
-                        background=tuple(float(x) for x in scene.render.background), shading=shading)
+                        background=tuple(float(x) for x in scene.render.background), shading=shading,
+                        adc_bailout=float(getattr(scene.render, "adc_bailout", 1 / 255)),
+                        max_depth=int(scene.render.max_depth))
     far = FAR_CLIP_FACTOR * scale
     half = 3.0 ** PLANE_RINGS * scale
     exp.camera = {"near_clip": NEAR_CLIP_FACTOR * scale, "far_clip": far, "scale": scale, "plane_half_size": half}

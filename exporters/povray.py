@@ -31,6 +31,11 @@ be expressed exactly) out. It follows ``shared/notes/povray-3.7.md``:
   one leaf and leaving through another is not refracted back, verified
   36158 LSB off). Transmitting objects whose bounds overlap are reported:
   POV-Ray refracts with ior ratios there, our tracer against air.
+- Lights: ``light_source`` at the position; ``inverse_square`` falloff as
+  ``fade_distance 1e-5 fade_power 2`` with the colour divided by 2e-10
+  (POV-Ray's 2/(1+(d/fd)^2) then gives 1/(fd^2 + d^2), i.e. 1/d^2 to a
+  relative 1e-10/d^2). ``global_settings`` carries ``max_trace_level`` =
+  ``render.max_depth`` and ``adc_bailout`` = ``render.adc_bailout``.
 - ``render.transparent_shadows: false`` is reproduced with the coincident-twin
   trick of notes section 4: a top-level object with a transmitting leaf is
   written ``no_shadow`` and followed by a black twin ``no_image
@@ -53,6 +58,8 @@ __all__ = ["PovExport", "to_sdl", "objects_sdl", "fmt_num", "INSIDE_VECTOR", "ob
 #: Direction of the parity ray of ``mesh { inside_vector }``; irrational-looking
 #: components make it unlikely to graze an edge or vertex of a modelled mesh.
 INSIDE_VECTOR = (0.2718281828459045, 0.5772156649015329, 0.7700725119960406)
+#: ``fade_distance`` of lights with inverse-square falloff (see :func:`to_sdl`).
+FADE_DISTANCE = 1e-5
 
 
 @dataclass
@@ -376,7 +383,8 @@ def to_sdl(scene, *, width: int | None = None, height: int | None = None, sample
         f"// render with +W{width} +H{height} -A ({samples} x {samples} samples per pixel of "
         f"{nc} x {nr})",
         "#version 3.7;",
-        f"global_settings {{ assumed_gamma 1.0 max_trace_level {int(r.max_depth)} adc_bailout 0 "
+        f"global_settings {{ assumed_gamma 1.0 max_trace_level {int(r.max_depth)} "
+        f"adc_bailout {fmt_num(getattr(r, 'adc_bailout', 1 / 255))} "
         f"ambient_light rgb {_vec(r.ambient_light)} }}",
         f"background {{ rgb {_vec(r.background)} }}",
         "camera { perspective",
@@ -390,12 +398,21 @@ def to_sdl(scene, *, width: int | None = None, height: int | None = None, sample
         out.append(f"// light {i}")
         # shadowless: the lights-on/off shadow masks of the suite compare renders with and without shadows.
         flag = " shadowless" if shadowless else ""
-        out.append(f"light_source {{ {_vec(light.position)} color rgb {_vec(light.color)}{flag} }}")
-        if light.falloff != "none":
-            mismatches.append(
-                f"light {i}: falloff {light.falloff!s:.20} has no exact POV-Ray equivalent (fade_distance/"
-                "fade_power gives 2/(1+(d/fd)^p)); exported without falloff, so every term lit by this "
-                "light differs")
+        if light.falloff == "inverse_square":
+            # POV-Ray's fade is 2/(1+(d/fd)^p). With p = 2 and the colour over
+            # 2 fd^2 a light gives C/(fd^2 + d^2): 1/d^2 to a relative
+            # (fd/d)^2, 1e-10/d^2 here, far below the 16-bit output's 1.5e-5.
+            c = [float(x) / (2.0 * FADE_DISTANCE ** 2) for x in light.color]
+            out.append(f"light_source {{ {_vec(light.position)} color rgb {_vec(c)} fade_distance "
+                       f"{fmt_num(FADE_DISTANCE)} fade_power 2{flag} }}")
+            writer.notes.append(f"light {i}: inverse_square falloff as fade_distance {FADE_DISTANCE:g} fade_power 2 "
+                                f"with the colour over 2*{FADE_DISTANCE:g}^2 (relative error "
+                                f"{FADE_DISTANCE:g}^2/d^2)")
+        else:
+            out.append(f"light_source {{ {_vec(light.position)} color rgb {_vec(light.color)}{flag} }}")
+            if light.falloff != "none":
+                mismatches.append(f"light {i}: falloff {light.falloff!s:.20} has no POV-Ray equivalent; exported "
+                                  "without falloff, so every term lit by this light differs")
     if int(r.max_depth) > 256:
         mismatches.append(f"render.max_depth {int(r.max_depth)} exceeds POV-Ray's max_trace_level limit 256")
 

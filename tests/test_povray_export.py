@@ -174,12 +174,29 @@ def test_numbers_round_trip():
         fmt_num(float("nan"))
 
 
-def test_inverse_square_is_reported():
+def test_inverse_square_is_exported_as_fade():
+    """2/(1+(d/fd)^2) with the colour over 2 fd^2 is 1/(fd^2 + d^2): inverse square to (fd/d)^2."""
     doc = _doc([{"shape": "sphere", "material": "red"}])
     doc["lights"][1]["falloff"] = "inverse_square"
-    exp = to_sdl(scene_from_dict(doc))
-    assert len(exp.mismatches) == 1 and exp.mismatches[0].startswith("light 1:")
-    assert "fade_" not in exp.text
+    scene = scene_from_dict(doc)
+    exp = to_sdl(scene)
+    assert exp.mismatches == []
+    line = next(l for l in exp.text.splitlines() if "fade_power" in l)
+    m = re.search(r"color rgb <([^>]*)> fade_distance (\S+) fade_power 2", line)
+    assert m, line
+    colour = np.array([float(x) for x in m.group(1).split(",")])
+    fd = float(m.group(2))
+    for d in (0.1, 1.0, 30.0):
+        fade = 2.0 / (1.0 + (d / fd) ** 2)
+        np.testing.assert_allclose(colour * fade, np.asarray(scene.lights[1].color) / d ** 2, rtol=1e-7)
+    assert exp.text.count("fade_") == 2  # only the inverse-square light
+
+
+def test_adc_bailout_is_exported():
+    doc = _doc([{"shape": "sphere", "material": "red"}])
+    assert re.search(r"adc_bailout (\S+) ", to_sdl(scene_from_dict(doc)).text).group(1) == fmt_num(1 / 255)
+    doc["render"]["adc_bailout"] = 0.01
+    assert "adc_bailout 0.01 " in to_sdl(scene_from_dict(doc)).text
 
 
 def test_different_iors_in_one_object_are_reported():
@@ -229,7 +246,7 @@ SDL_WORDS = {
     # directives, settings, camera, lights
     "version", "declare", "global_settings", "assumed_gamma", "max_trace_level", "adc_bailout", "ambient_light",
     "rgb", "background", "camera", "perspective", "location", "direction", "right", "up", "light_source",
-    "color",
+    "color", "fade_distance", "fade_power",
     # objects and modifiers
     "object", "sphere", "box", "plane", "torus", "sturm", "cone", "cylinder", "open", "triangle", "mesh",
     "inside_vector", "union", "intersection", "difference", "matrix", "texture", "pigment", "rgbt", "finish",

@@ -97,6 +97,7 @@ class Camera:
 class RenderSettings:
     samples: int = 1
     max_depth: int = 5
+    adc_bailout: float = 1 / 255
     background: tuple[float, float, float] = (0.0, 0.0, 0.0)
     ambient_light: tuple[float, float, float] = (1.0, 1.0, 1.0)
     transparent_shadows: bool = False

@@ -15,6 +15,11 @@ where they change pixels (docs/shading.md, and the notes' sections 3-5):
 
 - a light is skipped where N.L < 1e-10 (no diffuse, no highlight);
 - a ray deeper than ``max_depth`` returns black, not the background;
+- adaptive depth control (``render.adc_bailout``, POV-Ray's default 1/255):
+  a ray's weight is the product of the reflect (for reflected rays) and
+  transmit (for refracted, continued and TIR rays) factors along its path,
+  and a ray whose weight falls below the bailout returns black without
+  being traced; transmission is followed only where transmit > bailout;
 - a refraction with ior 1 continues straight *without* using up depth;
 - on total internal reflection the mirror ray is added unfiltered and the
   material's own reflection term is skipped;
@@ -26,13 +31,16 @@ Each depth is one vectorised pass; children are traced as new batches.
 
 from __future__ import annotations
 
+import time
 from collections import Counter
 
 import numpy as np
 
 from .engine import Engine, Hits
+from .errors import RenderError
 from .offsets import feeler_t_max, offset_distance, spawn_ray
 from .plan import Plan
+from .spec import LIMITS
 
 __all__ = ["Integrator", "PrimaryInfo", "refract"]
 
@@ -111,6 +119,29 @@ class Integrator:
         self.lights = [(engine.to_local(np.asarray(l.position)[None])[0], np.asarray(l.color, float),
                         l.falloff == "inverse_square") for l in self.scene.lights]
         self.rays = Counter()
+        self.adc_bailout = float(getattr(rs, "adc_bailout", 1 / 255))
+        # Work and time limits of one render (LIMITS): counted over this
+        # integrator's life, which ``rays`` (cleared per chunk) is not.
+        self.work = 0
+        self.t0 = time.perf_counter()
+
+    def _check_limits(self, n: int) -> None:
+        self.work += n
+        if self.work > LIMITS["render_rays"]:
+            raise RenderError(f"{self.scene.source}: the render traced more than {LIMITS['render_rays']} rays "
+                              "(the work limit, LIMITS['render_rays']); lower render.max_depth, raise "
+                              "render.adc_bailout, or lower the resolution or samples")
+        elapsed = time.perf_counter() - self.t0
+        if elapsed > LIMITS["render_seconds"]:
+            raise RenderError(f"{self.scene.source}: the render ran longer than {LIMITS['render_seconds']} s "
+                              "(the time limit, LIMITS['render_seconds']); lower render.max_depth, raise "
+                              "render.adc_bailout, or lower the resolution or samples")
+
+    def _weighted(self, weight, j, factor):
+        """Rows ``j`` whose child weight ``weight[j] * factor`` reaches the bailout, and those weights."""
+        w = weight[j] * factor
+        keep = w >= self.adc_bailout
+        return j[keep], w[keep], keep
 
     # ---- shadow feelers ----------------------------------------------------------
 
@@ -152,7 +183,7 @@ class Integrator:
     # ---- the light tree ----------------------------------------------------------
 
     def radiance(self, o, d, depth: int, *, kind: str = "primary", primary: PrimaryInfo | None = None,
-                 record: list | None = None, continuations: int = 0) -> np.ndarray:
+                 record: list | None = None, continuations: int = 0, weight: np.ndarray | None = None) -> np.ndarray:
         """Colour (n, 3) float64 arriving along rays o + t d at light-tree depth ``depth``.
 
         Parameters
@@ -164,6 +195,8 @@ class Integrator:
             Filled with hit geometry and per-light transmittance (AOVs).
         record : list of dict, optional
             One node per ray; filled with the light tree (``raycheck probe``).
+        weight : (n,) float, optional
+            Each ray's adaptive-depth-control weight (1 for primary rays).
         """
         eng = self.engine
         n = len(o)
@@ -176,6 +209,8 @@ class Integrator:
                     node.update(note="depth limit: black", color=[0.0, 0.0, 0.0])
             return color
         self.rays[kind] += n
+        self._check_limits(n)
+        weight = np.ones(n) if weight is None else np.asarray(weight, float)
         # Stage 1: nearest hits; misses see the background.
         hits = eng.intersect(o, d, t_min=0.0)
         hit = hits.obj >= 0
@@ -199,6 +234,7 @@ class Integrator:
         cos_out = _dot(n64, D)
         N = np.where((cos_out > 0)[:, None], -n64, n64)  # facing the ray
         leaf = h.leaf
+        w_hit = weight[idx]
         mat = eng.mat_table[leaf]  # one gather: colour, then the fields of MATERIAL_FIELDS
         C = mat[:, 0:3]
         ka, kd, ks, shin, kr, kt, ior = (mat[:, 3 + i] for i in range(7))
@@ -244,7 +280,8 @@ class Integrator:
         # Stage 5: refraction (and total internal reflection), then reflection.
         tir = np.zeros(len(idx), bool)
         if self.plan.refraction:
-            tr = np.nonzero(kt > 0)[0]
+            # POV-Ray follows transmission only where transmit > adc_bailout.
+            tr = np.nonzero((kt > 0) & (kt > self.adc_bailout))[0]
             if len(tr):
                 entering = cos_out[tr] < 0
                 eta = np.where(entering, 1.0 / ior[tr], ior[tr])
@@ -258,28 +295,33 @@ class Integrator:
                     go &= ~straight
                 for sel, same_depth, label in ((go & straight, True, "continuation"), (go & ~straight, False,
                                                                                         "refraction")):
-                    j = tr[sel]
+                    j, wj, keep = self._weighted(w_hit, tr[sel], kt[tr[sel]])
+                    self._record_bailouts(record, idx[tr[sel][~keep]], label)
                     if len(j) == 0:
                         continue
-                    dirs = T[sel].astype(eng.dtype)
+                    dirs = T[sel][keep].astype(eng.dtype)
                     org = spawn_ray(p[j], n_out[j], dirs, delta=delta[j])
                     rec = self._child_records(record, idx[j], label, org, dirs)
                     col = self.radiance(org, dirs, depth if same_depth else depth + 1, kind=label, record=rec,
-                                        continuations=continuations + (1 if same_depth else 0))
+                                        continuations=continuations + (1 if same_depth else 0), weight=wj)
                     I[j] += kt[j, None] * col
-                j = tr[tir_here]
+                j, wj, keep = self._weighted(w_hit, tr[tir_here], kt[tr[tir_here]])
+                self._record_bailouts(record, idx[tr[tir_here][~keep]], "total internal reflection")
                 if len(j):
                     dirs = Dn[j].astype(eng.dtype)
                     org = spawn_ray(p[j], n_out[j], dirs, delta=delta[j])
                     rec = self._child_records(record, idx[j], "total internal reflection", org, dirs)
-                    I[j] += self.radiance(org, dirs, depth + 1, kind="tir", record=rec)
+                    I[j] += self.radiance(org, dirs, depth + 1, kind="tir", record=rec, weight=wj)
         if self.plan.reflection:
-            j = np.nonzero((kr > 0) & ~tir)[0]
+            j0 = np.nonzero((kr > 0) & ~tir)[0]
+            j, wj, keep = self._weighted(w_hit, j0, kr[j0])
+            self._record_bailouts(record, idx[j0[~keep]], "reflection")
             if len(j):
                 dirs = Dn[j].astype(eng.dtype)
                 org = spawn_ray(p[j], n_out[j], dirs, delta=delta[j])
                 rec = self._child_records(record, idx[j], "reflection", org, dirs)
-                I[j] += kr[j, None] * self.radiance(org, dirs, depth + 1, kind="reflection", record=rec)
+                I[j] += kr[j, None] * self.radiance(org, dirs, depth + 1, kind="reflection", record=rec,
+                                                    weight=wj)
         color[idx] = I
         if record is not None:
             self._record(record, idx, h, p, n_out, N, locals_, color, ka, alpha, C, kr, kt)
@@ -300,6 +342,14 @@ class Integrator:
             record[r].setdefault("children", []).append(node)
             out.append(node)
         return out
+
+    def _record_bailouts(self, record, rows, label):
+        if record is None:
+            return
+        for r in rows:
+            record[r].setdefault("children", []).append(
+                {"kind": label, "children": [], "note": "adc bailout (weight below render.adc_bailout): black",
+                 "color": [0.0, 0.0, 0.0]})
 
     def _record_misses(self, record, hit, color):
         if record is None:

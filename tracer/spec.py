@@ -481,6 +481,10 @@ _RENDER = Obj(
                      "k: a k x k regular grid of rays per pixel, box filter.", default=1),
         "max_depth": F(Num(minimum=1, maximum=LIMITS["max_depth"], integer=True),
                        "Surface interactions along one light-tree path (POV-Ray's max_trace_level).", default=5),
+        "adc_bailout": F(Num(minimum=0, maximum=1),
+                         "Adaptive depth control (POV-Ray's adc_bailout): a reflected or transmitted ray whose "
+                         "weight (the product of reflect or transmit factors along its path) is below this "
+                         "returns black; 0 turns it off.", default=1 / 255),
         "background": F(_COLOR, "Colour of rays that miss everything.", default=(0.0, 0.0, 0.0)),
         "ambient_light": F(_COLOR, "Ambient light colour.", default=(1.0, 1.0, 1.0)),
         "transparent_shadows": F(Bool(), "false: any hit blocks the light (the seed); true: filtered by transmit.",

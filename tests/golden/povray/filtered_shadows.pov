@@ -1,7 +1,7 @@
 // raycheck export for POV-Ray 3.7 (generated: numbers and keywords only)
 // render with +W40 +H30 -A (1 x 1 samples per pixel of 40 x 30)
 #version 3.7;
-global_settings { assumed_gamma 1.0 max_trace_level 7 adc_bailout 0 ambient_light rgb <1,0.90000000000000002,0.80000000000000004> }
+global_settings { assumed_gamma 1.0 max_trace_level 7 adc_bailout 0.0039215686274509803 ambient_light rgb <1,0.90000000000000002,0.80000000000000004> }
 background { rgb <0.050000000000000003,0.10000000000000001,0.20000000000000001> }
 camera { perspective
   location <1.5,2,6>
