@@ -238,6 +238,48 @@ def cmd_stability(a) -> int:
     return run_stability_cli(a)
 
 
+# ---- raycheck cache ------------------------------------------------------------------
+
+
+def cmd_cache(a) -> int:
+    from raycheck.reference import cache
+
+    if a.action == "info":
+        ci = cache.info()
+        if a.json:
+            _json_out(ci.as_dict(), None)
+        else:
+            print(ci.text())
+    elif a.action == "clear":
+        n, freed = cache.clear()
+        print(f"removed {n} files ({freed / 2 ** 20:.1f} MiB) from {cache.cache_dir()}")
+    else:
+        limit = cache.parse_size(a.max_size) if a.max_size is not None else cache.max_size()
+        if limit is None:
+            raise UsageError("cache prune: there is no size cap (RAYCHECK_CACHE_MAX_SIZE is 0/none); "
+                             "pass --max-size SIZE, e.g. --max-size 500M")
+        n, freed = cache.prune(limit)
+        left = cache.info()
+        print(f"removed {n} files ({freed / 2 ** 20:.1f} MiB); {left.entries} entries "
+              f"({left.bytes / 2 ** 20:.1f} MiB) left in {left.location}")
+    return 0
+
+
+def _add_cache_parser(sub) -> None:
+    ca = sub.add_parser("cache", help="show, clear or prune the reference-render cache",
+                        description="The reference cache: $RAYCHECK_CACHE_DIR, else $XDG_CACHE_HOME/raycheck, "
+                                    "else ~/.cache/raycheck. Its size cap is $RAYCHECK_CACHE_MAX_SIZE "
+                                    "(e.g. 500M, 2G; 0 or none: no cap; default 2G): after each write the "
+                                    "least recently used entries go.")
+    cs = ca.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    ci = cs.add_parser("info", help="location, entries and size")
+    ci.add_argument("--json", action="store_true", help="print JSON")
+    cs.add_parser("clear", help="remove every entry")
+    cp = cs.add_parser("prune", help="remove damaged entries, then least recently used ones down to a size")
+    cp.add_argument("--max-size", help="e.g. 500M or 2G (default: the cap, $RAYCHECK_CACHE_MAX_SIZE or 2G)")
+    ca.set_defaults(func=cmd_cache)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="raycheck", description="A ray tracer checked against POV-Ray and Mitsuba.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -316,6 +358,7 @@ def _parser() -> argparse.ArgumentParser:
     st.add_argument("--json")
     st.add_argument("--report")
     st.set_defaults(func=cmd_stability)
+    _add_cache_parser(sub)
     return p
 
 

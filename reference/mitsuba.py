@@ -295,6 +295,18 @@ def _run_worker(op: str, exp: mx.MitsubaExport | None, variant: str, *, options:
     return out, meta, time.perf_counter() - t0
 
 
+def _llvm_tag(variant: str) -> str:
+    """The libLLVM an llvm variant compiles its kernels with (part of cache keys); '' otherwise."""
+    if not variant.startswith("llvm"):
+        return ""
+    path = os.environ.get("DRJIT_LIBLLVM_PATH") or find_libllvm()[0] or ""
+    return os.path.basename(os.path.realpath(path)) if path else ""
+
+
+def _cache_meta(op: str, variant: str) -> dict:
+    return {"kind": f"mitsuba-{op}", "version": f"{version()}, {variant}"}
+
+
 def _canonical(exp: mx.MitsubaExport) -> str:
     """Canonical JSON of everything that determines Mitsuba's output (mesh arrays by SHA-256)."""
     meshes = {}
@@ -385,7 +397,8 @@ def render_aov(scene: Scene, *, timeout: float = DEFAULT_TIMEOUT, variant: str |
     """
     export_options.setdefault("shading", "local")  # materials do not change the AOVs
     exp, variant = _resolve(scene, variant, **export_options)
-    key = cache.cache_key(renderer="mitsuba", op="aov", scene=_canonical(exp), version=version(), variant=variant)
+    key = cache.cache_key(renderer="mitsuba", op="aov", scene=_canonical(exp), version=version(), variant=variant,
+                          llvm=_llvm_tag(variant))
     info: dict = {"variant": variant}
 
     def compute():
@@ -396,7 +409,7 @@ def render_aov(scene: Scene, *, timeout: float = DEFAULT_TIMEOUT, variant: str |
         out["keys"] = np.array(meta["shape_keys"])
         return out
 
-    res, hit = cache.cached(key, compute, no_cache=no_cache)
+    res, hit = cache.cached(key, compute, no_cache=no_cache, meta=_cache_meta("aov", variant))
     keys = [str(k) for k in res["keys"]]
     d = _pixel_dirs(scene)
     dn = np.linalg.norm(d, axis=-1)
@@ -443,7 +456,7 @@ def render_direct(scene: Scene, *, spp: int = 1, timeout: float = DEFAULT_TIMEOU
     exp, variant = _resolve(scene, variant, **export_options)
     lights = [l.key for l in exp.lights]
     key = cache.cache_key(renderer="mitsuba", op="direct", scene=_canonical(exp), spp=spp, version=version(),
-                          variant=variant)
+                          variant=variant, llvm=_llvm_tag(variant))
 
     def compute():
         out, meta, wall = _run_worker("direct", exp, variant, timeout=timeout,
@@ -456,7 +469,7 @@ def render_direct(scene: Scene, *, spp: int = 1, timeout: float = DEFAULT_TIMEOU
         out["light_s"] = np.asarray(meta["light_s"], np.float64)
         return out
 
-    res, hit = cache.cached(key, compute, no_cache=no_cache)
+    res, hit = cache.cached(key, compute, no_cache=no_cache, meta=_cache_meta("direct", variant))
     nc, nr = scene.camera.resolution
     rgb = np.zeros((nr, nc, 3))
     mismatches = list(exp.mismatches)
@@ -517,7 +530,7 @@ def ray_oracle(scene, origins: np.ndarray, directions: np.ndarray, *, timeout: f
     dn = np.linalg.norm(d, axis=1)
     exp, variant = _resolve(scene, variant, **export_options)
     key = cache.cache_key(renderer="mitsuba", op="oracle", scene=_canonical(exp), rays=_array_hash(o, d),
-                          version=version(), variant=variant)
+                          version=version(), variant=variant, llvm=_llvm_tag(variant))
 
     def compute():
         out, meta, wall = _run_worker("oracle", exp, variant, timeout=timeout,
@@ -528,7 +541,7 @@ def ray_oracle(scene, origins: np.ndarray, directions: np.ndarray, *, timeout: f
         out["wall_s"] = np.float64(wall)
         return out
 
-    res, hit = cache.cached(key, compute, no_cache=no_cache)
+    res, hit = cache.cached(key, compute, no_cache=no_cache, meta=_cache_meta("oracle", variant))
     keys = [str(k) for k in res["keys"]]
     obj = _object_ids(res["shape"], keys, exp)
     ok = obj >= 0
@@ -563,7 +576,7 @@ def shadow_oracle(scene, points: np.ndarray, *, normals: np.ndarray | None = Non
     exp, variant = _resolve(scene, variant, **export_options)
     lights = np.array([l.position for l in exp.lights], np.float64).reshape(-1, 3)
     key = cache.cache_key(renderer="mitsuba", op="shadow", scene=_canonical(exp), points=_array_hash(p, nrm),
-                          version=version(), variant=variant)
+                          version=version(), variant=variant, llvm=_llvm_tag(variant))
 
     def compute():
         arrays = {"points": p, "lights": lights}
@@ -572,7 +585,7 @@ def shadow_oracle(scene, points: np.ndarray, *, normals: np.ndarray | None = Non
         out, meta, wall = _run_worker("shadow", exp, variant, timeout=timeout, arrays=arrays)
         return out
 
-    res, _ = cache.cached(key, compute, no_cache=no_cache)
+    res, _ = cache.cached(key, compute, no_cache=no_cache, meta=_cache_meta("shadow", variant))
     return res["occluded"].astype(bool)
 
 

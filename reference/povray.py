@@ -620,7 +620,8 @@ def render(scene, *, samples: int | None = 1, timeout: float = DEFAULT_TIMEOUT, 
                 "encoding": encoding, "half_float_samples": n_half, "exceeds_one": exceeds,
                 "warnings": np.array(run.warnings, dtype=str)}
 
-    res, hit = cache.cached(key, compute, no_cache=no_cache)
+    res, hit = cache.cached(key, compute, no_cache=no_cache,
+                            meta={"kind": "povray-render", "version": f"POV-Ray {ver}"})
     frame = {c: np.asarray(res[c], np.float64) for c in ("R", "G", "B")}
     return ReferenceRender(frame=frame, parse_time=float(res["parse_time"]), trace_time=float(res["trace_time"]),
                            wall_time=float(res["wall_time"]), version=ver, command=str(res["command"]), samples=k,
@@ -821,7 +822,8 @@ def trace_oracle(scene, origins, directions, *, timeout: float = DEFAULT_TIMEOUT
             raise ReferenceFailed(f"POV-Ray's trace() oracle wrote {i} results for {n} rays")
         return {"P": P, "N": N, "object": obj, "parse_time": parse, "wall_time": wall}
 
-    res, _ = cache.cached(key, compute, no_cache=no_cache)
+    res, _ = cache.cached(key, compute, no_cache=no_cache,
+                          meta={"kind": "povray-trace", "version": f"POV-Ray {ver}"})
     hit = res["object"] >= 0
     t = np.where(hit, np.linalg.norm(res["P"] - o, axis=1) / np.linalg.norm(d, axis=1), np.inf)
     wall = float(res["wall_time"])
@@ -963,7 +965,8 @@ def tlist_oracle(scene, origins, directions, object_index: int, *, max_hits: int
             raise ReferenceFailed(f"POV-Ray's t-list oracle wrote {i} results for {n} rays")
         return {"P": P, "N": N, "count": count, "parse_time": parse, "wall_time": wall}
 
-    res, _ = cache.cached(key, compute, no_cache=no_cache)
+    res, _ = cache.cached(key, compute, no_cache=no_cache,
+                          meta={"kind": "povray-tlist", "version": f"POV-Ray {ver}"})
     count = res["count"]
     valid = np.arange(K)[None, :] < count[:, None]
     dn = np.linalg.norm(d, axis=1)
