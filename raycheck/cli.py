@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -28,7 +29,11 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _json_out(obj, path: str | None):
-    text = json.dumps(obj, indent=2, default=_json_default)
+    # Standard JSON (no Infinity/NaN): +inf -> "inf", -inf -> "-inf", NaN -> null
+    # (documented in docs/scene-format.md, "JSON output").
+    from raycheck.tracer.safeio import dumps_json
+
+    text = dumps_json(obj, indent=2, default=_json_default)
     if path in (None, "-"):
         print(text)
     else:
@@ -46,17 +51,40 @@ def _json_default(x):
 
 
 def _write_text(path: str, text: str):
-    import tempfile
+    # Through a temporary file in the same folder, renamed at the end: no 0-byte or
+    # partial file, on a full disk either.
+    from raycheck.tracer.errors import RenderError
+    from raycheck.tracer.safeio import write_text
 
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=p.parent)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, p)
+    try:
+        write_text(path, text)
+    except OSError as e:
+        raise RenderError(f"{path}: cannot write ({e.strerror or e}); nothing was written") from None
+
+
+def _check_outputs(*paths: str | None) -> None:
+    """Refuse unwritable outputs before the work starts (exit 2), e.g. ``-o /proc/x.exr``."""
+    from raycheck.tracer.safeio import FileProblem, check_writable
+
+    for path in paths:
+        if path in (None, "-"):
+            continue
+        try:
+            check_writable(path)
+        except FileProblem as e:
+            raise UsageError(f"{path}: cannot write the output here: {e}") from None
+
+
+def _check_ray(values) -> None:
+    import math
+
+    if not all(math.isfinite(x) for x in values):
+        raise UsageError(f"--ray {' '.join(repr(x) for x in values)}: expected 6 finite numbers")
+
+
+# Negative numbers in any spelling (-1e-3, -.5, -inf) are values, not options: argparse's
+# own pattern knows only -1 and -1.5.
+_NEGATIVE_NUMBER = re.compile(r"^-(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?$|^-(?:inf|infinity|nan)$", re.I)
 
 
 # ---- commands ------------------------------------------------------------------------
@@ -70,8 +98,12 @@ def cmd_render(a) -> int:
     out = Path(a.output)
     if out.suffix.lower() not in (".exr", ".png"):
         raise UsageError(f"{out}: -o must end in .exr or .png")
+    _check_outputs(a.output, a.stats)
     stats = RenderStats()
     aovs = a.aov if a.aov is not None else ("all" if out.suffix.lower() == ".exr" else None)
+    from raycheck.tracer.limits import check_render
+
+    check_render(scene, samples=a.samples, aovs=aovs)
     frame = render(scene, samples=a.samples, aovs=aovs, stats=stats, progress=not a.quiet)
     write_image(out, frame, metadata={"scene": a.scene, "samples": stats.samples})
     report = None
@@ -109,6 +141,7 @@ def cmd_probe(a) -> int:
             raise UsageError(f"--pixel {row} {col}: expected 0 <= ROW < {nr} and 0 <= COL < {nc}")
         o, d = pixel_ray(scene, row, col)
     else:
+        _check_ray(a.ray)
         o, d = a.ray[:3], a.ray[3:]
         if all(x == 0 for x in d):
             raise UsageError("--ray: the direction must not be zero")
@@ -183,6 +216,7 @@ def cmd_export(a) -> int:
     from raycheck.tracer import load_scene
 
     scene = load_scene(a.scene)
+    _check_outputs(a.output)
     if a.to == "povray":
         from raycheck.exporters.povray import to_sdl
 
@@ -195,9 +229,14 @@ def cmd_export(a) -> int:
         exp = to_dict(scene)  # once: the XML and the list of differences come from the same export
         xml, files = to_xml(exp)
         out = Path(a.output)
+        from raycheck.tracer.errors import RenderError
+        from raycheck.tracer.safeio import write_bytes
+
         for name, data in files.items():
-            (out.parent / name).parent.mkdir(parents=True, exist_ok=True)
-            (out.parent / name).write_bytes(data)
+            try:
+                write_bytes(out.parent / name, data)
+            except OSError as e:
+                raise RenderError(f"{out.parent / name}: cannot write ({e.strerror or e})") from None
         _write_text(a.output, xml)
         mismatches = exp.mismatches
     for m in mismatches:
@@ -211,6 +250,7 @@ def cmd_reference(a) -> int:
     from raycheck.reference.runner import reference_frame
 
     scene = load_scene(a.scene)
+    _check_outputs(a.output)
     frame, info = reference_frame(scene, renderer=a.renderer, oracle=a.oracle, samples=a.samples,
                                   no_cache=a.no_cache)
     write_image(a.output, frame, metadata={"renderer": a.renderer, **{k: v for k, v in info.items()
@@ -258,6 +298,7 @@ def _parser() -> argparse.ArgumentParser:
     g = pr.add_mutually_exclusive_group(required=True)
     g.add_argument("--pixel", type=int, nargs=2, metavar=("ROW", "COL"))
     g.add_argument("--ray", type=float, nargs=6, metavar=("OX", "OY", "OZ", "DX", "DY", "DZ"))
+    pr._negative_number_matcher = _NEGATIVE_NUMBER  # --ray 0 0 5 0 0 -1e-3
     pr.add_argument("--json", action="store_true")
     pr.set_defaults(func=cmd_probe)
 

@@ -16,12 +16,12 @@ never leaves half an image behind.
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .errors import RenderError, UsageError
+from .safeio import atomic_write
 
 __all__ = ["CHANNEL_ORDER", "ordered_channels", "write_image", "read_exr", "stack_rgb", "linear_to_srgb"]
 
@@ -47,14 +47,18 @@ def linear_to_srgb(x: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
 
 
-def _atomic_target(path: Path):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; outputs get the usual permissions
-    return Path(tmp)
+def _check_finite(path: Path, names: list[str], data: np.ndarray) -> None:
+    # In the stored type: a radiance of 1e39 is finite in float64 and inf in float32.
+    # Z may be +inf (a miss, by the channel layout); nothing may be NaN.
+    for i, c in enumerate(names):
+        ch = data[..., i]
+        if not np.issubdtype(ch.dtype, np.floating):
+            continue
+        bad = np.isnan(ch) | (np.isinf(ch) if c != "Z" else np.isneginf(ch))
+        if bad.any():
+            r, col = np.argwhere(bad)[0]
+            raise RenderError(f"{path}: channel {c} is not finite in {ch.dtype} at row {r}, column {col} "
+                              f"({int(bad.sum())} pixels); nothing was written")
 
 
 def write_image(path: str | os.PathLike, frame: dict, *, metadata: dict | None = None) -> Path:
@@ -75,6 +79,7 @@ def write_image(path: str | os.PathLike, frame: dict, *, metadata: dict | None =
     if suffix not in (".exr", ".png"):
         raise UsageError(f"{path}: output must end in .exr or .png")
     if suffix == ".png":
+        _check_finite(path, ["R", "G", "B"], stack_rgb(frame))
         rgb = linear_to_srgb(stack_rgb(frame))
         data = np.round(rgb * 255.0).astype(np.uint8)
         names = ["R", "G", "B"]
@@ -84,22 +89,22 @@ def write_image(path: str | os.PathLike, frame: dict, *, metadata: dict | None =
         data = np.stack([np.asarray(frame[c], np.float32) for c in names], axis=-1)
         spec = oiio.ImageSpec(data.shape[1], data.shape[0], len(names), oiio.FLOAT)
         spec.attribute("compression", "zip")
+        _check_finite(path, names, data)
     spec.channelnames = tuple(names)
     for k, v in (metadata or {}).items():
         spec.attribute(f"raycheck:{k}", str(v))
-    tmp = _atomic_target(path)
     try:
-        out = oiio.ImageOutput.create(str(tmp))
-        if out is None or not out.open(str(tmp), spec):
-            raise RenderError(f"{path}: cannot write image ({oiio.geterror()})")
-        ok = out.write_image(np.ascontiguousarray(data))
-        out.close()
-        if not ok:
-            raise RenderError(f"{path}: cannot write image ({out.geterror()})")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+        with atomic_write(path, suffix=path.suffix) as tmp:
+            out = oiio.ImageOutput.create(str(tmp))
+            if out is None or not out.open(str(tmp), spec):
+                raise RenderError(f"{path}: cannot write image ({' '.join(oiio.geterror().split())})")
+            ok = out.write_image(np.ascontiguousarray(data))
+            ok = out.close() and ok
+            if not ok:
+                raise RenderError(f"{path}: cannot write image ({' '.join(out.geterror().split())}); "
+                                  "nothing was written")
+    except OSError as e:
+        raise RenderError(f"{path}: cannot write image ({e.strerror or e}); nothing was written") from None
     return path
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,8 @@ import yaml
 
 from . import transforms as tf
 from .errors import SceneError
+from .limits import check_document, check_render
+from .safeio import FileProblem, read_bytes
 from .spec import LIMITS, validate_document
 
 __all__ = [
@@ -213,100 +216,278 @@ class Scene:
 # ---- Loading ---------------------------------------------------------------------
 
 
-class _SafeLoader(yaml.SafeLoader):
-    """PyYAML's safe loader; aliases are counted before construction."""
+# The YAML 1.2 core schema's numbers (JSON is a subset): `6e-06`, `1e5` and `.5` are
+# floats, `012` is twelve. PyYAML resolves by YAML 1.1, where `6e-06` is a string and
+# `012` is octal ten; the resolver below replaces its int and float rules. Booleans,
+# nulls and everything else stay PyYAML's safe schema.
+_INT_TAG = "tag:yaml.org,2002:int"
+_FLOAT_TAG = "tag:yaml.org,2002:float"
+_INT_RE = re.compile(r"^(?:[-+]?[0-9]+|0o[0-7]+|0x[0-9a-fA-F]+)$")
+_FLOAT_RE = re.compile(r"""^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?
+                          |[-+]?\.(?:inf|Inf|INF)
+                          |\.(?:nan|NaN|NAN))$""", re.X)
 
 
-def _expanded_size(node, memo: dict) -> int:
-    # Aliases share nodes, so the expanded size is computed with memoisation:
-    # an alias bomb is rejected before anything is constructed.
-    key = id(node)
-    if key in memo:
-        return memo[key]
-    memo[key] = 1  # guards recursive aliases
-    if isinstance(node, yaml.SequenceNode):
-        size = 1 + sum(_expanded_size(c, memo) for c in node.value)
-    elif isinstance(node, yaml.MappingNode):
-        size = 1 + sum(_expanded_size(k, memo) + _expanded_size(v, memo) for k, v in node.value)
-    else:
-        size = 1
-    memo[key] = size
-    return size
+class _Resolver(yaml.resolver.Resolver):
+    """PyYAML's resolver with YAML 1.2 core-schema ints and floats."""
+
+
+_Resolver.yaml_implicit_resolvers = {
+    first: [(tag, rx) for tag, rx in rules if tag not in (_INT_TAG, _FLOAT_TAG)]
+    for first, rules in yaml.resolver.Resolver.yaml_implicit_resolvers.items()
+}
+# Ints first: a float rule that also matches "1" must not win over the int rule.
+_Resolver.add_implicit_resolver(_INT_TAG, _INT_RE, list("-+0123456789"))
+_Resolver.add_implicit_resolver(_FLOAT_TAG, _FLOAT_RE, list("-+0123456789."))
+
+
+class _Constructor(yaml.constructor.SafeConstructor):
+    """The safe constructor, plus: duplicate keys are errors, and a value that does not
+    fit its tag (`!!int 1.5`, a 5,000-digit integer) is a marked error, not a ValueError."""
+
+    def construct_object(self, node, deep=False):
+        try:
+            return super().construct_object(node, deep=deep)
+        except (ValueError, OverflowError, TypeError) as e:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"cannot read {node.value!r} as {node.tag.rsplit(':', 1)[-1]} ({e})",
+                node.start_mark) from None
+
+    def construct_yaml_int(self, node):
+        value = self.construct_scalar(node).replace("_", "")
+        if node.tag == _INT_TAG and _INT_RE.match(value):
+            sign = -1 if value.startswith("-") else 1
+            body = value.lstrip("+-")
+            base = 16 if body.startswith("0x") else 8 if body.startswith("0o") else 10
+            return sign * int(body[2:] if base != 10 else body, base)
+        return super().construct_yaml_int(node)
+
+    def construct_mapping(self, node, deep=False):
+        # Explicit keys only: keys that a merge (<<) brings in may be overridden.
+        if isinstance(node, yaml.MappingNode):
+            seen: dict = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge" or not isinstance(key_node, yaml.ScalarNode):
+                    continue
+                key = self.construct_object(key_node)
+                mark = key_node.start_mark
+                if key in seen:
+                    raise _DuplicateKey(key, mark.line + 1, seen[key])
+                seen[key] = f"line {mark.line + 1}, column {mark.column + 1}"
+        return super().construct_mapping(node, deep=deep)
+
+
+_Constructor.add_constructor(_INT_TAG, _Constructor.construct_yaml_int)
+
+
+class _DuplicateKey(Exception):
+    def __init__(self, key, line: int, first_line: str):
+        super().__init__(key)
+        self.key, self.line, self.first_line = key, line, first_line
+
+
+class _PyLoader(yaml.reader.Reader, yaml.scanner.Scanner, yaml.parser.Parser, yaml.composer.Composer,
+                _Constructor, _Resolver):
+    """The pure-Python loader (fallback where libyaml is missing, and for deep flow nesting)."""
+
+    def __init__(self, stream):
+        yaml.reader.Reader.__init__(self, stream)
+        yaml.scanner.Scanner.__init__(self)
+        yaml.parser.Parser.__init__(self)
+        yaml.composer.Composer.__init__(self)
+        _Constructor.__init__(self)
+        _Resolver.__init__(self)
+
+
+try:  # libyaml's C parser and composer; resolution and construction stay ours (above).
+    from yaml import CParser as _CParser
+
+    class _CLoader(_CParser, _Constructor, _Resolver):
+        def __init__(self, stream):
+            _CParser.__init__(self, stream)
+            _Constructor.__init__(self)
+            _Resolver.__init__(self)
+except ImportError:  # pragma: no cover - PyYAML built without libyaml
+    _CLoader = None
+
+
+def _flow_depth(text: str) -> int:
+    # An upper bound on flow nesting ('[' and '{', quotes ignored). libyaml composes
+    # nodes recursively in C, where deep nesting cannot raise a RecursionError, so a
+    # text that might nest deeply goes to the pure-Python loader instead.
+    depth = best = 0
+    for ch in text:
+        if ch in "[{":
+            depth += 1
+            if depth > best:
+                best = depth
+        elif ch in "]}":
+            depth = max(0, depth - 1)
+    return best
+
+
+def _check_nodes(root, file: str) -> None:
+    """Refuse an alias bomb, a recursive alias or too deep a document before construction.
+
+    Aliases share nodes, so expanded sizes are computed once per node (iteratively:
+    a deep document cannot overflow the stack here). A node met again while it is
+    being expanded is a recursive alias.
+    """
+    size: dict[int, int] = {}
+    active: set[int] = set()
+    stack = [(root, 0, False)]
+    limit, depth_limit = LIMITS["yaml_nodes"], LIMITS["document_depth"]
+    while stack:
+        node, depth, done = stack.pop()
+        key = id(node)
+        kids = []
+        if isinstance(node, yaml.SequenceNode):
+            kids = node.value
+        elif isinstance(node, yaml.MappingNode):
+            kids = [n for kv in node.value for n in kv]
+        if done:
+            active.discard(key)
+            size[key] = 1 + sum(size[id(c)] for c in kids)
+            if size[key] > limit:
+                raise SceneError(file, "", f"the document expands to more than {limit} YAML nodes "
+                                           "(aliases nested too deep?); write the scene out or split it")
+            continue
+        if key in size:
+            continue
+        if key in active:
+            raise SceneError(file, "", "a recursive alias: this node contains itself; write it out",
+                             line=node.start_mark.line + 1)
+        if depth > depth_limit:
+            raise SceneError(file, "", f"the document nests deeper than {depth_limit} levels of lists and "
+                                       "mappings; flatten it", line=node.start_mark.line + 1)
+        active.add(key)
+        stack.append((node, depth, True))
+        for c in kids:
+            if id(c) in active:
+                raise SceneError(file, "", "a recursive alias: this node contains itself; write it out",
+                                 line=c.start_mark.line + 1)
+            if id(c) not in size:
+                stack.append((c, depth + 1, False))
+
+
+def _json_pairs(pairs):
+    seen = {}
+    for k, v in pairs:
+        if k in seen:
+            raise _DuplicateKey(k, 0, "")
+        seen[k] = v
+    return seen
 
 
 def _parse_text(text: str, file: str, *, is_json: bool) -> Any:
     if is_json:
         try:
-            return json.loads(text, parse_constant=lambda c: float(c))
+            doc = json.loads(text, parse_constant=lambda c: float(c), object_pairs_hook=_json_pairs)
         except json.JSONDecodeError as e:
             raise SceneError(file, "", f"JSON syntax error: {e.msg} (column {e.colno})", line=e.lineno) from None
+        except _DuplicateKey as e:
+            raise SceneError(file, "", f"duplicate key {e.key!r} in a JSON object; give each key once") from None
+        except RecursionError:
+            raise SceneError(file, "", f"the document nests too deeply (the limit is "
+                                       f"{LIMITS['document_depth']} levels); flatten it") from None
+        except ValueError as e:  # e.g. an integer of more digits than Python converts
+            raise SceneError(file, "", f"JSON value error: {' '.join(str(e).split())[:200]}") from None
+        check_document(doc, file=file)
+        return doc
+    use_c = _CLoader is not None and _flow_depth(text) <= 10 * LIMITS["document_depth"]
+    loader = (_CLoader if use_c else _PyLoader)(text)
     try:
-        loader = _SafeLoader(text)
-        try:
-            node = loader.get_single_node()
-            if node is None:
-                raise SceneError(file, "", "the file is empty; expected a mapping with camera and objects")
-            if _expanded_size(node, {}) > LIMITS["yaml_nodes"]:
-                raise SceneError(file, "", f"the document expands to more than {LIMITS['yaml_nodes']} YAML nodes "
-                                           "(aliases nested too deep?); write the scene out or split it")
-            return loader.construct_document(node)
-        finally:
-            loader.dispose()
+        node = loader.get_single_node()
+        if node is None:
+            raise SceneError(file, "", "the file is empty; expected a mapping with camera and objects")
+        _check_nodes(node, file)
+        doc = loader.construct_document(node)
+        check_document(doc, file=file)  # aliases can stack shared subtrees deeper than their nodes
+        return doc
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
         line = mark.line + 1 if mark else None
-        msg = (e.problem or str(e)).strip()
-        raise SceneError(file, "", f"YAML syntax error: {msg}", line=line) from None
+        msg = " ".join((e.problem or str(e)).split())
+        kind = "YAML value error" if isinstance(e, yaml.constructor.ConstructorError) else "YAML syntax error"
+        raise SceneError(file, "", f"{kind}: {msg}", line=line) from None
+    except _DuplicateKey as e:
+        raise SceneError(file, "", f"duplicate key {e.key!r} (first given at {e.first_line}); give each "
+                                   "key once", line=e.line) from None
     except yaml.YAMLError as e:
-        raise SceneError(file, "", f"YAML error: {e}") from None
+        raise SceneError(file, "", f"YAML error: {' '.join(str(e).split())}") from None
     except RecursionError:
         raise SceneError(file, "", "the document nests too deeply") from None
+    finally:
+        loader.dispose()
 
 
 def load_scene(path: str | os.PathLike) -> Scene:
     """Load, validate and build a scene from a YAML or JSON file.
+
+    The file is read through :func:`tracer.safeio.read_bytes`: a regular file of at
+    most ``LIMITS['scene_file_bytes']`` bytes (no FIFO, device or folder).
 
     Raises
     ------
     SceneError
         One line naming the file, the field and what was expected.
     """
-    p = Path(path)
     file = str(path)
     try:
-        size = p.stat().st_size
-    except OSError as e:
-        raise SceneError(file, "", f"cannot read the scene file ({e.strerror})") from None
-    if size > LIMITS["scene_file_bytes"]:
-        raise SceneError(file, "", f"the file is {size} bytes; scene files are limited to "
-                                   f"{LIMITS['scene_file_bytes']} bytes (put large meshes in mesh files)")
+        data = read_bytes(path, limit=LIMITS["scene_file_bytes"])
+    except FileProblem as e:
+        msg = str(e)
+        if "the limit is" in msg or "larger than the limit" in msg:
+            msg = (f"{msg.split(';')[0]}; scene files are limited to {LIMITS['scene_file_bytes']} bytes "
+                   "(put large meshes in mesh files)")
+        raise SceneError(file, "", f"cannot load the scene: {msg}") from None
     try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise SceneError(file, "", f"cannot read the scene file as UTF-8 text ({e})") from None
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise SceneError(file, "", f"cannot read the scene file as UTF-8 text ({e.reason} at byte {e.start})") \
+            from None
+    p = Path(path)
     doc = _parse_text(text, file, is_json=p.suffix.lower() == ".json")
-    return scene_from_dict(doc, file=file, base_dir=p.resolve().parent)
+    scene = scene_from_dict(doc, file=file, base_dir=Path(os.path.realpath(p)).parent)
+    return scene
 
 
 def scene_from_dict(doc: Any, *, file: str = "<dict>", base_dir: str | os.PathLike | None = None) -> Scene:
-    """Build a scene from an already parsed document (same rules as files)."""
+    """Build a scene from an already parsed document (same rules as files).
+
+    Checks, in order: nesting depth, the format (tracer.spec), the geometry that
+    the format alone cannot judge (camera frame, transforms, meshes), then the
+    render's sizes against the limits table (tracer.limits.check_render, with the
+    scene's own samples and no AOVs; callers check again with theirs).
+    """
+    check_document(doc, file=file)
     d = validate_document(doc, file=file)
-    base = Path(base_dir).resolve() if base_dir is not None else None
-    camera = _build_camera(d["camera"], file)
-    render = RenderSettings(**d["render"])
-    lights = [Light(**l) for l in d["lights"]]
-    materials = {name: Material(name=name, **m) for name, m in d["materials"].items()}
-    builder = _Builder(file, base, materials)
-    objects = [builder.node(o, f"objects[{i}]", np.eye(4), None, 0) for i, o in enumerate(d["objects"])]
+    base = Path(os.path.realpath(base_dir)) if base_dir is not None else None
+    # Overflow and invalid operations are checked explicitly below; numpy's warnings
+    # would only print a second, less useful message.
+    with np.errstate(all="ignore"):
+        camera = _build_camera(d["camera"], file)
+        render = RenderSettings(**d["render"])
+        lights = [Light(**l) for l in d["lights"]]
+        materials = {name: Material(name=name, **m) for name, m in d["materials"].items()}
+        builder = _Builder(file, base, materials)
+        objects = [builder.node(o, f"objects[{i}]", np.eye(4), None, 0) for i, o in enumerate(d["objects"])]
     for i, leaf in enumerate(l for o in objects for l in o.leaves()):
         leaf.leaf_index = i
-    return Scene(camera=camera, render=render, lights=lights, materials=materials, objects=objects,
-                 source=file, suite=d["suite"] or {})
+    scene = Scene(camera=camera, render=render, lights=lights, materials=materials, objects=objects,
+                  source=file, suite=d["suite"] or {})
+    check_render(scene)
+    return scene
 
 
 def _build_camera(c: dict, file: str) -> Camera:
     eye = np.asarray(c["eye"])
     view = eye - np.asarray(c["look_at"])
+    with np.errstate(all="ignore"):
+        frame_ok = bool(np.all(np.isfinite(view)) and np.isfinite(np.linalg.norm(view)))
+    if not frame_ok:
+        raise SceneError(file, "camera.eye", "the camera frame overflows float64 (eye and look_at are too far "
+                                             "apart); bring them closer to the scene")
     if np.linalg.norm(view) == 0.0:
         raise SceneError(file, "camera.look_at", "expected a point different from camera.eye")
     up = np.asarray(c["up"])
@@ -332,6 +513,29 @@ def _build_camera(c: dict, file: str) -> Camera:
                   half_width=w, half_height=h, resolution=(int(nc), int(nr)))
 
 
+def _condition(m: np.ndarray) -> float:
+    # inf for singular and for matrices that overflow (numpy raises LinAlgError on inf/NaN).
+    if not np.all(np.isfinite(m)):
+        return math.inf
+    try:
+        c = tf.condition_number(m)
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+        return math.inf
+    return c if math.isfinite(c) else math.inf
+
+
+def _inverse(m: np.ndarray) -> np.ndarray:
+    try:
+        return tf.inverse(m)
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+        return np.full((4, 4), np.inf)
+
+
+def _max_abs(m: np.ndarray) -> float:
+    v = float(np.max(np.abs(m)))
+    return v if math.isfinite(v) else math.inf
+
+
 class _Builder:
     def __init__(self, file: str, base: Path | None, materials: dict[str, Material]):
         self.file = file
@@ -355,7 +559,7 @@ class _Builder:
                 m = np.asarray(step["matrix"], float)
                 if not np.array_equal(m[3], [0.0, 0.0, 0.0, 1.0]):
                     raise self.fail(f"{sub}.matrix[3]", "expected the last row [0, 0, 0, 1] (affine transforms only)")
-                if tf.condition_number(m) > LIMITS["condition_number"]:
+                if _condition(m) > LIMITS["condition_number"]:
                     raise self.fail(f"{sub}.matrix", "expected an invertible matrix (this one is singular or "
                                                      f"its condition number exceeds {LIMITS['condition_number']:g})")
                 mats.append(m)
@@ -380,10 +584,15 @@ class _Builder:
         shape = o["shape"]
         m = self.matrix(o["transform"], path)
         world = world_from_parent @ m
-        if tf.condition_number(world) > LIMITS["condition_number"]:
+        if _condition(world) > LIMITS["condition_number"]:
             raise self.fail(f"{path}.transform", "the composed transform is singular or near-singular "
                                                  f"(condition number above {LIMITS['condition_number']:g}); "
                                                  "use scales of a similar size")
+        big = max(_max_abs(world), _max_abs(_inverse(world)))
+        if not big <= LIMITS["magnitude"]:
+            raise self.fail(f"{path}.transform", f"the composed transform or its inverse has entries of magnitude "
+                                                 f"{big:.3g}, above the magnitude limit {LIMITS['magnitude']:g}; "
+                                                 "use scales and translations nearer 1")
         mat = self.material(o["material"], path, inherited)
         name = o["name"] or path
         if shape in CSG_OPS:
@@ -415,20 +624,27 @@ class _Builder:
                 raise self.fail(path, "give either file or vertices and faces, not both")
             if self.base is None:
                 raise self.fail(f"{path}.file", "mesh files need a scene loaded from a file")
-            target = (self.base / o["file"]).resolve()
+            name = str(o["file"])
+            if "\0" in name:
+                raise self.fail(f"{path}.file", "expected a file name without NUL bytes")
+            # realpath never raises (a symlink loop stays unresolved and is reported by
+            # safeio when the file is read); the containment check sees through symlinks.
+            target = Path(os.path.realpath(self.base / name))
             try:
                 target.relative_to(self.base)
             except ValueError:
                 raise self.fail(f"{path}.file", "expected a mesh file inside the scene's folder "
                                                 f"({self.base}); copy it there") from None
-            vertices, faces = read_mesh(target, file_label=str(o["file"]), field=f"{path}.file",
+            vertices, faces = read_mesh(target, file_label=name, field=f"{path}.file",
                                         scene_file=self.file)
         else:
             if o["vertices"] is None or o["faces"] is None:
                 missing = "vertices" if o["vertices"] is None else "faces"
                 raise self.fail(f"{path}.{missing}", "missing: give file, or vertices and faces")
+            if len(o["vertices"]) > LIMITS["mesh_vertices"]:
+                raise self.fail(f"{path}.vertices", f"expected at most {LIMITS['mesh_vertices']} vertices")
             vertices = np.asarray(o["vertices"], float)
-            faces = np.asarray(o["faces"], np.int64)
+            faces = np.asarray(o["faces"], np.int64)  # each index validated below the magnitude limit
             bad = np.argwhere(faces >= len(vertices))
             if bad.size:
                 i, j = bad[0]

@@ -21,25 +21,60 @@ from .errors import SceneError
 
 __all__ = [
     "LIMITS",
+    "LIMIT_DOCS",
     "validate_document",
     "json_schema",
     "markdown_reference",
 ]
 
 # Documented limits. They keep a hostile or mistaken scene from eating the
-# machine; raise them here (and only here) if a real scene needs more.
+# machine; raise them here (and only here) if a real scene needs more. Every one
+# is checked before anything of that size is allocated (tracer/limits.py,
+# tracer/meshio.py), and docs/scene-format.md lists them with LIMIT_DOCS.
 LIMITS = {
     "scene_file_bytes": 8 * 1024 * 1024,
     "mesh_file_bytes": 256 * 1024 * 1024,
     "yaml_nodes": 200_000,
+    "document_depth": 160,
+    "magnitude": 1e12,
     "resolution_side": 16384,
     "resolution_pixels": 64 * 1024 * 1024,
     "samples": 64,
     "max_depth": 64,
     "objects": 100_000,
     "csg_depth": 64,
+    "mesh_vertices": 5_000_000,
     "mesh_triangles": 5_000_000,
+    "face_vertices": 4096,
     "condition_number": 1e12,
+    "frame_bytes": 1024 * 1024 * 1024,
+    "rays": 2**32,
+    "light_tree_nodes": 2**16,
+    "trace_work": 2**36,
+}
+
+LIMIT_DOCS = {
+    "scene_file_bytes": "Bytes of a scene file (read at most this plus one).",
+    "mesh_file_bytes": "Bytes of a PLY or OBJ mesh file.",
+    "yaml_nodes": "YAML nodes after expanding aliases (alias bombs).",
+    "document_depth": "Nesting of lists and mappings in a scene document (about two per CSG level).",
+    "magnitude": "Largest absolute value of any number in a scene or mesh file, and of the entries of every "
+                 "composed transform and its inverse.",
+    "resolution_side": "Columns or rows of the image.",
+    "resolution_pixels": "Columns x rows.",
+    "samples": "k of the k x k rays per pixel.",
+    "max_depth": "Surface interactions along one light-tree path.",
+    "objects": "Top-level objects.",
+    "csg_depth": "Nesting depth of CSG nodes.",
+    "mesh_vertices": "Vertices of one mesh (checked against the file's header before reading).",
+    "mesh_triangles": "Triangles of one mesh after splitting polygons into fans.",
+    "face_vertices": "Vertices of one polygon of a mesh file.",
+    "condition_number": "Condition number of every transform (near-singular transforms are refused).",
+    "frame_bytes": "Bytes of the output frame: pixels x channels x 8 (channels: R, G, B and the AOVs asked for).",
+    "rays": "Primary rays of one render: pixels x samples^2.",
+    "light_tree_nodes": "Expected light-tree nodes per primary ray (reflection and refraction branch; paths "
+                        "end at max_depth or where their weight falls below the adaptive cut-off).",
+    "trace_work": "Primary rays x expected light-tree nodes.",
 }
 
 
@@ -96,6 +131,10 @@ class Num:
             raise ctx.fail(path, f"expected {self.describe()}, got {_type_name(value)}")
         if isinstance(value, float) and not math.isfinite(value):
             raise ctx.fail(path, f"expected {self.describe()}, got {value!r} (NaN and infinity are not allowed)")
+        # Before any conversion: a 400-digit integer would overflow float() and int64.
+        if abs(value) > LIMITS["magnitude"]:
+            raise ctx.fail(path, f"expected {self.describe()}, got a number of magnitude above "
+                                 f"{LIMITS['magnitude']:g} (the magnitude limit)")
         if self.integer and not (isinstance(value, int) or float(value).is_integer()):
             raise ctx.fail(path, f"expected {self.describe()}, got {value!r}")
         v = int(value) if self.integer else float(value)
@@ -572,12 +611,28 @@ def _table(obj: Obj) -> list[str]:
     return rows
 
 
+def _fmt_limit(v) -> str:
+    if isinstance(v, float):
+        return f"{v:g}"
+    return f"{v:,}".replace(",", " ")
+
+
 def markdown_reference() -> str:
     """The scene-format reference page, generated from the declarations above."""
     out = ["# Scene file format", "",
            "Generated from `tracer/spec.py` by `raycheck schema --markdown`; do not edit by hand.", "",
-           "Scene files are YAML (JSON is accepted too). Unknown keys are errors. Limits: "
-           + ", ".join(f"{k} = {v}" for k, v in LIMITS.items()) + ".", ""]
+           "Scene files are YAML 1.2 (JSON is accepted too). Numbers may be written in any YAML 1.2 "
+           "spelling (`6e-06`, `1e5`, `.5`); NaN and infinities are refused. Unknown keys and duplicate "
+           "keys are errors.", "",
+           "## Limits", "",
+           "Every size is checked against this table before anything of that size is allocated; a scene "
+           "past a limit is refused with exit status 2.", "",
+           "| limit | value | what it bounds |", "|---|---|---|"]
+    out += [f"| `{k}` | {_fmt_limit(v)} | {LIMIT_DOCS[k]} |" for k, v in LIMITS.items()]
+    out += ["", "## JSON output", "",
+            "Every `--json` output of raycheck is standard JSON (RFC 8259). JSON has no infinities or NaN, so "
+            "+inf is written as the string `\"inf\"`, -inf as `\"-inf\"` and NaN as `null`; for example a "
+            "plane's half-infinite interval is `[0.5, \"inf\"]`.", ""]
     sections = [("Top level", SCENE), ("camera", _CAMERA), ("render", _RENDER), ("lights[]", _LIGHT),
                 ("materials.NAME", _MATERIAL), ("transform[] step", _TRANSFORM_STEP)]
     for title, obj in sections:

@@ -1,0 +1,6 @@
+camera: {eye: [0, 0, 5], look_at: [0, 0, 0], half_width: 0.5, half_height: 0.5, resolution: [8, 8]}
+lights: [{position: [4, 6, 8], color: [1.0e+39, 1, 1]}]
+materials: {m: {color: [0.8, 0.6, 0.4]}}
+render: {precision: float32}
+objects:
+  - {shape: sphere, material: m}
