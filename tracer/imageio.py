@@ -86,7 +86,8 @@ def write_image(path: str | os.PathLike, frame: dict, *, metadata: dict | None =
         spec = oiio.ImageSpec(data.shape[1], data.shape[0], 3, oiio.UINT8)
     else:
         names = ordered_channels(frame)
-        data = np.stack([np.asarray(frame[c], np.float32) for c in names], axis=-1)
+        with np.errstate(over="ignore", invalid="ignore"):  # checked just below, in float32
+            data = np.stack([np.asarray(frame[c], np.float32) for c in names], axis=-1)
         spec = oiio.ImageSpec(data.shape[1], data.shape[0], len(names), oiio.FLOAT)
         spec.attribute("compression", "zip")
         _check_finite(path, names, data)

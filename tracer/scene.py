@@ -229,7 +229,22 @@ _FLOAT_RE = re.compile(r"""^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?
 
 
 class _Resolver(yaml.resolver.Resolver):
-    """PyYAML's resolver with YAML 1.2 core-schema ints and floats."""
+    """PyYAML's resolver with YAML 1.2 core-schema ints and floats.
+
+    Plain scalars repeat a lot in scenes (shape names, small numbers), so their
+    tags are memoised per loader: the regex scan is the loader's hot spot once
+    libyaml does the parsing.
+    """
+
+    def resolve(self, kind, value, implicit):
+        if kind is yaml.ScalarNode and implicit[0] and not self.yaml_path_resolvers:
+            cache = self.__dict__.setdefault("_tag_cache", {})
+            key = (value, implicit[1])
+            tag = cache.get(key)
+            if tag is None:
+                tag = cache[key] = super().resolve(kind, value, implicit)
+            return tag
+        return super().resolve(kind, value, implicit)
 
 
 _Resolver.yaml_implicit_resolvers = {
@@ -288,7 +303,7 @@ class _DuplicateKey(Exception):
 
 class _PyLoader(yaml.reader.Reader, yaml.scanner.Scanner, yaml.parser.Parser, yaml.composer.Composer,
                 _Constructor, _Resolver):
-    """The pure-Python loader (fallback where libyaml is missing, and for deep flow nesting)."""
+    """The pure-Python loader (where PyYAML was built without libyaml)."""
 
     def __init__(self, stream):
         yaml.reader.Reader.__init__(self, stream)
@@ -300,7 +315,7 @@ class _PyLoader(yaml.reader.Reader, yaml.scanner.Scanner, yaml.parser.Parser, ya
 
 
 try:  # libyaml's C parser and composer; resolution and construction stay ours (above).
-    from yaml import CParser as _CParser
+    from yaml._yaml import CParser as _CParser
 
     class _CLoader(_CParser, _Constructor, _Resolver):
         def __init__(self, stream):
@@ -309,21 +324,6 @@ try:  # libyaml's C parser and composer; resolution and construction stay ours (
             _Resolver.__init__(self)
 except ImportError:  # pragma: no cover - PyYAML built without libyaml
     _CLoader = None
-
-
-def _flow_depth(text: str) -> int:
-    # An upper bound on flow nesting ('[' and '{', quotes ignored). libyaml composes
-    # nodes recursively in C, where deep nesting cannot raise a RecursionError, so a
-    # text that might nest deeply goes to the pure-Python loader instead.
-    depth = best = 0
-    for ch in text:
-        if ch in "[{":
-            depth += 1
-            if depth > best:
-                best = depth
-        elif ch in "]}":
-            depth = max(0, depth - 1)
-    return best
 
 
 def _check_nodes(root, file: str) -> None:
@@ -392,18 +392,18 @@ def _parse_text(text: str, file: str, *, is_json: bool) -> Any:
                                        f"{LIMITS['document_depth']} levels); flatten it") from None
         except ValueError as e:  # e.g. an integer of more digits than Python converts
             raise SceneError(file, "", f"JSON value error: {' '.join(str(e).split())[:200]}") from None
-        check_document(doc, file=file)
-        return doc
-    use_c = _CLoader is not None and _flow_depth(text) <= 10 * LIMITS["document_depth"]
-    loader = (_CLoader if use_c else _PyLoader)(text)
+        return doc  # depth: check_document in scene_from_dict
+    # libyaml refuses nesting past its own depth limit (1000) before composing, so
+    # deep documents cannot exhaust the C stack; the pure-Python loader raises
+    # RecursionError there instead (caught below).
+    loader = (_CLoader or _PyLoader)(text)
     try:
         node = loader.get_single_node()
         if node is None:
             raise SceneError(file, "", "the file is empty; expected a mapping with camera and objects")
-        _check_nodes(node, file)
-        doc = loader.construct_document(node)
-        check_document(doc, file=file)  # aliases can stack shared subtrees deeper than their nodes
-        return doc
+        if "*" in text:  # without an alias there is no bomb and no recursion to find
+            _check_nodes(node, file)
+        return loader.construct_document(node)  # depth: check_document in scene_from_dict
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
         line = mark.line + 1 if mark else None
@@ -513,27 +513,25 @@ def _build_camera(c: dict, file: str) -> Camera:
                   half_width=w, half_height=h, resolution=(int(nc), int(nr)))
 
 
-def _condition(m: np.ndarray) -> float:
-    # inf for singular and for matrices that overflow (numpy raises LinAlgError on inf/NaN).
+def _conditioning(m: np.ndarray) -> tuple[float, float]:
+    """(condition number, bound on the entries of m and of its inverse), from one SVD.
+
+    The linear part's entries are at most s_max and its inverse's at most 1/s_min;
+    the inverse's translation is at most |t| / s_min. Both are inf for matrices that
+    are singular or overflow (where numpy would raise LinAlgError and warn).
+    """
     if not np.all(np.isfinite(m)):
-        return math.inf
+        return math.inf, math.inf
     try:
-        c = tf.condition_number(m)
+        sv = np.linalg.svd(m[:3, :3], compute_uv=False)
     except (np.linalg.LinAlgError, ValueError, FloatingPointError):
-        return math.inf
-    return c if math.isfinite(c) else math.inf
-
-
-def _inverse(m: np.ndarray) -> np.ndarray:
-    try:
-        return tf.inverse(m)
-    except (np.linalg.LinAlgError, ValueError, FloatingPointError):
-        return np.full((4, 4), np.inf)
-
-
-def _max_abs(m: np.ndarray) -> float:
-    v = float(np.max(np.abs(m)))
-    return v if math.isfinite(v) else math.inf
+        return math.inf, math.inf
+    smax, smin = float(sv[0]), float(sv[-1])
+    if not (smin > 0.0 and math.isfinite(smax)):
+        return math.inf, math.inf
+    t = float(np.max(np.abs(m[:3, 3])))
+    big = max(smax, t, 1.0 / smin, t / smin)
+    return smax / smin, big if math.isfinite(big) else math.inf
 
 
 class _Builder:
@@ -559,7 +557,7 @@ class _Builder:
                 m = np.asarray(step["matrix"], float)
                 if not np.array_equal(m[3], [0.0, 0.0, 0.0, 1.0]):
                     raise self.fail(f"{sub}.matrix[3]", "expected the last row [0, 0, 0, 1] (affine transforms only)")
-                if _condition(m) > LIMITS["condition_number"]:
+                if _conditioning(m)[0] > LIMITS["condition_number"]:
                     raise self.fail(f"{sub}.matrix", "expected an invertible matrix (this one is singular or "
                                                      f"its condition number exceeds {LIMITS['condition_number']:g})")
                 mats.append(m)
@@ -584,11 +582,11 @@ class _Builder:
         shape = o["shape"]
         m = self.matrix(o["transform"], path)
         world = world_from_parent @ m
-        if _condition(world) > LIMITS["condition_number"]:
+        cond, big = _conditioning(world)
+        if cond > LIMITS["condition_number"]:
             raise self.fail(f"{path}.transform", "the composed transform is singular or near-singular "
                                                  f"(condition number above {LIMITS['condition_number']:g}); "
                                                  "use scales of a similar size")
-        big = max(_max_abs(world), _max_abs(_inverse(world)))
         if not big <= LIMITS["magnitude"]:
             raise self.fail(f"{path}.transform", f"the composed transform or its inverse has entries of magnitude "
                                                  f"{big:.3g}, above the magnitude limit {LIMITS['magnitude']:g}; "
