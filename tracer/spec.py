@@ -59,7 +59,7 @@ LIMIT_DOCS = {
     "yaml_nodes": "YAML nodes after expanding aliases (alias bombs).",
     "document_depth": "Nesting of lists and mappings in a scene document (about two per CSG level).",
     "magnitude": "Largest absolute value of any number in a scene or mesh file, and of the entries of every "
-                 "composed transform and its inverse.",
+                 "composed transform and its inverse; sizes that must be positive are at least its inverse.",
     "resolution_side": "Columns or rows of the image.",
     "resolution_pixels": "Columns x rows.",
     "samples": "k of the k x k rays per pixel.",
@@ -138,6 +138,10 @@ class Num:
         if self.integer and not (isinstance(value, int) or float(value).is_integer()):
             raise ctx.fail(path, f"expected {self.describe()}, got {value!r}")
         v = int(value) if self.integer else float(value)
+        if self.exclusive_min and self.minimum == 0.0 and 0.0 < v < 1.0 / LIMITS["magnitude"]:
+            # A positive size is a divisor somewhere (image plane, radii, exponents).
+            raise ctx.fail(path, f"expected {self.describe()}, got {v!r}, below 1/magnitude limit "
+                                 f"({1.0 / LIMITS['magnitude']:g})")
         lo, hi = self.minimum, self.maximum
         if lo is not None and (v < lo or (self.exclusive_min and v == lo)):
             raise ctx.fail(path, f"expected {self.describe()}, got {_fmt(v)}")
