@@ -1,3 +1,4 @@
+# PYTHON_ARGCOMPLETE_OK  (argcomplete: this entry point supports shell completion)
 """``raycheck``: the command line.
 
 Every command is a few lines over the library. Errors from the exception
@@ -23,8 +24,9 @@ __all__ = ["main"]
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit status 2
-        raise UsageError(f"{self.prog}: {message} (see --help)")
+    def error(self, message):  # one line, exit status 2; main() adds the "raycheck: " prefix
+        where = self.prog.removeprefix("raycheck").strip()
+        raise UsageError(f"{where + ': ' if where else ''}{message} (see {self.prog} --help)")
 
 
 def _json_out(obj, path: str | None):
@@ -238,9 +240,146 @@ def cmd_stability(a) -> int:
     return run_stability_cli(a)
 
 
+# ---- conventions shared by every command (package) ------------------------------------
+# Stage: the command line's conventions. They are applied to every subcommand after
+# the command blocks above are built, so a command block only states its own options.
+
+_EPILOG = """\
+exit status:
+  0  success
+  1  failure: a gate failed, a render or a reference broke
+  2  bad input or usage (one line naming the file, the field and what was expected)
+  3  a reference a gate needs is missing (strict mode: --strict or RAYCHECK_STRICT=1)
+  130  interrupted
+
+environment variables (docs/configuration.md; each overrides [tool.raycheck] in pyproject.toml):
+  RAYCHECK_CACHE_DIR        folder of the reference-render cache (default $XDG_CACHE_HOME/raycheck)
+  RAYCHECK_POVRAY           the POV-Ray 3.7 program (default: povray on PATH)
+  RAYCHECK_POVRAY_SANDBOX   auto (default), require, namespace, userns or off
+  RAYCHECK_MITSUBA_VARIANT  force a Mitsuba variant, e.g. scalar_rgb (default: llvm_ad_rgb if libLLVM loads)
+  RAYCHECK_WORKERS          processes raycheck's tracer renders with (default: cores, at most 8)
+  RAYCHECK_STRICT=1         as --strict, for suite, compare and the pytest fixture
+  RAYCHECK_DEBUG=1          a traceback instead of one line for unexpected errors (as -vv)
+
+configuration: [tool.raycheck] in the nearest pyproject.toml; precedence: options > environment >
+[tool.raycheck] > defaults. Shell completion: eval "$(raycheck completion bash)" (or zsh).
+"""
+
+# Help for options that a command block adds without any (the text every such option gets).
+_DEFAULT_HELP = {
+    "scene": "the scene file (YAML or JSON; docs/scene-format.md), or --example NAME",
+    "-o": "the output file",
+    "--json": "write JSON (to this file where the option takes one)",
+    "--report": "write an HTML report into this folder",
+    "--strict": "a missing reference is a failure (exit 3), not a skip",
+    "--tracer": "the tracer to check: a command with {scene} and {out} that renders a scene to EXR",
+    "--no-cache": "recompute reference results instead of reading the reference-render cache",
+    "-j": "scenes to run at once (processes; default 1, or jobs in [tool.raycheck])",
+    "--samples": "k: k x k rays per pixel",
+    "--pixel": "the pixel whose primary ray to explain (row, column from the top left)",
+    "--ray": "an explicit ray: origin and direction",
+    "--to": "the exporter",
+    "--renderer": "the reference renderer",
+}
+
+
+def verbosity(args) -> int:
+    """``-v`` counts up, ``-q`` counts down, as in pytest: 0 normal, 1 more detail, -1 quiet, -2 errors only."""
+    return int(getattr(args, "verbose", 0) or 0) - int(getattr(args, "quiet", 0) or 0)
+
+
+def _conventions(p: argparse.ArgumentParser, sub) -> None:
+    from raycheck import config
+
+    for name, sp in sub.choices.items():
+        sp.formatter_class = argparse.RawDescriptionHelpFormatter
+        sp.epilog = sp.epilog or _EPILOG
+        have = sp._option_string_actions
+        if "-v" not in have:
+            sp.add_argument("-v", "--verbose", action="count", default=0,
+                            help="more output; repeat for more (-vv: tracebacks of unexpected errors)")
+        if "-q" not in have:
+            sp.add_argument("-q", "--quiet", action="count", default=0,
+                            help="less output; repeat for less (-qq: errors only)")
+        for act in sp._actions:
+            if act.help is None:
+                key = act.option_strings[0] if act.option_strings else act.dest
+                act.help = _DEFAULT_HELP.get(key)
+        # A scene-taking command also takes a shipped example: `raycheck render --example showcase -o x.png`.
+        scene = next((a for a in sp._actions if a.dest == "scene" and not a.option_strings), None)
+        if scene is not None and "--example" not in have:
+            scene.nargs, scene.default, scene.required = "?", None, False
+            sp.add_argument("--example", metavar="NAME",
+                            help="use a scene shipped with raycheck instead of a file (list: raycheck examples)")
+        # Settings that [tool.raycheck] and the environment may give: "not given" must be None.
+        for s in config.SETTINGS:
+            if s.arg and any(a.dest == s.arg for a in sp._actions) and s.kind is not bool:
+                sp.set_defaults(**{s.arg: None})
+
+
+def _apply_settings(args) -> None:
+    from raycheck import config
+
+    if getattr(args, "example", None) is not None or (hasattr(args, "example") and args.scene is None):
+        from raycheck.examples import example_path
+
+        if args.scene is not None and args.example is not None:
+            raise UsageError(f"{args.command}: give a scene file or --example NAME, not both")
+        if args.example is None:
+            raise UsageError(f"{args.command}: give a scene file, or --example NAME (list: raycheck examples)")
+        args.scene = str(example_path(args.example))
+    cfg = config.load_config()
+    config.apply_environment(cfg)
+    config.apply_to_args(args, cfg)
+
+
+def _autocomplete(parser) -> None:
+    if "_ARGCOMPLETE" not in os.environ:  # the shell's completion hook asks; a normal run skips the import
+        return
+    import argcomplete
+
+    argcomplete.autocomplete(parser)
+
+
+def cmd_examples(a) -> int:
+    from raycheck.examples import example_path, examples
+
+    if a.name:
+        sys.stdout.write(example_path(a.name).read_text(encoding="utf-8"))
+        return 0
+    for name, description in examples().items():
+        print(f"{name:<12} {description}")
+    if verbosity(a) >= 0:
+        print("\nrender one: raycheck render --example NAME -o out.png; copy one: raycheck examples NAME > my.yaml",
+              file=sys.stderr)
+    return 0
+
+
+def cmd_completion(a) -> int:
+    import argcomplete
+
+    print(argcomplete.shellcode(["raycheck"], shell=a.shell))
+    return 0
+
+
+def _package_commands(sub) -> None:
+    exm = sub.add_parser("examples", help="list the example scenes shipped with raycheck, or print one")
+    exm.add_argument("name", nargs="?", help="print this example's scene file (e.g. > my_scene.yaml)")
+    exm.set_defaults(func=cmd_examples)
+
+    cp = sub.add_parser("completion", help="print the shell-completion hook (eval it in your shell's rc file)")
+    cp.add_argument("shell", choices=("bash", "zsh", "fish", "tcsh"), help="the shell")
+    cp.set_defaults(func=cmd_completion)
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="raycheck", description="A ray tracer checked against POV-Ray and Mitsuba.")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    from raycheck import __version__
+
+    p = _Parser(prog="raycheck", description="A ray tracer checked against POV-Ray and Mitsuba.",
+                epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"raycheck {__version__}",
+                   help="print raycheck's version and exit")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
 
     r = sub.add_parser("render", help="render a scene to EXR (all AOVs) or PNG")
     r.add_argument("scene")
@@ -250,7 +389,6 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--aov", help="comma-separated AOVs: Z,P,N,id,lit or all (default: all for EXR)")
     r.add_argument("--extents-report", action="store_true",
                    help="also render without extents and print the seed's predicted and measured speedups")
-    r.add_argument("-q", "--quiet", action="store_true")
     r.set_defaults(func=cmd_render)
 
     pr = sub.add_parser("probe", help="explain one ray: t-lists, hit and light tree")
@@ -297,7 +435,6 @@ def _parser() -> argparse.ArgumentParser:
     su.add_argument("--strict", action="store_true", help="a missing reference is a failure (exit 3)")
     su.add_argument("--tracer", help="command with {scene} and {out} that renders a scene to EXR")
     su.add_argument("--no-cache", action="store_true")
-    su.add_argument("-q", "--quiet", action="store_true")
     su.set_defaults(func=cmd_suite)
 
     co = sub.add_parser("compare", help="compare one scene with the references, full metric table")
@@ -316,13 +453,22 @@ def _parser() -> argparse.ArgumentParser:
     st.add_argument("--json")
     st.add_argument("--report")
     st.set_defaults(func=cmd_stability)
+
+    _package_commands(sub)
+    _conventions(p, sub)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
+    args = None
     try:
-        args = _parser().parse_args(argv)
+        parser = _parser()
+        _autocomplete(parser)
+        args = parser.parse_args(argv)
+        _apply_settings(args)
         return int(args.func(args) or 0)
+    except SystemExit as e:  # --help and --version
+        return e.code if isinstance(e.code, int) else 0
     except RaycheckError as e:
         print(f"raycheck: {e}", file=sys.stderr)
         return e.exit_status
@@ -332,7 +478,7 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:
         return 1
     except Exception as e:  # an unexpected failure: one line, unless debugging
-        if os.environ.get("RAYCHECK_DEBUG"):
+        if os.environ.get("RAYCHECK_DEBUG") or verbosity(args) >= 2:
             raise
         print(f"raycheck: internal error: {type(e).__name__}: {' '.join(str(e).split())} "
               "(set RAYCHECK_DEBUG=1 for a traceback)", file=sys.stderr)
