@@ -280,6 +280,7 @@ _DEFAULT_HELP = {
     "--ray": "an explicit ray: origin and direction",
     "--to": "the exporter",
     "--renderer": "the reference renderer",
+    "--precision": "the arithmetic to check: float64, float32 or both",
 }
 
 

@@ -75,6 +75,8 @@ SETTINGS: tuple[Setting, ...] = (
             path=True),
     Setting("povray", str, "RAYCHECK_POVRAY", None, None, "the POV-Ray 3.7 program (default: `povray` on PATH)",
             path=True),
+    Setting("povray_sandbox", str, "RAYCHECK_POVRAY_SANDBOX", None, None,
+            "how POV-Ray runs isolated: `auto` (default), `require`, `namespace`, `userns` or `off`"),
     Setting("mitsuba_variant", str, "RAYCHECK_MITSUBA_VARIANT", None, None,
             "force a Mitsuba variant, e.g. `scalar_rgb` (default: `llvm_ad_rgb` where libLLVM loads)"),
     Setting("workers", int, "RAYCHECK_WORKERS", None, None,
