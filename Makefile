@@ -13,7 +13,7 @@ setup: $(STAMP)
 $(STAMP): requirements.lock pyproject.toml scripts/install-system-deps
 	./scripts/install-system-deps
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q --upgrade pip "setuptools>=77"
 	$(BIN)/python -m pip install -q --require-hashes -r requirements.lock
 	$(BIN)/python -m pip install -q --no-deps -e .
 	touch $(STAMP)
@@ -38,6 +38,7 @@ bench: $(STAMP)
 docs: $(STAMP)
 	$(BIN)/raycheck schema --markdown > docs/scene-format.md
 	$(BIN)/python -c "from raycheck.reports.gates import gates_markdown; print(gates_markdown())" > docs/gates.md
+	$(BIN)/python -m raycheck.apidoc > docs/api.md
 
 # Re-resolve the pinned, hashed dependency set after editing pyproject.toml.
 lock:

@@ -1,0 +1,221 @@
+"""raycheck as a new user gets it: the built wheel, installed into a fresh virtual environment.
+
+The wheel is built from a copy of the source tree with the installed setuptools
+(no network), and must build without a warning. A fresh venv reuses this
+environment's installed dependencies (a ``.pth`` file, as the worktree venvs
+do: no download, no reinstall of Mitsuba) and gets the wheel with ``--no-deps``.
+There, a throwaway project with its own ``reports/`` and ``tracer/`` packages
+runs ``python -m pytest`` with ``raycheck_gate`` tests, ``python -m raycheck
+--version``, the README quickstart's commands and docs/ci.md's commands.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+import sysconfig
+import textwrap
+import time
+import tomllib
+import zipfile
+from importlib.metadata import version
+from pathlib import Path
+
+import pytest
+
+from conftest import require_reference
+from test_package_docs import quickstart_block, raycheck_lines
+
+pytestmark = pytest.mark.wheel
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE_DIRS = {"raycheck": "raycheck", "tracer": "raycheck/tracer", "exporters": "raycheck/exporters",
+                "reference": "raycheck/reference", "reports": "raycheck/reports"}
+WARNING = re.compile(r"warning|deprecat|would be ignored", re.IGNORECASE)
+VERSION = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+
+
+def _env(**extra) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONDONTWRITEBYTECODE", "VIRTUAL_ENV")}
+    env.update(extra)
+    return env
+
+
+def _run(argv, *, cwd, env=None, timeout=300, shell=False):
+    return subprocess.run(argv, cwd=cwd, env=env or _env(), capture_output=True, text=True, timeout=timeout,
+                          shell=shell, executable="/bin/bash" if shell else None)
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory):
+    """(path of the built wheel, the build's output)."""
+    tmp = tmp_path_factory.mktemp("wheel")
+    src = tmp / "src"
+    # A copy, so the build's scratch folders never land in the checkout (or race another run).
+    shutil.copytree(ROOT, src, symlinks=True, ignore=shutil.ignore_patterns(
+        ".git", ".venv", "out", "build", ".cache", "__pycache__", "*.egg-info", ".pytest_cache", ".hypothesis"))
+    offline = int(version("setuptools").split(".")[0]) >= 77  # the build-system requirement
+    argv = [sys.executable, "-m", "pip", "wheel", "-v", "--no-deps", "--disable-pip-version-check",
+            "-w", str(tmp / "dist"), str(src)] + (["--no-build-isolation"] if offline else [])
+    r = _run(argv, cwd=tmp)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    wheels = list((tmp / "dist").glob("raycheck-*.whl"))
+    assert len(wheels) == 1
+    return wheels[0], r.stdout + r.stderr
+
+
+def test_wheel_builds_without_warnings(wheel):
+    _, log = wheel
+    noisy = [ln for ln in log.splitlines() if WARNING.search(ln)]
+    assert not noisy, "the wheel build warns:\n" + "\n".join(noisy[:20])
+
+
+def test_wheel_holds_every_module_and_data_file(wheel):
+    path, _ = wheel
+    with zipfile.ZipFile(path) as z:
+        names = set(z.namelist())
+        meta = z.read(f"raycheck-{VERSION}.dist-info/METADATA").decode()
+        entry_points = z.read(f"raycheck-{VERSION}.dist-info/entry_points.txt").decode()
+    expected = set()
+    for folder, target in PACKAGE_DIRS.items():
+        for f in (ROOT / folder).rglob("*"):
+            if f.is_file() and "__pycache__" not in f.parts and f.suffix in (".py", ".yaml", ".ply", ".typed"):
+                expected.add(f"{target}/{f.relative_to(ROOT / folder).as_posix()}")
+    missing = sorted(expected - names)
+    assert not missing, f"not in the wheel (declare the package or its data in pyproject.toml): {missing}"
+    assert not [n for n in names if n.split("/")[0] in ("tracer", "reports", "reference", "exporters")]
+    assert f"raycheck-{VERSION}.dist-info/licenses/LICENSE" in names
+    assert "License-Expression: MIT" in meta and "Project-URL: Source, https://github.com/raycheck/raycheck" in meta
+    assert "Classifier: Typing :: Typed" in meta
+    assert re.search(r"Requires-Dist: mitsuba<3\.10,>=3\.9\.1|Requires-Dist: mitsuba>=3\.9\.1,<3\.10", meta)
+    assert "raycheck = raycheck.reports.pytest_plugin" in entry_points
+
+
+@pytest.fixture(scope="module")
+def fresh(wheel, tmp_path_factory):
+    """A fresh venv with the wheel installed: (its bin folder, seconds the install took)."""
+    path, _ = wheel
+    venv = tmp_path_factory.mktemp("fresh") / "venv"
+    r = _run([sys.executable, "-m", "venv", "--without-pip", str(venv)], cwd=venv.parent)
+    assert r.returncode == 0, r.stderr
+    py = venv / "bin" / "python"
+    purelib = _run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                   cwd=venv.parent).stdout.strip()
+    # This environment's installed dependencies, without raycheck's own source tree on the path.
+    deps = [p for p in dict.fromkeys([sysconfig.get_paths()["purelib"], *sys.path])
+            if p.endswith("-packages") and Path(p).is_dir() and not (Path(p) / "raycheck" / "__init__.py").exists()]
+    Path(purelib, "zz_raycheck_test_deps.pth").write_text("\n".join(deps) + "\n")
+    t0 = time.perf_counter()
+    r = _run([sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps", "--no-index",
+              "--disable-pip-version-check", "-q", str(path)], cwd=venv.parent)
+    seconds = time.perf_counter() - t0
+    assert r.returncode == 0, r.stdout + r.stderr
+    return venv / "bin", seconds
+
+
+USER_TESTS = '''\
+import reports
+import tracer
+
+
+def test_own_packages_are_the_projects():
+    assert reports.WHO == "the user's reports" and tracer.WHO == "the user's tracer"
+
+
+def test_quickstart_scene(raycheck_gate):
+    rec = raycheck_gate("scenes/quickstart.yaml")   # relative to this file
+    assert rec["status"] == "pass"
+
+
+def test_shipped_example(raycheck_gate):
+    raycheck_gate(example="quickstart")
+'''
+
+MYTRACER = '''\
+"""A stand-in for the user's tracer: reads {scene}, writes the EXR {out} (docs/tracer-contract.md)."""
+import sys
+
+from raycheck.tracer import load_scene, render
+from raycheck.tracer.imageio import write_image
+
+write_image(sys.argv[2], render(load_scene(sys.argv[1]), aovs="all"))
+'''
+
+
+@pytest.fixture(scope="module")
+def project(fresh, tmp_path_factory):
+    """A user's project outside the checkout, with its own top-level reports/ and tracer/ packages."""
+    bin_dir, _ = fresh
+    proj = tmp_path_factory.mktemp("user") / "myproject"
+    for pkg in ("reports", "tracer"):
+        (proj / pkg).mkdir(parents=True)
+        (proj / pkg / "__init__.py").write_text(f'WHO = "the user\'s {pkg}"\n')
+    (proj / "tests" / "scenes").mkdir(parents=True)
+    (proj / "tests" / "test_scenes.py").write_text(USER_TESTS)
+    (proj / "mytracer.py").write_text(MYTRACER)
+    (proj / "pyproject.toml").write_text(textwrap.dedent("""\
+        [project]
+        name = "myproject"
+        version = "0.0.1"
+
+        [tool.pytest.ini_options]
+        pythonpath = ["."]
+
+        [tool.raycheck]
+        tracer = "python mytracer.py {scene} {out}"
+        """))
+    env = _env(PATH=f"{bin_dir}{os.pathsep}{os.environ.get('PATH', '')}")
+    r = _run(["raycheck", "examples", "quickstart"], cwd=proj, env=env)
+    assert r.returncode == 0, r.stderr
+    (proj / "tests" / "scenes" / "quickstart.yaml").write_text(r.stdout)
+    (proj / "scenes").mkdir()
+    (proj / "scenes" / "quickstart.yaml").write_text(r.stdout)
+    return proj, env
+
+
+def test_installed_raycheck_is_the_wheel_and_prints_its_version(project, fresh):
+    proj, env = project
+    bin_dir, seconds = fresh
+    r = _run(["python", "-m", "raycheck", "--version"], cwd=proj, env=env)
+    assert r.returncode == 0 and r.stdout.strip() == f"raycheck {VERSION}", r.stdout + r.stderr
+    r = _run(["python", "-c", "import raycheck, raycheck.tracer as t; print(raycheck.__file__); print(t.__file__)"],
+             cwd=proj, env=env)
+    files = r.stdout.split()
+    assert len(files) == 2 and all(f.startswith(str(bin_dir.parent)) for f in files), r.stdout + r.stderr
+    print(f"wheel installed in {seconds:.2f} s")
+
+
+def test_users_pytest_runs_its_raycheck_gate_tests(project):
+    proj, env = project
+    r = _run(["python", "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rs"], cwd=proj, env=env, timeout=600)
+    out = r.stdout + r.stderr
+    assert "Error while loading plugin" not in out and "ModuleNotFoundError" not in out, out[-3000:]
+    m = re.search(r"(\d+) passed", out)
+    skipped = int((re.search(r"(\d+) skipped", out) or [0, 0])[1])
+    assert r.returncode == 0 and m and int(m[1]) + skipped == 3, out[-3000:]
+    if os.environ.get("RAYCHECK_STRICT") == "1":
+        assert int(m[1]) == 3, out[-3000:]
+
+
+def _shell_lines(text: str) -> list[str]:
+    return [ln for ln in raycheck_lines(text)]
+
+
+def test_readme_quickstart_and_ci_commands_work_from_the_fresh_venv(project):
+    require_reference("povray")
+    require_reference("mitsuba")
+    proj, env = project
+    readme = (ROOT / "README.md").read_text()
+    ci = (ROOT / "docs" / "ci.md").read_text()
+    lines = _shell_lines(quickstart_block(readme))
+    lines += _shell_lines(ci)
+    lines += [ln.strip() for ln in ci.splitlines() if ln.strip().startswith("python -m pytest")]
+    assert any(" suite " in ln for ln in lines) and any("pytest" in ln for ln in lines)
+    for line in dict.fromkeys(lines):
+        r = _run(line, cwd=proj, env=env, shell=True, timeout=600)
+        assert r.returncode == 0, f"{line}\n{(r.stdout + r.stderr)[-3000:]}"
+    for f in ("showcase.png", "quickstart.yaml", "out/report/index.html", "out/report/summary.md", "out/junit.xml"):
+        assert (proj / f).is_file() and (proj / f).stat().st_size > 0, f
