@@ -158,7 +158,7 @@ def _from_env(s: Setting) -> Any:
 
 
 def resolve(key: str, cli_value: Any = None, *, config: Config) -> Any:
-    """The value of one setting: the CLI's (when given, i.e. not None), else the env's, else the config's, else the default."""
+    """One setting's value: the CLI's (given: not None), else the environment's, else the config's, else the default."""
     s = _BY_KEY[key]
     if cli_value is not None:
         return cli_value
@@ -171,7 +171,7 @@ def resolve(key: str, cli_value: Any = None, *, config: Config) -> Any:
 
 
 def apply_environment(config: Config) -> None:
-    """Export config values of env-backed settings whose variable is unset (env > config), for library code and children."""
+    """Export config values of env-backed settings whose variable is unset (env > config), for library and children."""
     for s in SETTINGS:
         if s.env and s.arg is None and s.key in config.values and os.environ.get(s.env) is None:
             os.environ[s.env] = str(config.values[s.key])

@@ -182,8 +182,8 @@ def write_index(folder: Path, entries: list[dict]) -> Path:
         if d is not None and d.exists():
             for png in sorted(d.rglob("*.png")):
                 rel = png.relative_to(folder).as_posix()
-                imgs.append(f'<a href="{html.escape(rel)}"><img src="{html.escape(rel)}" title="{html.escape(png.stem)}"'
-                            f' alt="{html.escape(png.stem)}"></a>')
+                src, stem = html.escape(rel), html.escape(png.stem)
+                imgs.append(f'<a href="{src}"><img src="{src}" title="{stem}" alt="{stem}"></a>')
         msg = html.escape(e["message"]) if e["message"] else ""
         rows.append(f'<tr class="{e["status"]}"><td>{html.escape(e["test"])}</td><td>{html.escape(e["scene"])}</td>'
                     f'<td>{e["status"].upper()}</td><td><pre>{msg}</pre>{"".join(imgs)}</td></tr>')
