@@ -10,34 +10,12 @@ for; tests/test_stability.py gates only the "with" side.
 
 from __future__ import annotations
 
-import contextlib
-
 import numpy as np
 
 import raycheck.tracer.offsets as offsets
 import raycheck.tracer.shapes as shapes
 from raycheck.reference.stability import run_case
-
-
-@contextlib.contextmanager
-def patched(obj, name, value):
-    old = getattr(obj, name)
-    setattr(obj, name, value)
-    try:
-        yield
-    finally:
-        setattr(obj, name, old)
-
-
-def naive_sphere(self, o, d):
-    a = np.einsum("ij,ij->i", d, d)
-    b = np.einsum("ij,ij->i", o, d)
-    c = np.einsum("ij,ij->i", o, o) - 1.0
-    return shapes._roots_from_disc(a, b, c, b * b - a * c)  # the textbook discriminant
-
-
-def no_offset(p, t, d, err=None):
-    return np.zeros(len(p), p.dtype)
+from raycheck.reference.stability.planted import naive_sphere_roots, no_offset, patched
 
 
 def no_zero_area_check(self, vertices, faces):
@@ -49,7 +27,7 @@ orig_init = shapes.Mesh.__init__
 
 REMEDIES = [
     ("R1 stable discriminant (closest-approach form)", "S01", "float32",
-     lambda: patched(shapes.Sphere, "_roots", naive_sphere)),
+     lambda: patched(shapes.Sphere, "_roots", naive_sphere_roots)),
     ("R3 error-bound offsets for spawned rays", "S02", "float64",
      lambda: patched(offsets, "offset_distance", no_offset)),
     ("R3 error-bound offsets (shadow acne on a plane)", "S03", "float64",

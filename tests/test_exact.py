@@ -482,7 +482,9 @@ def test_critical_angle_and_total_internal_reflection():
 
 
 def test_slab_predicate_36_combinations():
-    o, d, labels = S._s05_rays(np.random.default_rng(0), 0)
+    from raycheck.reference.stability.intersection import _s05_rays
+
+    o, d, labels = _s05_rays(np.random.default_rng(0), 0)
     assert len(o) == 36
     r = X.exact_slab(o, d, [-1, -1, -1], [1, 1, 1])
     want = np.array(["outside" not in lab for lab in labels])

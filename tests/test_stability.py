@@ -11,6 +11,7 @@ import json
 import pytest
 
 from raycheck.reference.stability import CASES, run_case
+from raycheck.reference.stability.planted import naive_sphere_roots
 
 KNOWN_FAILURES: dict = {}  # (case, precision) -> reason; empty since the cone's apex is solved in float64
 
@@ -30,23 +31,12 @@ def test_case_fast_subset(case_id, precision):
     json.dumps(r.to_dict(), allow_nan=False)  # the record is plain, finite JSON
 
 
-def _naive_sphere(self, o, d):
-    import numpy as np
-
-    from raycheck.tracer import shapes
-
-    a = np.einsum("ij,ij->i", d, d)
-    b = np.einsum("ij,ij->i", o, d)
-    c = np.einsum("ij,ij->i", o, o) - 1.0
-    return shapes._roots_from_disc(a, b, c, b * b - a * c)  # the textbook discriminant
-
-
 def test_stable_discriminant_is_what_passes_s01(monkeypatch):
     # The remedy, removed: S01 in float32 must fail without the closest-approach discriminant.
     from raycheck.tracer import shapes
 
     assert run_case("S01", precision="float32", fast=True).passed
-    monkeypatch.setattr(shapes.Sphere, "_roots", _naive_sphere)
+    monkeypatch.setattr(shapes.Sphere, "_roots", naive_sphere_roots)
     r = run_case("S01", precision="float32", fast=True)
     assert r.passed is False and r.wrong_outside_band > 0, r.line()
 
@@ -63,5 +53,5 @@ def test_stability_cli_exit_status(tmp_path, capsys, monkeypatch):
     assert main(["stability", "--cases", "S99"]) == 2
     assert "unknown case 'S99'" in capsys.readouterr().err
     # A failing case gives exit status 1: S01 with the textbook discriminant planted.
-    monkeypatch.setattr(shapes.Sphere, "_roots", _naive_sphere)
+    monkeypatch.setattr(shapes.Sphere, "_roots", naive_sphere_roots)
     assert main(["stability", "--cases", "S01", "--precision", "float32", "--fast"]) == 1

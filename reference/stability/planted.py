@@ -1,0 +1,43 @@
+"""Remedies switched off: planted defects that the stability cases must catch.
+
+Used by tests/test_stability.py (a case must fail with the defect) and by
+benchmarks/remedies.py (each case with and without its remedy). Each is a
+drop-in replacement for one tracer function, applied with :func:`patched`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import numpy as np
+
+__all__ = ["naive_sphere_roots", "no_offset", "patched"]
+
+
+@contextlib.contextmanager
+def patched(obj, name, value):
+    """Replace ``obj.name`` by ``value`` for the duration of the block."""
+    old = getattr(obj, name)
+    setattr(obj, name, value)
+    try:
+        yield
+    finally:
+        setattr(obj, name, old)
+
+
+def naive_sphere_roots(self, o, d):
+    """``tracer.shapes.Sphere._roots`` with the textbook discriminant b^2 - ac instead of R1.
+
+    o, d : (n, 3) object-space origins and directions; returns what ``_roots_from_disc`` returns.
+    """
+    from raycheck.tracer import shapes
+
+    a = np.einsum("ij,ij->i", d, d)
+    b = np.einsum("ij,ij->i", o, d)
+    c = np.einsum("ij,ij->i", o, o) - 1.0
+    return shapes._roots_from_disc(a, b, c, b * b - a * c)
+
+
+def no_offset(p, t, d, err=None):
+    """``tracer.offsets.offset_distance`` returning 0: spawned rays start on the surface. p (n, 3)."""
+    return np.zeros(len(p), p.dtype)
