@@ -200,22 +200,32 @@ def test_users_pytest_runs_its_raycheck_gate_tests(project):
         assert int(m[1]) == 3, out[-3000:]
 
 
-def _shell_lines(text: str) -> list[str]:
-    return [ln for ln in raycheck_lines(text)]
+def _run_lines(lines, *, cwd, env):
+    for line in dict.fromkeys(lines):
+        r = _run(line, cwd=cwd, env=env, shell=True, timeout=600)
+        assert r.returncode == 0, f"{line}\n{(r.stdout + r.stderr)[-3000:]}"
 
 
-def test_readme_quickstart_and_ci_commands_work_from_the_fresh_venv(project):
+def test_readme_quickstart_works_in_an_empty_folder(project):
     require_reference("povray")
     require_reference("mitsuba")
     proj, env = project
-    readme = (ROOT / "README.md").read_text()
+    empty = proj.parent / "empty"
+    empty.mkdir()
+    lines = raycheck_lines(quickstart_block((ROOT / "README.md").read_text()))
+    assert any(" suite " in ln for ln in lines) and any("--version" in ln for ln in lines)
+    _run_lines(lines, cwd=empty, env=env)
+    for f in ("showcase.png", "quickstart.yaml", "out/report/index.html", "out/report/summary.md"):
+        assert (empty / f).is_file() and (empty / f).stat().st_size > 0, f
+
+
+def test_ci_page_commands_work_in_the_project(project):
+    require_reference("povray")
+    require_reference("mitsuba")
+    proj, env = project
     ci = (ROOT / "docs" / "ci.md").read_text()
-    lines = _shell_lines(quickstart_block(readme))
-    lines += _shell_lines(ci)
-    lines += [ln.strip() for ln in ci.splitlines() if ln.strip().startswith("python -m pytest")]
+    lines = raycheck_lines(ci) + [ln.strip() for ln in ci.splitlines() if ln.strip().startswith("python -m pytest")]
     assert any(" suite " in ln for ln in lines) and any("pytest" in ln for ln in lines)
-    for line in dict.fromkeys(lines):
-        r = _run(line, cwd=proj, env=env, shell=True, timeout=600)
-        assert r.returncode == 0, f"{line}\n{(r.stdout + r.stderr)[-3000:]}"
-    for f in ("showcase.png", "quickstart.yaml", "out/report/index.html", "out/report/summary.md", "out/junit.xml"):
+    _run_lines(lines, cwd=proj, env=env)
+    for f in ("out/report/index.html", "out/report/summary.md", "out/junit.xml"):
         assert (proj / f).is_file() and (proj / f).stat().st_size > 0, f
