@@ -298,10 +298,10 @@ def _conventions(p: argparse.ArgumentParser, sub) -> None:
         have = sp._option_string_actions
         if "-v" not in have:
             sp.add_argument("-v", "--verbose", action="count", default=0,
-                            help="more output; repeat for more (-vv: tracebacks of unexpected errors)")
+                            help="more output where a command has more to say; -vv also: tracebacks of unexpected errors")
         if "-q" not in have:
             sp.add_argument("-q", "--quiet", action="count", default=0,
-                            help="less output; repeat for less (-qq: errors only)")
+                            help="less output (no progress lines); -qq: errors only (nothing on stdout)")
         for act in sp._actions:
             if act.help is None:
                 key = act.option_strings[0] if act.option_strings else act.dest
@@ -467,6 +467,11 @@ def main(argv: list[str] | None = None) -> int:
         _autocomplete(parser)
         args = parser.parse_args(argv)
         _apply_settings(args)
+        if verbosity(args) <= -2:  # -qq: errors only (stderr stays; stdout goes nowhere)
+            import contextlib
+
+            with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
+                return int(args.func(args) or 0)
         return int(args.func(args) or 0)
     except SystemExit as e:  # --help and --version
         return e.code if isinstance(e.code, int) else 0

@@ -201,3 +201,15 @@ def test_examples_are_listed_printed_and_rendered(tmp_path, capsys):
     assert main(["render", "--example", "nope", "-o", str(out)]) == 2
     assert "no such example; expected one of" in capsys.readouterr().err
     assert main(["plan", "--example", "showcase", str(tmp_path / "q.yaml")]) == 2
+
+
+def test_qq_leaves_only_errors(capsys):
+    assert main(["examples", "-qq"]) == 0
+    out, err = capsys.readouterr()
+    assert out == "" and err == ""
+    assert main(["examples", "nope", "-qq"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.startswith("raycheck: --example 'nope'")
+    assert main(["examples", "-q"]) == 0
+    out, err = capsys.readouterr()
+    assert "quickstart" in out and err == ""
