@@ -180,25 +180,33 @@ def write_index(folder: Path, entries: list[dict]) -> Path:
         imgs = []
         d = e["dir"]
         if d is not None and d.exists():
-            for png in sorted(d.rglob("*.png")):
+            first = {"ours": 0, "povray": 1, "mitsuba": 2}  # the renders, then masks and heat maps
+            for png in sorted(d.rglob("*.png"), key=lambda q: (first.get(q.stem, 3), q.stem)):
                 rel = png.relative_to(folder).as_posix()
                 src, stem = html.escape(rel), html.escape(png.stem)
-                imgs.append(f'<a href="{src}"><img src="{src}" title="{stem}" alt="{stem}"></a>')
-        msg = html.escape(e["message"]) if e["message"] else ""
-        rows.append(f'<tr class="{e["status"]}"><td>{html.escape(e["test"])}</td><td>{html.escape(e["scene"])}</td>'
-                    f'<td>{e["status"].upper()}</td><td><pre>{msg}</pre>{"".join(imgs)}</td></tr>')
+                imgs.append(f'<figure><a href="{src}"><img src="{src}" alt="{stem}"></a>'
+                            f'<figcaption>{stem}</figcaption></figure>')
+        # The page shows the images themselves; the message's list of their paths is for the terminal.
+        msg = html.escape(e["message"].split("\n  images:")[0].split("\n  (run pytest")[0])
+        rows.append(f'<tr class="{e["status"]}"><td>{html.escape(e["test"])}</td>'
+                    f'<td>{html.escape(Path(e["scene"]).name)}</td><td>{e["status"].upper()}</td>'
+                    f'<td><pre>{msg}</pre><div class="imgs">{"".join(imgs)}</div></td></tr>')
     counts = {s: sum(1 for e in entries if e["status"] == s) for s in order}
     page = f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>raycheck gates</title>
 <style>
 body {{ font: 14px system-ui, sans-serif; margin: 1.5em; }}
-table {{ border-collapse: collapse; width: 100%; }}
+table {{ border-collapse: collapse; width: 100%; table-layout: fixed; }}
+th:nth-child(1) {{ width: 22%; }} th:nth-child(2) {{ width: 12%; }} th:nth-child(3) {{ width: 6%; }}
+.imgs {{ display: flex; flex-wrap: wrap; gap: 6px; margin-top: 6px; }}
+figure {{ margin: 0; font-size: 11px; text-align: center; }}
 td, th {{ border: 1px solid #ccc; padding: 4px 8px; vertical-align: top; text-align: left; }}
 tr.fail td:nth-child(3), tr.error td:nth-child(3) {{ color: #b00; font-weight: bold; }}
 tr.pass td:nth-child(3) {{ color: #070; }}
 tr.skip td:nth-child(3) {{ color: #a60; }}
-img {{ height: 96px; image-rendering: pixelated; margin: 2px; border: 1px solid #ddd; }}
-pre {{ margin: 0; white-space: pre-wrap; }}
+img {{ height: 96px; image-rendering: pixelated; border: 1px solid #ddd; }}
+pre {{ margin: 0; white-space: pre-wrap; overflow-wrap: anywhere; }}
+td {{ overflow-wrap: anywhere; }}
 </style></head><body>
 <h1>raycheck gates</h1>
 <p>{len(entries)} gated scenes: {counts['pass']} passed, {counts['fail']} failed, {counts['skip']} skipped,
