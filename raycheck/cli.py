@@ -310,12 +310,19 @@ def _conventions(p: argparse.ArgumentParser, sub) -> None:
         scene = next((a for a in sp._actions if a.dest == "scene" and not a.option_strings), None)
         if scene is not None and "--example" not in have:
             scene.nargs, scene.default, scene.required = "?", None, False
-            sp.add_argument("--example", metavar="NAME",
-                            help="use a scene shipped with raycheck instead of a file (list: raycheck examples)")
+            ex = sp.add_argument("--example", metavar="NAME",
+                                 help="use a scene shipped with raycheck instead of a file (list: raycheck examples)")
+            ex.completer = _example_names  # argcomplete offers the shipped names
         # Settings that [tool.raycheck] and the environment may give: "not given" must be None.
         for s in config.SETTINGS:
             if s.arg and any(a.dest == s.arg for a in sp._actions) and s.kind is not bool:
                 sp.set_defaults(**{s.arg: None})
+
+
+def _example_names(**_kw) -> list[str]:
+    from raycheck.examples import examples
+
+    return list(examples())
 
 
 def _apply_settings(args) -> None:
@@ -365,7 +372,8 @@ def cmd_completion(a) -> int:
 
 def _package_commands(sub) -> None:
     exm = sub.add_parser("examples", help="list the example scenes shipped with raycheck, or print one")
-    exm.add_argument("name", nargs="?", help="print this example's scene file (e.g. > my_scene.yaml)")
+    exm.add_argument("name", nargs="?", help="print this example's scene file (e.g. > my_scene.yaml)"
+                     ).completer = _example_names
     exm.set_defaults(func=cmd_examples)
 
     cp = sub.add_parser("completion", help="print the shell-completion hook (eval it in your shell's rc file)")

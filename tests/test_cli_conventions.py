@@ -174,6 +174,10 @@ def test_completion_of_a_command_name(tmp_path):
     env.update(COMP_LINE=line, COMP_POINT=str(len(line)))
     subprocess.run([str(PROGRAM)], env=env, check=True, timeout=60, capture_output=True)
     assert out.read_text().split() == ["--no-cache"]
+    line = "raycheck render --example q"
+    env.update(COMP_LINE=line, COMP_POINT=str(len(line)))
+    subprocess.run([str(PROGRAM)], env=env, check=True, timeout=60, capture_output=True)
+    assert out.read_text().split() == ["quickstart"]
 
 
 def test_completion_hook_names_the_program(capsys):
