@@ -132,7 +132,8 @@ def raycheck_gate(request):
 
     ``scene_path`` is relative to the test file's folder; ``example`` names a scene
     shipped with raycheck (``raycheck examples``); ``tracer`` is a command with
-    ``{scene}`` and ``{out}`` (docs/tracer-contract.md), default raycheck's own.
+    ``{scene}`` and ``{out}`` (docs/tracer-contract.md), default raycheck's own; it runs
+    in pytest's working folder, so give its program as an absolute path where that varies.
     Returns the scene's record (gates, references, timings) when every gate passed.
     """
     strict = _strict(request.config)
