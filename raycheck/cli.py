@@ -254,6 +254,7 @@ exit status:
 
 environment variables (docs/configuration.md; each overrides [tool.raycheck] in pyproject.toml):
   RAYCHECK_CACHE_DIR        folder of the reference-render cache (default $XDG_CACHE_HOME/raycheck)
+  RAYCHECK_CACHE_MAX_SIZE   size cap of that cache, e.g. 500M or 2G (0 or none: no cap; default 2G)
   RAYCHECK_POVRAY           the POV-Ray 3.7 program (default: povray on PATH)
   RAYCHECK_POVRAY_SANDBOX   auto (default), require, namespace, userns or off
   RAYCHECK_MITSUBA_VARIANT  force a Mitsuba variant, e.g. scalar_rgb (default: llvm_ad_rgb if libLLVM loads)

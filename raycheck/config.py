@@ -73,6 +73,8 @@ SETTINGS: tuple[Setting, ...] = (
     Setting("cache_dir", str, "RAYCHECK_CACHE_DIR", None, None,
             "folder of the reference-render cache (default: $XDG_CACHE_HOME/raycheck or ~/.cache/raycheck)",
             path=True),
+    Setting("cache_max_size", str, "RAYCHECK_CACHE_MAX_SIZE", None, None,
+            "size cap of the reference-render cache, e.g. `500M` or `2G` (`0` or `none`: no cap; default `2G`)"),
     Setting("povray", str, "RAYCHECK_POVRAY", None, None, "the POV-Ray 3.7 program (default: `povray` on PATH)",
             path=True),
     Setting("povray_sandbox", str, "RAYCHECK_POVRAY_SANDBOX", None, None,

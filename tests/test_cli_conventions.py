@@ -51,10 +51,22 @@ def test_usage_error_is_one_line_with_one_prefix(capsys):
     assert err.startswith("raycheck: suite: argument -j") and err.count("raycheck:") == 1
 
 
+def _all_parsers(p, prefix="raycheck"):
+    yield prefix, p
+    for a in p._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for name, sp in a.choices.items():
+                yield from _all_parsers(sp, f"{prefix} {name}")
+
+
 def test_every_option_of_every_command_has_help():
-    p = _parser()
-    missing = [f"{name} {a.option_strings or a.dest}" for name, sp in _subparsers(p).items()
-               for a in sp._actions if a.help is None and not isinstance(a, argparse._HelpAction)]
+    missing = []
+    for name, sp in _all_parsers(_parser()):
+        for a in sp._actions:
+            if isinstance(a, argparse._SubParsersAction):  # each command needs its one-line help
+                missing += [f"{name} {c.dest}" for c in a._choices_actions if not c.help]
+            elif a.help is None and not isinstance(a, argparse._HelpAction):
+                missing.append(f"{name} {a.option_strings or a.dest}")
     assert not missing, f"options without help: {missing}"
 
 
@@ -85,9 +97,11 @@ def test_help_lists_exit_statuses_and_every_environment_variable(capsys):
     assert {"RAYCHECK_CACHE_DIR", "RAYCHECK_POVRAY", "RAYCHECK_MITSUBA_VARIANT", "RAYCHECK_WORKERS",
             "RAYCHECK_DEBUG", "RAYCHECK_STRICT"} <= variables
     docs = (ROOT / "docs" / "configuration.md").read_text()
+    test_only = set(re.findall(r"RAYCHECK_[A-Z_]+[A-Z]", docs.split("### For raycheck's own tests")[1]
+                               .split("\n## ")[0]))
     for v in variables:
-        assert v in top, f"{v} is read by the code but not listed in --help"
         assert v in docs, f"{v} is read by the code but not documented in docs/configuration.md"
+        assert v in top or v in test_only, f"{v} is read by the code but not listed in --help"
     assert main(["suite", "--help"]) == 0
     assert "exit status:" in capsys.readouterr().out
 
