@@ -336,6 +336,7 @@ exit status:
 
 environment variables (docs/configuration.md; each overrides [tool.raycheck] in pyproject.toml):
   RAYCHECK_CACHE_DIR        folder of the reference-render cache (default $XDG_CACHE_HOME/raycheck)
+  RAYCHECK_CACHE_MAX_SIZE   size cap of that cache, e.g. 500M or 2G (0 or none: no cap; default 2G)
   RAYCHECK_POVRAY           the POV-Ray 3.7 program (default: povray on PATH)
   RAYCHECK_POVRAY_SANDBOX   auto (default), require, namespace, userns or off
   RAYCHECK_MITSUBA_VARIANT  force a Mitsuba variant, e.g. scalar_rgb (default: llvm_ad_rgb if libLLVM loads)
@@ -380,10 +381,10 @@ def _conventions(p: argparse.ArgumentParser, sub) -> None:
         have = sp._option_string_actions
         if "-v" not in have:
             sp.add_argument("-v", "--verbose", action="count", default=0,
-                            help="more output; repeat for more (-vv: tracebacks of unexpected errors)")
+                            help="more output where a command has more to say; -vv also: tracebacks of unexpected errors")
         if "-q" not in have:
             sp.add_argument("-q", "--quiet", action="count", default=0,
-                            help="less output; repeat for less (-qq: errors only)")
+                            help="less output (no progress lines); -qq: errors only (nothing on stdout)")
         for act in sp._actions:
             if act.help is None:
                 key = act.option_strings[0] if act.option_strings else act.dest
@@ -392,12 +393,19 @@ def _conventions(p: argparse.ArgumentParser, sub) -> None:
         scene = next((a for a in sp._actions if a.dest == "scene" and not a.option_strings), None)
         if scene is not None and "--example" not in have:
             scene.nargs, scene.default, scene.required = "?", None, False
-            sp.add_argument("--example", metavar="NAME",
-                            help="use a scene shipped with raycheck instead of a file (list: raycheck examples)")
+            ex = sp.add_argument("--example", metavar="NAME",
+                                 help="use a scene shipped with raycheck instead of a file (list: raycheck examples)")
+            ex.completer = _example_names  # argcomplete offers the shipped names
         # Settings that [tool.raycheck] and the environment may give: "not given" must be None.
         for s in config.SETTINGS:
             if s.arg and any(a.dest == s.arg for a in sp._actions) and s.kind is not bool:
                 sp.set_defaults(**{s.arg: None})
+
+
+def _example_names(**_kw) -> list[str]:
+    from raycheck.examples import examples
+
+    return list(examples())
 
 
 def _apply_settings(args) -> None:
@@ -447,7 +455,8 @@ def cmd_completion(a) -> int:
 
 def _package_commands(sub) -> None:
     exm = sub.add_parser("examples", help="list the example scenes shipped with raycheck, or print one")
-    exm.add_argument("name", nargs="?", help="print this example's scene file (e.g. > my_scene.yaml)")
+    exm.add_argument("name", nargs="?", help="print this example's scene file (e.g. > my_scene.yaml)"
+                     ).completer = _example_names
     exm.set_defaults(func=cmd_examples)
 
     cp = sub.add_parser("completion", help="print the shell-completion hook (eval it in your shell's rc file)")
@@ -564,6 +573,11 @@ def main(argv: list[str] | None = None) -> int:
             _process_setup()
         args = parser.parse_args(argv)
         _apply_settings(args)
+        if verbosity(args) <= -2:  # -qq: errors only (stderr stays; stdout goes nowhere)
+            import contextlib
+
+            with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
+                return int(args.func(args) or 0)
         return int(args.func(args) or 0)
     except SystemExit as e:  # --help and --version
         return e.code if isinstance(e.code, int) else 0
