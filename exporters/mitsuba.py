@@ -172,6 +172,14 @@ class MitsubaExport:
         every path with one diffuse/Phong vertex, i.e. all of our local terms).
     ambient_scale : float
         The same for the ambient pass: reflectance ``ambient_albedo / ambient_scale``.
+    direct_light_notes : list of str
+        The mismatches that a 1-spp, one-light-at-a-time direct render
+        (reference.mitsuba.render_direct) undoes or that a local-shading
+        comparison leaves out on both sides; the rest block it.
+    direct_light_exact : bool
+        True when the ``shading='local'`` export's direct render equals our
+        local terms exactly: every mismatch is one of ``direct_light_notes``.
+        (Tessellated objects are stated separately, in ``tessellation_error``.)
     """
 
     scene_dict: dict
@@ -187,6 +195,15 @@ class MitsubaExport:
     shading: str = "full"
     radiance_scale: float = 1.0
     ambient_scale: float = 1.0
+    direct_light_notes: list[str] = field(default_factory=list)
+
+    @property
+    def direct_light_blockers(self) -> list[str]:
+        return [m for m in self.mismatches if m not in self.direct_light_notes]
+
+    @property
+    def direct_light_exact(self) -> bool:
+        return self.shading == "local" and not self.direct_light_blockers
 
     @property
     def emitter_keys(self) -> list[str]:
@@ -518,14 +535,19 @@ def _radiance_scale(materials: list[Material], shading: str) -> float:
     return k
 
 
-def _bsdf(mat: Material, shading: str, where: str, mismatches: list[str], factor: float) -> dict:
+def _bsdf(mat: Material, shading: str, where: str, mismatches: list[str], factor: float,
+          direct_notes: list[str] | None = None) -> dict:
     if shading == "local":
+        notes = []
         if mat.reflect > 0.0:
-            mismatches.append(f"{where}: reflect {mat.reflect:g} not rendered (local shading export: ambient, "
-                              "diffuse and Phong terms only)")
+            notes.append(f"{where}: reflect {mat.reflect:g} not rendered (local shading export: ambient, "
+                         "diffuse and Phong terms only)")
         if mat.transmit > 0.0:
-            mismatches.append(f"{where}: transmit {mat.transmit:g} not rendered (local shading export: ambient, "
-                              "diffuse and Phong terms only, scaled by alpha = 1 - transmit as ours are)")
+            notes.append(f"{where}: transmit {mat.transmit:g} not rendered (local shading export: ambient, "
+                         "diffuse and Phong terms only, scaled by alpha = 1 - transmit as ours are)")
+        mismatches += notes
+        if direct_notes is not None:  # left out on both sides of a local-shading comparison
+            direct_notes += notes
         return _local_bsdf(mat, factor)
     refl = min(mat.reflect, 1.0)
     if mat.reflect > 1.0:
@@ -771,6 +793,7 @@ def to_dict(scene: Scene, *, shading: str = "full", spp: int = 1, tolerance: flo
     if len(scene.lights) > 1:
         mismatches.append("lights: with the jitter-free sampler Mitsuba's direct integrator picks one light per "
                           "sample; render one light at a time and sum (reference.mitsuba.render_direct does)")
+        exp.direct_light_notes.append(mismatches[-1])
     materials = [l.material for l in scene.leaves() if l.material is not None]
     exp.radiance_scale = _radiance_scale(materials, shading)
     ctx = _Ctx(scene, exp, centre, radius, tolerance, rel_tolerance, max_triangles, half, far)
@@ -785,6 +808,7 @@ def to_dict(scene: Scene, *, shading: str = "full", spp: int = 1, tolerance: flo
         if light.falloff != "inverse_square":
             mismatches.append(f"lights[{j}]: falloff {light.falloff!r}; Mitsuba's point light always falls off as "
                               "1/d**2 (render_direct undoes it per pixel at 1 spp from the hit position)")
+            exp.direct_light_notes.append(mismatches[-1])
     return exp
 
 
@@ -816,7 +840,8 @@ class _Ctx:
         mat = leaf.material
         assert mat is not None
         self.exp.ambient_albedo[key] = _ambient(mat)
-        return _bsdf(mat, self.exp.shading, self.where(leaf), self.exp.mismatches, self.exp.radiance_scale)
+        return _bsdf(mat, self.exp.shading, self.where(leaf), self.exp.mismatches, self.exp.radiance_scale,
+                     self.exp.direct_light_notes)
 
     def delta_for(self, leaf: Node) -> float:
         a = _lin(leaf.world_from_object)

@@ -3,8 +3,10 @@
 Every command is a few lines over the library. Errors from the exception
 family become one line on stderr and an exit status:
 
-    0 success, 1 failure (a gate failed, a render broke), 2 bad input or usage,
-    3 a reference a gate needs is missing (strict mode).
+    0 success (suite: every scene PASS or NOT SUPPORTED), 1 failure (a gate
+    failed, a render broke), 2 bad input or usage, 3 INCOMPLETE or ERROR
+    without a failure (suite: a needed comparison could not run, or a
+    renderer crashed; --allow-incomplete exits 0 on INCOMPLETE).
 
 Set ``RAYCHECK_DEBUG=1`` to see tracebacks of unexpected errors.
 """
@@ -238,6 +240,17 @@ def cmd_stability(a) -> int:
     return run_stability_cli(a)
 
 
+def _suite_verdict_arguments(p) -> None:
+    """Options of suite and compare for verdicts, capabilities and the report (reports.pipeline)."""
+    p.add_argument("--allow-incomplete", action="store_true",
+                   help="exit 0 when scenes are INCOMPLETE (a renderer missing, e.g. a laptop without POV-Ray); "
+                        "FAIL still exits 1")
+    p.add_argument("--capabilities", metavar="FILE|auto",
+                   help="the --tracer's capabilities (JSON/YAML), or 'auto' to run its program with --capabilities")
+    p.add_argument("--keep-images", action="store_true",
+                   help="keep the report's img/ folder beside the self-contained index.html")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="raycheck", description="A ray tracer checked against POV-Ray and Mitsuba.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -294,10 +307,12 @@ def _parser() -> argparse.ArgumentParser:
     su.add_argument("--json", help="write the results record (JSON)")
     su.add_argument("--junit", help="write JUnit XML")
     su.add_argument("--markdown", help="write a Markdown summary")
-    su.add_argument("--strict", action="store_true", help="a missing reference is a failure (exit 3)")
+    su.add_argument("--strict", action="store_true",
+                    help="kept for compatibility: INCOMPLETE already exits 3 unless --allow-incomplete")
     su.add_argument("--tracer", help="command with {scene} and {out} that renders a scene to EXR")
     su.add_argument("--no-cache", action="store_true")
     su.add_argument("-q", "--quiet", action="store_true")
+    _suite_verdict_arguments(su)
     su.set_defaults(func=cmd_suite)
 
     co = sub.add_parser("compare", help="compare one scene with the references, full metric table")
@@ -307,6 +322,7 @@ def _parser() -> argparse.ArgumentParser:
     co.add_argument("--strict", action="store_true")
     co.add_argument("--tracer")
     co.add_argument("--no-cache", action="store_true")
+    _suite_verdict_arguments(co)
     co.set_defaults(func=cmd_compare)
 
     st = sub.add_parser("stability", help="run the numerical-stability cases")

@@ -1077,14 +1077,22 @@ def render_html(results: dict, out_dir) -> str:
             f'<script>{_JS}</script></body></html>\n')
 
 
-def write_html(results: dict, out_dir) -> Path:
-    """Write ``out_dir/index.html`` (self-contained) and return its path."""
+def write_html(results: dict, out_dir, *, keep_images: bool = True) -> Path:
+    """Write ``out_dir/index.html`` (self-contained) and return its path.
+
+    With ``keep_images=False`` the ``img/`` folder the images were read from
+    is removed afterwards: the page carries them all.
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "index.html"
     tmp = out_dir / ".index.html.tmp"
     tmp.write_text(render_html(results, out_dir), encoding="utf-8")
     tmp.replace(path)
+    if not keep_images and (out_dir / "img").is_dir():
+        import shutil
+
+        shutil.rmtree(out_dir / "img")
     return path
 
 

@@ -52,7 +52,8 @@ def check_scene(path, *, strict: bool = False, tracer=None, tracer_cmd: str | No
     failed = [g for g in rec["gates"] if g["status"] == "fail"]
     if failed:
         raise AssertionError(format_failures(rec))
-    missing = sorted({g["reference"] for g in rec["gates"] if g["status"] == "skip" and "is missing" in g["why"]})
+    missing = sorted({g["reference"] for g in rec["gates"] if g["status"] in ("skip", "incomplete")
+                      and "is missing" in g["why"]})
     if missing:
         why = "; ".join(rec["references"][r]["reason"] for r in missing)
         if strict:

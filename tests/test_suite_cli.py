@@ -60,15 +60,57 @@ def test_bad_scene_exits_2_before_rendering(tmp_path, capsys):
     assert "camera.look_at" in capsys.readouterr().err
 
 
-def test_missing_reference_skips_or_exits_3_when_strict(tmp_path, capsys, monkeypatch):
+def test_missing_reference_is_incomplete_and_exits_3(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("RAYCHECK_POVRAY", str(tmp_path / "no-povray-here"))
     monkeypatch.delenv("RAYCHECK_STRICT", raising=False)
     scene = _scene(tmp_path, references=["povray"])
-    assert main(["suite", str(scene), "-q", "--json", str(tmp_path / "r.json")]) == 0
+    assert main(["suite", str(scene), "-q", "--json", str(tmp_path / "r.json")]) == 3
+    out = capsys.readouterr().out
+    assert "INCOMPLETE 02_sphere: povray is missing" in out and "1 INCOMPLETE" in out
     rec = json.loads((tmp_path / "r.json").read_text())
-    gate = rec["scenes"][0]["gates"][0]
-    assert gate["status"] == "skip" and "apt-get install povray" in gate["why"]
-    assert main(["suite", str(scene), "-q", "--strict"]) == 3
+    sc = rec["scenes"][0]
+    assert sc["verdict"] == "INCOMPLETE" and rec["summary"]["exit_status"] == 3
+    assert sc["gates"] and all(g["status"] == "incomplete" for g in sc["gates"])
+    assert "apt-get install povray" in sc["gates"][0]["why"]
+    # For laptops without POV-Ray: INCOMPLETE exits 0 only when asked.
+    assert main(["suite", str(scene), "-q", "--allow-incomplete"]) == 0
+
+
+@pytest.mark.parametrize("lacking", ["both", "mitsuba", "povray"])
+def test_without_a_renderer_every_scene_says_incomplete(tmp_path, capsys, monkeypatch, lacking):
+    if lacking in ("both", "mitsuba"):
+        monkeypatch.setenv("RAYCHECK_MITSUBA_VARIANT", "no_such_variant")
+    if lacking in ("both", "povray"):
+        monkeypatch.setenv("RAYCHECK_POVRAY", "/nonexistent")
+    else:
+        require_reference("povray")
+    if lacking == "povray":
+        require_reference("mitsuba")
+    scenes = [_scene(tmp_path, "02_sphere"), _scene(tmp_path, "09_shadow")]
+    assert main(["suite", *map(str, scenes), "-q", "--json", str(tmp_path / "r.json")]) == 3
+    out = capsys.readouterr().out
+    assert out.startswith("INCOMPLETE: 2 scenes: 0 PASS, 0 FAIL, 2 INCOMPLETE")
+    rec = json.loads((tmp_path / "r.json").read_text())
+    gone = ["povray", "mitsuba"] if lacking == "both" else [lacking]
+    for sc in rec["scenes"]:
+        assert sc["verdict"] == "INCOMPLETE"
+        for r in gone:
+            assert any(x.startswith(f"{r} is missing") for x in sc["reasons"])
+            assert f"INCOMPLETE {sc['name']}: {r} is missing" in out
+            assert {g["status"] for g in sc["gates"] if g["reference"] == r} == {"incomplete"}
+
+
+@pytest.mark.parametrize("block, expected", [
+    ({"gates": {"hitz": {"povray": 0.0}}}, "suite.gates.hitz: unknown gate (did you mean 'hits'?)"),
+    ({"gates": {"positions": {"povary": 1e-9}}}, "suite.gates.positions.povary: unknown reference for this gate "
+                                                 "(did you mean 'povray'?)"),
+    ({"references": ["mitsuba", "povary"]}, "suite.references[1]: expected one of 'povray', 'mitsuba', got 'povary' (did you mean 'povray'?)"),
+])
+def test_unknown_gate_or_reference_in_the_suite_block_is_bad_input(tmp_path, capsys, block, expected):
+    scene = _scene(tmp_path, **block)
+    assert main(["suite", str(scene), "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and expected in err[0] and str(scene) in err[0]
 
 
 def test_external_tracer_contract(tmp_path, capsys, povray_present):
@@ -83,7 +125,8 @@ def test_external_tracer_contract(tmp_path, capsys, povray_present):
     # A tracer that writes the wrong image fails the run, with the reason.
     broken = f"{exe} render {{scene}} -o {{out}} -q --aov Z"
     assert main(["suite", str(scene), "-q", "--tracer", broken]) == 1
-    assert "lacks channels" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "FAIL 09_shadow: hits[povray]" in out and "lacks channels id" in out
 
 
 def test_compare_prints_the_metric_table(tmp_path, capsys, povray_present):

@@ -1,0 +1,95 @@
+"""Stage 7, outputs: images of one scene on disk, plain-JSON records, and the run's summary line.
+
+JSON, JUnit, Markdown and HTML are written from the SuiteResult by
+reports.formats and reports.html; this module holds what they share.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from raycheck.tracer.imageio import write_image
+
+__all__ = ["jsonable", "save_images", "write_json", "summary_line", "failure_lines"]
+
+
+def jsonable(x):
+    """Plain JSON data: numpy scalars and arrays converted, non-finite floats clamped (strict JSON)."""
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return jsonable(x.tolist())
+    if isinstance(x, np.bool_):
+        return bool(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        v = float(x)
+        return v if np.isfinite(v) else (1e300 if v > 0 else (-1e300 if v < 0 else 0.0))
+    if hasattr(x, "value") and hasattr(x, "name") and isinstance(getattr(x, "value"), str):  # enums
+        return x.value
+    return x
+
+
+def _srgb_to_linear(x):
+    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+
+
+def save_images(report_dir, name: str, *, rgb: dict, u8: dict) -> dict:
+    """Write PNGs under ``report_dir/img/name``; returns key -> path relative to ``report_dir``."""
+    if report_dir is None:
+        return {}
+    root = Path(report_dir)
+    folder = root / "img" / name
+    out = {}
+    for key, arr in {**rgb, **{k: _srgb_to_linear(v.astype(float) / 255.0) for k, v in u8.items()}}.items():
+        path = folder / f"{key}.png"
+        write_image(path, {"R": arr[..., 0], "G": arr[..., 1], "B": arr[..., 2]})
+        out[key] = str(path.relative_to(root))
+    return out
+
+
+def write_json(path, obj) -> Path:
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, p)
+    return p
+
+
+def summary_line(summary: dict) -> str:
+    """``N scenes: a PASS, b FAIL, ...; gates ...`` from a SuiteResult.summary() dict."""
+    v = summary.get("verdicts", {})
+    g = summary.get("gates", {})
+    verdicts = ", ".join(f"{v.get(k, 0)} {k}" for k in ("PASS", "FAIL", "INCOMPLETE", "ERROR", "NOT SUPPORTED"))
+    gates = ", ".join(f"{g.get(k, 0)} {k.replace('_', ' ')}" for k in ("pass", "fail", "incomplete",
+                                                                        "not_supported", "skip") if g.get(k))
+    return (f"{summary.get('verdict', '?')}: {summary.get('scenes', 0)} scenes: {verdicts}; "
+            f"gates {gates or 'none'} in {summary.get('seconds', 0.0):.1f} s")
+
+
+def failure_lines(rec: dict) -> list:
+    """The terminal lines of one non-passing scene record: a line per reason, repro commands, causes, stderr."""
+    st = rec.get("verdict") or str(rec.get("status", "")).upper()
+    if st == "PASS":
+        return []
+    lines = [f"{st} {rec['name']}: {r}" for r in rec.get("reasons") or [] ] or [f"{st} {rec['name']}"]
+    for g in rec.get("gates", []):
+        if g.get("repro"):
+            lines.append(f"  repro {g['name']}[{g['reference']}]: {g['repro']}")
+    if rec.get("precision_note"):
+        lines.append(f"  note: {rec['precision_note']}")
+    for c in rec.get("likely_causes") or []:
+        lines.append(f"  likely cause: {c}")
+    err = (rec.get("tracer") or {}).get("stderr") or ""
+    if err.strip():
+        tail = err.strip().splitlines()[-3:]
+        lines += [f"  tracer stderr: {t}" for t in tail]
+    return lines

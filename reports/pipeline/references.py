@@ -1,0 +1,214 @@
+"""Stage 4, references: the questions each planned reference answers, on exactly our rays.
+
+POV-Ray's ``trace()`` and Mitsuba's AOVs for the pixel-centre primary rays,
+both renderers' shadow rays from *our* hit points, POV-Ray's native CSG
+along sampled rays, POV-Ray's lights-on/off renders, and shaded renders
+where the plan gates shading. Only what the plan's gates need is computed.
+A reference that crashes or times out is recorded (status ``error``); the
+scene is then ERROR.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from raycheck.tracer import primary_rays
+from raycheck.tracer.errors import ReferenceFailed, ReferenceMissing
+from raycheck.tracer.imageio import stack_rgb
+
+from .ours import OursOutput, local_render
+from .plan import RefPlan, ScenePlan
+
+__all__ = ["RefData", "reference_module", "query_references", "TLIST_RAYS"]
+
+TLIST_RAYS = 48  # sampled pixel rays per CSG object for the t-list gate
+
+
+def reference_module(name):
+    if name == "povray":
+        from raycheck.reference import povray
+
+        return povray
+    from raycheck.reference import mitsuba
+
+    return mitsuba
+
+
+@dataclass
+class RefData:
+    """What one reference answered. Arrays have shape (rows, cols[, 3|L])."""
+
+    name: str
+    info: dict = field(default_factory=dict)       # status, reason, version, mismatches, seconds, times, ...
+    frame: dict | None = None                       # the oracle frame (Z, P, N[, Ns], id)
+    occluded: np.ndarray | None = None              # (rows, cols, L) bool
+    onoff: dict | None = None                       # shadows_on_off renders
+    tlists: dict | None = None                      # ours_lists, ref_lists, step
+    shaded: np.ndarray | None = None                # the reference's shaded render, linear RGB
+    shaded_ours: np.ndarray | None = None           # what it is compared with (ours full or local)
+    shaded_gated: bool = False
+    allowed: np.ndarray | None = None               # extra allowed position error, world units
+    exact: np.ndarray | None = None                 # pixels whose object the reference represents exactly
+    exceeds_one: bool = False
+
+
+def _hit_points(ours: dict):
+    if not all(k in ours for k in ("id", "P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z")):
+        return None
+    hit = np.asarray(ours["id"]).ravel() >= 0
+    pts = np.stack([np.asarray(ours[f"P.{c}"], float).ravel() for c in "XYZ"], -1)
+    nrm = np.stack([np.asarray(ours[f"N.{c}"], float).ravel() for c in "XYZ"], -1)
+    return hit, pts, nrm
+
+
+def _occluded(scene, ours, oracle, timings):
+    hp = _hit_points(ours)
+    if hp is None or not scene.lights:
+        return None
+    hit, pts, nrm = hp
+    occ = np.zeros((hit.size, len(scene.lights)), bool)
+    t0 = time.perf_counter()
+    if hit.any():
+        occ[hit] = oracle(pts[hit], nrm[hit])
+    timings["shadow_oracle_s"] = time.perf_counter() - t0
+    return occ.reshape(np.asarray(ours["id"]).shape + (len(scene.lights),))
+
+
+def _pov_frame(res: dict, d: np.ndarray, shape) -> dict:
+    hit = np.asarray(res["hit"], bool)
+    dl = np.linalg.norm(d, axis=1)
+    frame = {"Z": np.where(hit, np.asarray(res["t"], float) * dl, np.inf).reshape(shape),
+             "id": np.where(hit, res["object"], -1).reshape(shape)}
+    for i, c in enumerate("XYZ"):
+        frame[f"P.{c}"] = np.where(hit, res["P"][:, i], 0.0).reshape(shape)
+        frame[f"N.{c}"] = np.where(hit, res["N"][:, i], 0.0).reshape(shape)
+    return frame
+
+
+def _povray(scene, rp: RefPlan, ours: OursOutput, task, data: RefData):
+    from raycheck.reference import povray
+
+    no_cache = task.options.no_cache
+    data.info.update(version=povray.version(), mismatches=list(rp.export_notes))
+    t = data.info.setdefault("times", {})
+    o, d = primary_rays(scene)
+    nc, nr = scene.camera.resolution
+    t0 = time.perf_counter()
+    data.frame = _pov_frame(povray.trace_oracle(scene, o, d, no_cache=no_cache), d, (nr, nc))
+    t["trace_oracle_s"] = time.perf_counter() - t0
+    if "shadows" in rp.gates:
+        data.occluded = _occluded(scene, ours.frame, lambda p, n: povray.shadow_oracle(scene, p, no_cache=no_cache),
+                                  t)
+    if "shadows_on_off" in rp.gates:
+        t0 = time.perf_counter()
+        dark = stack_rgb(povray.render(dataclasses.replace(scene, lights=[]), no_cache=no_cache).frame)
+        lights = []
+        for light in scene.lights:
+            alone = dataclasses.replace(scene, lights=[light])
+            lights.append((stack_rgb(povray.render(alone, shadowless=True, no_cache=no_cache).frame),
+                           stack_rgb(povray.render(alone, no_cache=no_cache).frame)))
+        data.onoff = {"dark": dark, "lights": lights}
+        t["shadows_on_off_s"] = time.perf_counter() - t0
+    if "csg_tlists" in rp.gates and "id" in ours.frame:
+        t0 = time.perf_counter()
+        data.tlists = _tlists(scene, ours.frame, data.frame, (o, d), task)
+        t["tlist_oracle_s"] = time.perf_counter() - t0
+    if "shading" in rp.gates:
+        t0 = time.perf_counter()
+        r = povray.render(scene, samples=1, no_cache=no_cache)
+        t.update(render_wall_s=time.perf_counter() - t0, parse_s=r.parse_time, trace_s=r.trace_time)
+        data.shaded = stack_rgb(r.frame)
+        data.shaded_gated = True
+        data.exceeds_one = bool(getattr(r, "exceeds_one", False))
+        if all(c in ours.frame for c in "RGB"):
+            data.shaded_ours = stack_rgb(ours.frame)
+
+
+def _tlists(scene, ours, frame, rays, task):
+    from raycheck.reference import povray
+    from raycheck.tracer import object_tlists
+
+    o, d = rays
+    tlister = getattr(task.tracer, "tlists", None) or (lambda sc, oo, dd, j: object_tlists(sc, oo, dd, j))
+    rng = np.random.default_rng(1234)
+    ours_lists, ref_lists, steps = {}, {}, {}
+    for j, ob in enumerate(scene.objects):
+        if not ob.is_csg:
+            continue
+        pix = np.nonzero((np.asarray(ours["id"]).ravel() == j) | (np.asarray(frame["id"]).ravel() == j))[0]
+        if len(pix) == 0:
+            continue
+        pick = np.sort(rng.choice(pix, size=min(TLIST_RAYS, len(pix)), replace=False))
+        ref_lists[j] = povray.tlist_oracle(scene, o[pick], d[pick], j, no_cache=task.options.no_cache)["intervals"]
+        ours_lists[j] = tlister(scene, o[pick], d[pick], j)
+        steps[j] = 1e-4 / np.linalg.norm(d[pick], axis=1)
+    return {"ours_lists": ours_lists, "ref_lists": ref_lists, "step": steps}
+
+
+def _mitsuba(scene, rp: RefPlan, ours: OursOutput, task, data: RefData):
+    from raycheck.reference import mitsuba
+
+    no_cache = task.options.no_cache
+    data.info.update(version=mitsuba.version(), mismatches=list(rp.export_notes),
+                     variant=mitsuba.select_variant()[0])
+    t = data.info.setdefault("times", {})
+    t0 = time.perf_counter()
+    data.frame = mitsuba.render_aov(scene, no_cache=no_cache)
+    t["aov_s"] = time.perf_counter() - t0
+    ids = np.asarray(data.frame["id"])
+    tess = np.zeros(len(scene.objects) + 1)
+    for j, e in rp.tessellation_error.items():
+        tess[j] = e
+    per_pixel = tess[np.where(ids >= 0, ids, len(scene.objects))]
+    data.allowed = 2.0 * per_pixel
+    # Normals (and shadows) of tessellated objects are only as good as their facets: judge exact objects only.
+    data.exact = per_pixel == 0
+    if "shadows" in rp.gates:
+        data.occluded = _occluded(scene, ours.frame,
+                                  lambda p, n: mitsuba.shadow_oracle(scene, p, normals=n, no_cache=no_cache), t)
+    # The direct-light render: gated where the plan says it is exact, and shown whenever Mitsuba rendered.
+    t0 = time.perf_counter()
+    try:
+        r = mitsuba.render_direct(scene, spp=1, no_cache=no_cache)
+    except (ReferenceFailed, ReferenceMissing) as e:
+        if "shading" in rp.gates:
+            raise
+        data.info["direct_render"] = f"not rendered: {e}"
+        return
+    t.update(direct_wall_s=time.perf_counter() - t0, direct_trace_s=r.trace_time)
+    data.shaded = stack_rgb(r.frame)
+    if "shading" in rp.gates:
+        data.shaded_gated = True
+        if rp.shading == "full":  # the scene has only direct light: the tracer's own image is its local terms
+            if all(c in ours.frame for c in "RGB"):
+                data.shaded_ours = stack_rgb(ours.frame)
+        else:
+            data.shaded_ours = stack_rgb(local_render(scene, task.tracer))
+    else:
+        data.info["direct_render"] = "shown, not gated (see left out)"
+
+
+def query_references(scene, plan: ScenePlan, ours: OursOutput, task) -> dict:
+    """name -> RefData for every planned reference (missing ones carry status 'missing')."""
+    out = {}
+    for name, rp in plan.references.items():
+        data = RefData(name, {"status": "ran", "reason": "", "version": "", "mismatches": [], "seconds": 0.0})
+        out[name] = data
+        if not rp.available:
+            data.info.update(status="missing", reason=rp.reason)
+            continue
+        t0 = time.perf_counter()
+        try:
+            (_povray if name == "povray" else _mitsuba)(scene, rp, ours, task, data)
+        except ReferenceMissing as e:
+            data.info.update(status="missing", reason=str(e))
+            data.frame = None
+        except ReferenceFailed as e:
+            data.info.update(status="error", reason=str(e))
+            data.frame = None
+        data.info["seconds"] = time.perf_counter() - t0
+    return out
