@@ -115,8 +115,9 @@ def build_record(root: Path) -> dict:
                                   "mismatches": [f"mismatch {HOSTILE}"], "seconds": 2.0},
                        "mitsuba": {"status": "skipped", "reason": f"non-square pixels & {HOSTILE}",
                                    "version": None, "mismatches": [], "seconds": None}},
-        "gates": [_gate("csg", "povray", "fail", 0.12, 0.01, why=f"silhouette moved {HOSTILE}\x01",
-                        metric="silhouette IoU deficit"),
+        "gates": [{**_gate("csg", "povray", "fail", 0.12, 0.01, why=f"silhouette moved {HOSTILE}\x01",
+                           metric="silhouette IoU deficit"),
+                   "worst_pixels": [[3, 4]], "repro": "raycheck probe suite/evil.yaml --pixel 3 4"},
                   _gate("hits", "povray", "pass", 3e-12, 1e-9),
                   _gate("shading", "mitsuba", "skip", None, 0.02, why="Mitsuba skipped: non-square pixels")],
         "outlier": "ours",
@@ -304,12 +305,18 @@ def test_junit(report, tmp_path):
     cases = root.findall("testcase")
     assert int(root.get("tests")) == len(cases) == 3 + 3 + 1 + 1
     assert int(root.get("failures")) == 1 and int(root.get("skipped")) == 2 and int(root.get("errors")) == 0
-    names = [c.get("name") for c in cases]
-    assert "02_sphere::hits[povray]" in names and "27_many_objects::scene" in names
-    assert f"{HOSTILE_NAME}::csg[povray]" in names  # escaped in the file, exact after parsing
+    # One class per suite and scene, so CI groups the cases per scene; the case is the gate.
+    by = {(c.get("classname"), c.get("name")) for c in cases}
+    assert ("raycheck.default.02_sphere", "hits[povray]") in by
+    assert ("raycheck.default.27_many_objects", "scene") not in by  # no file: the suite is unknown
+    assert ("raycheck.suite.27_many_objects", "scene") in by
+    assert (f"raycheck.suite.{HOSTILE_NAME}", "csg[povray]") in by  # escaped in the file, exact after parsing
+    assert len({c.get("classname") for c in cases}) == 4
     (fail,) = [c.find("failure") for c in cases if c.find("failure") is not None]
-    assert "silhouette IoU deficit = 0.12, threshold 0.01" in fail.get("message")
+    # The message compares the value with the threshold of the same metric.
+    assert "csg[povray] silhouette IoU deficit = 0.12 > limit 0.01" in fail.get("message")
     assert "outlier: ours" in fail.text and "\ufffd" in fail.text  # the control character was replaced
+    assert "repro: raycheck probe suite/evil.yaml --pixel 3 4" in fail.text
     skips = [c.find("skipped").get("message") for c in cases if c.find("skipped") is not None]
     assert "Mitsuba skipped: non-square pixels" in skips and "POV-Ray missing" in skips
     raw = path.read_text(encoding="utf-8")
@@ -318,36 +325,49 @@ def test_junit(report, tmp_path):
                                              for s in results["scenes"])) < 0.01
     props = {p.get("name"): p.get("value") for p in root.iter("property")}
     assert props["povray.version"] == "3.7.0.10" and props["mitsuba.version"] == "not available"
+    assert props["verdict"] == "FAIL"
 
 
-def test_junit_scene_without_gates_carries_its_status(tmp_path):
+def test_junit_verdicts_other_than_pass_and_fail(tmp_path):
     results = {"scenes": [{"name": "a", "status": "fail", "gates": []},
-                          {"name": "b", "status": "skip", "left_out": [{"what": "x", "why": "no lights"}]},
-                          {"name": "c", "status": "pass", "gates": [_gate("hits", None, "error", 1.0, 0.1)]}]}
+                          {"name": "b", "verdict": "NOT SUPPORTED", "reasons": ["the tracer lacks: shape torus"]},
+                          {"name": "c", "status": "pass", "gates": [_gate("hits", None, "error", 1.0, 0.1)]},
+                          {"name": "d", "verdict": "INCOMPLETE",
+                           "gates": [_gate("shadows", "povray", "incomplete", None, None, why="povray is missing")]},
+                          {"name": "e", "verdict": "ERROR", "error": "the tracer command failed (exit 139)",
+                           "gates": []}]}
     root = ET.parse(write_junit(results, tmp_path / "j.xml")).getroot()
-    assert (root.get("tests"), root.get("failures"), root.get("skipped"), root.get("errors")) == ("3", "1", "1", "1")
-    assert root.find("testcase[@name='b::scene']/skipped").get("message") == "no lights"
-    assert root.find("testcase[@name='c::hits']/error") is not None
+    assert (root.get("tests"), root.get("failures"), root.get("skipped"), root.get("errors")) == \
+        ("5", "1", "1", "3")
+    assert "the tracer lacks: shape torus" in root.find("testcase[@classname='raycheck.suite.b']/skipped").get("message")
+    assert root.find("testcase[@classname='raycheck.suite.c'][@name='hits']/error") is not None
+    inc = root.find("testcase[@classname='raycheck.suite.d']/error")
+    assert inc.get("type") == "Incomplete" and "povray is missing" in inc.get("message")
+    err = root.find("testcase[@classname='raycheck.suite.e'][@name='scene']/error")
+    assert err.get("type") == "SceneError" and "exit 139" in err.get("message")
 
 
 # ---- Markdown -------------------------------------------------------------------------------
 
 
-def test_markdown_summary(report, tmp_path):
+def test_markdown_summary_is_a_pr_comment(report, tmp_path):
     results, _, _ = report
     md = markdown_summary(results)
     lines = md.splitlines()
     assert lines[0] == "## raycheck: FAIL"
-    table = [ln for ln in lines if ln.startswith("|")]
-    assert table[0] == "| scene | status | gates | failed gates and notes |"
-    assert len(table) == 2 + 4
-    for ln in table:  # hostile text cannot add columns
-        assert len(re.findall(r"(?<!\\)\|", ln)) == 5, ln
-    bad = table[2]
-    assert bad.startswith("| \\<script\\>alert(1)\\</script\\>") and "**FAIL**" in bad
-    assert "csg\\[povray\\] 0.12 (threshold 0.01)" in bad and "outlier: ours" in bad
+    assert "**2** PASS · **1** FAIL · **1** INCOMPLETE · **0** ERROR · **0** NOT SUPPORTED (of 4 scenes)" in md
+    tables = [ln for ln in lines if ln.startswith("|")]
+    for ln in tables:  # hostile text cannot add columns
+        assert len(re.findall(r"(?<!\\)\|", ln)) in (4, 6), ln
+    failing = lines.index("### Failing gates")
+    assert lines[failing + 2] == "| scene | gate | value | threshold | repro |"
+    row = lines[failing + 4]
+    assert row.startswith("| \\<script\\>alert(1)\\</script\\>") and "csg\\[povray\\] | 0.12 | ≤ 0.01 |" in row
+    assert "`raycheck probe suite/evil.yaml --pixel 3 4`" in row
+    scenes = lines.index("### Scenes")
+    assert lines[scenes + 2] == "| scene | verdict | reasons |"
+    assert "**FAIL**" in lines[scenes + 4] and "outlier: ours" in lines[scenes + 4]
     assert HOSTILE not in md
-    assert "**Totals:** 4 scenes: 2 passed, 1 failed, 1 skipped · gates: 4 pass, 1 fail, 2 skip" in md
     assert "**Verdict:** FAIL, exit status 1 (a gate failed)" in md
     short = markdown_summary(results, only_problems=True)
     assert "02\\_sphere" not in short and "02_sphere" not in short and "2 passing scene(s) not listed." in short
@@ -359,7 +379,8 @@ def test_markdown_verdict_pass(report):
     results["scenes"] = [results["scenes"][0]]
     results["summary"] = {"exit_status": 0}
     md = markdown_summary(results)
-    assert md.startswith("## raycheck: PASS") and "exit status 0 (every gate passed)" in md
+    assert md.startswith("## raycheck: PASS") and "exit status 0 (everything passed" in md
+    assert "### Failing gates" not in md
 
 
 # ---- headless Chromium ------------------------------------------------------------------------

@@ -67,7 +67,10 @@ class GateResult:
 def _g(x) -> str:
     if x is None:
         return "-"
-    x = float(x)
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return str(x)
     if not np.isfinite(x):
         return "inf" if x > 0 else "-inf"
     return f"{x:.3g}"
@@ -80,9 +83,11 @@ def gate_message(g: dict) -> str:
     key = f"{name}[{ref}]" if ref else name
     st = g.get("status")
     parts = [key]
-    if g.get("value") is not None and g.get("threshold") is not None:
+    num = (int, float, np.floating, np.integer)
+    if isinstance(g.get("value"), num) and isinstance(g.get("threshold"), num) \
+            and not isinstance(g.get("value"), bool):
         op = g.get("op") or "<="
-        v, t = g["value"], g["threshold"]
+        v, t = float(g["value"]), float(g["threshold"])
         ok = v <= t if op == "<=" else v >= t
         sym = {("<=", True): "<=", ("<=", False): ">", (">=", True): ">=", (">=", False): "<"}[(op, ok)]
         label = "limit" if op == "<=" else "minimum"
