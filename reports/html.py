@@ -65,8 +65,10 @@ import statistics
 from functools import lru_cache
 from pathlib import Path
 
+from raycheck.reports.gates.base import gate_message
+
 from .html_common import *  # noqa: F401,F403
-from .html_common import (GROUP_ORDER, GROUP_TITLES, MASK_GROUPS, MAGMA, VIRIDIS, _Images, _as_dict, _as_list,
+from .html_common import (STATUS_RANK, VERDICT_CLASS, GROUP_ORDER, GROUP_TITLES, MASK_GROUPS, MAGMA, VIRIDIS, _Images, _as_dict, _as_list,
                           _badge, _compact, _details_text, _flatten, _gate_label, _image_key_label,
                           _image_sort_key, _img_tag, _is_num, _kv_table, _num_attr, _placeholder, _rlabel,
                           _slug, _status)
@@ -86,112 +88,144 @@ def _template(name: str) -> str:
 # the page
 # ---------------------------------------------------------------------------
 
+def _scene_verdict(sc) -> str:
+    v = sc.get("verdict")
+    if v in VERDICT_CLASS:
+        return v
+    return {"pass": "PASS", "fail": "FAIL", "error": "ERROR", "skip": "INCOMPLETE", "incomplete": "INCOMPLETE",
+            "not_supported": "NOT SUPPORTED"}.get(_status(sc.get("status")), "ERROR")
+
+
 def _counts(results):
     scenes = [s for s in _as_list(results.get("scenes")) if isinstance(s, dict)]
-    c = {"scenes": len(scenes), "passed": 0, "failed": 0, "skipped": 0,
-         "gates": {"pass": 0, "fail": 0, "skip": 0}}
+    c = {"scenes": len(scenes), "verdicts": {v: 0 for v in VERDICT_CLASS}, "gates": {}}
     for s in scenes:
-        st = _status(s.get("status"))
-        key = {"pass": "passed", "fail": "failed", "skip": "skipped", "error": "failed"}.get(st)
-        if key:
-            c[key] += 1
+        c["verdicts"][_scene_verdict(s)] += 1
         for g in _as_list(s.get("gates")):
             if isinstance(g, dict):
-                gs = {"error": "fail"}.get(_status(g.get("status")), _status(g.get("status")))
-                if gs in c["gates"]:
-                    c["gates"][gs] += 1
+                gs = _status(g.get("status"))
+                c["gates"][gs] = c["gates"].get(gs, 0) + 1
     return c
 
 
 def _verdict(summary, computed):
-    ex = summary.get("exit_status")
-    failed = summary.get("failed", computed["failed"])
-    gfail = _as_dict(summary.get("gates")).get("fail", computed["gates"]["fail"])
-    if ex == 0:
-        return "pass", "PASS"
-    if ex == 1:
-        return "fail", "FAIL"
-    if ex == 2:
-        return "fail", "ERROR"
-    if ex == 3:
-        return "skip", "INCOMPLETE"
-    if (_is_num(failed) and failed) or (_is_num(gfail) and gfail):
-        return "fail", "FAIL"
-    return "pass", "PASS"
+    v = summary.get("verdict")
+    if v not in VERDICT_CLASS:
+        ex = summary.get("exit_status")
+        vs = computed["verdicts"]
+        if ex == 1 or vs["FAIL"]:
+            v = "FAIL"
+        elif ex == 2:
+            v = "ERROR"
+        elif vs["ERROR"]:
+            v = "ERROR"
+        elif ex == 3 or vs["INCOMPLETE"]:
+            v = "INCOMPLETE"
+        else:
+            v = "PASS"
+    return VERDICT_CLASS[v], v
 
 
 def _scene_flags(sc):
-    flags = set()
-    st = _status(sc.get("status"))
-    if st in ("fail", "error"):
-        flags.add("fail")
-    elif st == "skip":
-        flags.add("skip")
-    elif st == "pass":
-        flags.add("pass")
+    flags = {VERDICT_CLASS[_scene_verdict(sc)]}
     for g in _as_list(sc.get("gates")):
         if isinstance(g, dict):
             gs = _status(g.get("status"))
-            if gs in ("fail", "error"):
-                flags.add("fail")
-            elif gs == "skip":
-                flags.add("skip")
+            flags.add("fail" if gs == "error" else gs)
     for r in _as_dict(sc.get("references")).values():
         if isinstance(r, dict) and r.get("status") not in (None, "ran"):
             flags.add("skip")
+    flags.discard("unknown")
     return flags
 
 
 def _scene_rank(sc):
-    flags = _scene_flags(sc)
-    st = _status(sc.get("status"))
-    return (STATUS_RANK.get(st, 0) if st in STATUS_RANK else 0, 0 if "fail" in flags else 1)
+    st = VERDICT_CLASS[_scene_verdict(sc)]
+    return (STATUS_RANK.get(st, 0), 0 if "fail" in _scene_flags(sc) else 1)
+
+
+_GATE_ORDER = ("hits", "objects", "positions", "depth", "normals", "shadows", "shadows_on_off", "csg", "csg_tlists",
+               "shading")
 
 
 def _gate_cols(scenes):
-    cols, seen = [], {}
+    """Gate columns grouped by reference (POV-Ray, Mitsuba, others), gates in the registry's order."""
+    cols, seen = [], set()
     for sc in scenes:
         for g in _as_list(sc.get("gates")):
             if isinstance(g, dict):
                 k = (str(g.get("name") or "?"), str(g.get("reference") or ""))
                 if k not in seen:
-                    seen[k] = len(cols)
+                    seen.add(k)
                     cols.append((k, g))
-    return cols
+    refs = list(REFERENCES) + sorted({k[1] for k, _ in cols} - set(REFERENCES))
+
+    def key(c):
+        (name, ref), _ = c
+        return (refs.index(ref), _GATE_ORDER.index(name) if name in _GATE_ORDER else len(_GATE_ORDER), name)
+
+    return sorted(cols, key=key), [r for r in refs if any(k[1] == r for k, _ in cols)]
+
+
+def _rslug(ref) -> str:
+    """A reference name as an attribute value: letters, digits, _ and - only."""
+    import re
+
+    return re.sub(r"[^A-Za-z0-9_-]", "", str(ref)) or "other"
 
 
 def _gate_tip(sc, g):
-    lines = [f"{sc.get('name', '?')} · {_gate_label(g)}: {_status(g.get('status')).upper()}"]
-    if g.get("metric"):
-        lines.append(f"metric: {g.get('metric')}")
-    lines.append(f"value {fmt(g.get('value'))} · threshold {fmt(g.get('threshold'))}")
-    if g.get("why"):
-        lines.append(f"why: {g.get('why')}")
+    lines = [f"{sc.get('name', '?')} · {gate_message(g)}"]
     det = _details_text(g.get("details"))
     if det:
         lines.append(det)
     return "\n".join(lines)
 
 
+def _worst(gl):
+    return min(gl, key=lambda g: STATUS_RANK.get(_status(g.get("status")), 0))
+
+
+def _ref_summary_cell(sc, ref):
+    gl = [g for g in _as_list(sc.get("gates")) if isinstance(g, dict) and str(g.get("reference") or "") == ref]
+    if not gl:
+        return '<td class="g none" data-rank="4" data-val="" title="not compared"><span class="dim">–</span></td>'
+    gst = _status(_worst(gl).get("status"))
+    n_pass = sum(1 for g in gl if _status(g.get("status")) == "pass")
+    tip = "\n".join(gate_message(g) for g in gl if _status(g.get("status")) != "pass") or "every gate passed"
+    cls = gst if gst in STATUS_RANK else "fail"
+    return (f'<td class="g rsum {cls}" data-rank="{STATUS_RANK.get(gst, 0)}" data-val="{len(gl) - n_pass}" '
+            f'title="{esc(tip)}"><b>{esc(gst.upper().replace("_", " "))}</b>'
+            f'<span class="t">{n_pass}/{len(gl)} pass</span></td>')
+
+
 def _summary_table(scenes, ids, order, gids):
-    cols = _gate_cols(scenes)
+    cols, refs = _gate_cols(scenes)
     head = ['<th data-type="text" scope="col"><button type="button">Scene</button></th>',
             '<th data-type="rank" scope="col" aria-sort="ascending"><button type="button" '
-            'title="failures first">Status</button></th>',
+            'title="failures first">Verdict</button></th>',
             '<th data-type="text" scope="col"><button type="button">Outlier</button></th>',
             '<th data-type="num" scope="col"><button type="button" title="our tracer\'s wall time">'
             'Ours (s)</button></th>']
-    for (name, ref), g in cols:
-        tip = f"{name} against {_rlabel(ref)}" if ref else name
-        if g.get("metric"):
-            tip += f"\nmetric: {g.get('metric')}"
-        sub = f"<small>{esc(_rlabel(ref))}</small>" if ref else ""
-        head.append(f'<th data-type="rank" scope="col" class="gcol"><button type="button" title="{esc(tip)}">'
-                    f'{esc(name)}{sub}</button></th>')
+    for ref in refs:
+        label = _rlabel(ref) or "other"
+        head.append(f'<th data-type="rank" scope="col" class="rsum" data-ref="{_rslug(ref)}"><button type="button" '
+                    f'title="every gate against {esc(label)}: the worst status and how many passed">{esc(label)}'
+                    f'<small>all gates</small></button></th>')
+        for (name, r), g in cols:
+            if r != ref:
+                continue
+            tip = f"{name} against {_rlabel(r)}" if r else name
+            if g.get("metric"):
+                tip += f"\nmetric: {g.get('metric')}"
+            sub = f"<small>{esc(_rlabel(r))}</small>" if r else ""
+            head.append(f'<th data-type="rank" scope="col" class="gcol gd" data-ref="{_rslug(r)}">'
+                        f'<button type="button" title="{esc(tip)}">{esc(name)}{sub}</button></th>')
     rows = []
     for pos, i in enumerate(order):
         sc = scenes[i]
-        st = _status(sc.get("status"))
+        v = _scene_verdict(sc)
+        st = VERDICT_CLASS[v]
         flags = " ".join(sorted(_scene_flags(sc)))
         search = " ".join(str(sc.get(k) or "") for k in ("name", "description", "file", "outlier")).lower()
         t = _as_dict(sc.get("timings")).get("ours")
@@ -207,35 +241,43 @@ def _summary_table(scenes, ids, order, gids):
         for j, g in enumerate(_as_list(sc.get("gates"))):
             if isinstance(g, dict):
                 by.setdefault((str(g.get("name") or "?"), str(g.get("reference") or "")), []).append((j, g))
-        for key, _ in cols:
-            gl = by.get(key)
-            if not gl:
-                cells.append('<td class="g none" data-rank="3" data-val="" title="not gated in this scene">'
-                             '<span class="dim">–</span></td>')
-                continue
-            worst = min(gl, key=lambda jg: STATUS_RANK.get(_status(jg[1].get("status")), 0))
-            gst = _status(worst[1].get("status"))
-            parts = []
-            for j, g in gl:
-                s = _status(g.get("status"))
-                val = (f'<span class="v">{esc(fmt(g.get("value")))}</span>'
-                       f'<span class="t">/ {esc(fmt(g.get("threshold")))}</span>') \
-                    if s != "skip" or g.get("value") is not None else ""
-                parts.append(f'<a class="gc" href="#{gids[(i, j)]}" title="{esc(_gate_tip(sc, g))}">'
-                             f'<b>{esc(s.upper())}</b>{val}</a>')
-            cls = gst if gst in STATUS_RANK else "fail"
-            cells.append(f'<td class="g {cls}" data-rank="{STATUS_RANK.get(gst, 0)}" '
-                         f'data-val="{_num_attr(worst[1].get("value"))}">{"".join(parts)}</td>')
+        for ref in refs:
+            cells.append(_ref_summary_cell(sc, ref))
+            for key, _ in cols:
+                if key[1] != ref:
+                    continue
+                dref = f' data-ref="{_rslug(ref)}"'
+                gl = by.get(key)
+                if not gl:
+                    cells.append(f'<td class="g gd none"{dref} data-rank="4" data-val="" title="not gated in this '
+                                 'scene"><span class="dim">–</span></td>')
+                    continue
+                worst = min(gl, key=lambda jg: STATUS_RANK.get(_status(jg[1].get("status")), 0))
+                gst = _status(worst[1].get("status"))
+                parts = []
+                for j, g in gl:
+                    s = _status(g.get("status"))
+                    val = (f'<span class="v">{esc(fmt(g.get("value")))}</span>'
+                           f'<span class="t">/ {esc(fmt(g.get("threshold")))}</span>') \
+                        if g.get("value") is not None else ""
+                    parts.append(f'<a class="gc" href="#{gids[(i, j)]}" title="{esc(_gate_tip(sc, g))}">'
+                                 f'<b>{esc(s.upper().replace("_", " "))}</b>{val}</a>')
+                cls = gst if gst in STATUS_RANK else "fail"
+                cells.append(f'<td class="g gd {cls}"{dref} data-rank="{STATUS_RANK.get(gst, 0)}" '
+                             f'data-val="{_num_attr(worst[1].get("value"))}">{"".join(parts)}</td>')
         rows.append(f'<tr data-scene="{i}" data-order="{pos}" data-status="{esc(st)}" data-flags="{flags}" '
                     f'data-search="{esc(search)}">{"".join(cells)}</tr>')
-    return (f'<div class="tablewrap"><table id="summary" class="summary"><thead><tr>{"".join(head)}</tr></thead>'
-            f'<tbody>{"".join(rows)}</tbody></table></div>')
+    toggles = "".join(f'<label><input type="checkbox" class="cols" data-ref="{_rslug(r)}"> '
+                      f'{esc(_rlabel(r) or "other")} gates</label>' for r in refs)
+    folds = f'<p class="cols-ctl">Show the gate columns of: {toggles}</p>' if refs else ""
+    return (f'{folds}<div class="tablewrap"><table id="summary" class="summary all-cols"><thead><tr>'
+            f'{"".join(head)}</tr></thead><tbody>{"".join(rows)}</tbody></table></div>')
 
 
 def _outlier_text(outl, st):
     if outl is None or outl == "":
-        if st == "skip":
-            return "none", "No verdict: the scene was skipped."
+        if st in ("skip", "incomplete", "not_supported", "error"):
+            return "none", "No outlier named: the scene's comparisons did not all run."
         if st == "pass":
             return "pass", "No outlier: every comparison that ran agrees."
         return "none", "No outlier named (fewer than three renderers could be compared on the failing gates)."
@@ -256,7 +298,8 @@ def _ref_why(sc, r):
         st = ref.get("status")
         reason = ref.get("reason") or ""
         if st == "ran":
-            return f"{label} ran, but the record has no '{r}' image"
+            return f"{label} ran, but the record has no '{r}' image" + (
+                f" ({ref['direct_render']})" if ref.get("direct_render") else "")
         return f"{label} {st or 'did not run'}" + (f": {reason}" if reason else "")
     for lo in _as_list(_as_dict(sc.get("plan")).get("left_out")) + _as_list(sc.get("left_out")):
         if isinstance(lo, dict):
@@ -363,14 +406,43 @@ def _gates_table(sc, i, gids):
     rows = []
     for j, g in gates:
         st = _status(g.get("status"))
+        op = "≥ " if g.get("op") == ">=" else ""
+        why = " · ".join(esc(x) for x in (g.get("why"), ("allowance: " + g["allowance"]) if g.get("allowance") else "",
+                                           (f"compared {g.get('pixels')} (minimum {g.get('min_pixels')})"
+                                            if st == "incomplete" and g.get("min_pixels") is not None
+                                            and g.get("pixels") is not None else "")) if x)
+        repro = f'<code class="repro">{esc(g["repro"])}</code>' if g.get("repro") else ""
         rows.append(f'<tr id="{gids[(i, j)]}" class="st-{esc(st)}"><td>{_badge(st)}</td><td>{esc(g.get("name"))}</td>'
                     f'<td>{esc(_rlabel(g.get("reference")))}</td><td>{esc(g.get("metric"))}</td>'
                     f'<td class="num">{esc(fmt(g.get("value")))}</td>'
-                    f'<td class="num">{esc(fmt(g.get("threshold")))}</td>'
-                    f'<td>{esc(g.get("why"))}</td><td class="det">{esc(_details_text(g.get("details")))}</td></tr>')
+                    f'<td class="num">{esc(op + fmt(g.get("threshold")))}</td>'
+                    f'<td>{why}{"<br>" if why and repro else ""}{repro}</td>'
+                    f'<td class="det">{esc(_details_text(g.get("details")))}</td></tr>')
     return ('<table class="gates"><thead><tr><th>status</th><th>gate</th><th>reference</th><th>metric</th>'
-            '<th>value</th><th>threshold</th><th>why</th><th>details</th></tr></thead>'
+            '<th>value</th><th>threshold</th><th>why · allowance · repro</th><th>details</th></tr></thead>'
             f'<tbody>{"".join(rows)}</tbody></table>')
+
+
+def _verdict_html(sc):
+    """Why the scene is not PASS, the likely causes, the precision class and the tracer's stderr."""
+    out = []
+    reasons = [str(x) for x in _as_list(sc.get("reasons"))]
+    if reasons:
+        out.append('<ul class="reasons">' + "".join(f"<li>{esc(r)}</li>" for r in reasons) + "</ul>")
+    causes = [str(x) for x in _as_list(sc.get("likely_causes"))]
+    if causes:
+        out.append('<p class="causes"><b>Likely cause:</b> ' + "; ".join(esc(c) for c in causes) + "</p>")
+    if sc.get("precision_note"):
+        out.append(f'<p class="note">{esc(sc["precision_note"])}</p>')
+    tr = _as_dict(sc.get("tracer"))
+    if tr.get("stderr"):
+        lines = str(tr["stderr"]).rstrip().splitlines()
+        out.append(f'<details class="stderr" open><summary>The tracer\'s stderr ({len(lines)} lines'
+                   f'{", exit 0" if not sc.get("error") else ""})</summary><pre>{esc(chr(10).join(lines[-200:]))}'
+                   '</pre></details>')
+    if sc.get("precision") and (tr or sc.get("precision") != "float64"):
+        out.append(f'<p class="dim">Judged as a {esc(sc["precision"])} tracer.</p>')
+    return "".join(out)
 
 
 def _plan_html(sc):
@@ -429,7 +501,7 @@ def _metrics_html(sc):
 
 
 def _scene_html(sc, i, sid, images, gids):
-    st = _status(sc.get("status"))
+    st = VERDICT_CLASS[_scene_verdict(sc)]
     flags = " ".join(sorted(_scene_flags(sc)))
     search = " ".join(str(sc.get(k) or "") for k in ("name", "description", "file", "outlier")).lower()
     ocls, otext = _outlier_text(sc.get("outlier"), st)
@@ -449,6 +521,7 @@ def _scene_html(sc, i, sid, images, gids):
         f' <a class="anchor" href="#top" title="back to the summary">↑</a></h2>'
         f'<p class="file">{esc(sc.get("file"))}</p>'
         f'<p class="desc">{esc(sc.get("description")) or "<span class=dim>no description</span>"}</p>'
+        f'{_verdict_html(sc)}'
         f'<p class="outlier o-{ocls}"><b>Outlier verdict:</b> {esc(otext)}</p>{warn}'
         f'{_images_html(sc, images, sid)}'
         f'<h3>Gates</h3>{_gates_table(sc, i, gids)}'
@@ -463,18 +536,17 @@ def _header(results, computed):
     summary = _as_dict(results.get("summary"))
     vcls, vtext = _verdict(summary, computed)
     n = summary.get("scenes", computed["scenes"])
-    g = {**computed["gates"], **_as_dict(summary.get("gates"))}
     ex = summary.get("exit_status")
     exs = f'exit status {esc(ex)}' + (f' — {esc(EXIT_MEANING[ex])}' if ex in EXIT_MEANING else "") \
         if ex is not None else "no exit status recorded"
-    counts = (f'<span class="c">{esc(fmt(n))} scenes</span>'
-              f'<span class="c pass">{esc(fmt(summary.get("passed", computed["passed"])))} passed</span>'
-              f'<span class="c fail">{esc(fmt(summary.get("failed", computed["failed"])))} failed</span>'
-              f'<span class="c skip">{esc(fmt(summary.get("skipped", computed["skipped"])))} skipped</span>'
-              f'<span class="sep">gates:</span>'
-              f'<span class="c pass">{esc(fmt(g.get("pass")))} pass</span>'
-              f'<span class="c fail">{esc(fmt(g.get("fail")))} fail</span>'
-              f'<span class="c skip">{esc(fmt(g.get("skip")))} skip</span>')
+    vs = {**computed["verdicts"], **{k: v for k, v in _as_dict(summary.get("verdicts")).items() if k in VERDICT_CLASS}}
+    counts = f'<span class="c">{esc(fmt(n))} scenes</span>' + "".join(
+        f'<span class="c {VERDICT_CLASS[k]}">{esc(fmt(vs[k]))} {esc(k)}</span>' for k in VERDICT_CLASS)
+    g = {**computed["gates"], **_as_dict(summary.get("gates"))}
+    if g:
+        counts += '<span class="sep">gates:</span>' + "".join(
+            f'<span class="c {esc(k)}">{esc(fmt(g[k]))} {esc(str(k).replace("_", " "))}</span>'
+            for k in sorted(g, key=lambda k: STATUS_RANK.get(k, 9)))
     extra = []
     if _is_num(summary.get("seconds")):
         extra.append(f'suite wall time {esc(fmt(float(summary["seconds"])))} s')
@@ -484,9 +556,11 @@ def _header(results, computed):
     if extra:
         exs += " · " + " · ".join(extra)
     warn = ""
-    mism = [k for k in ("scenes", "passed", "failed", "skipped") if k in summary and summary[k] != computed[k]]
-    mism += [f"gates.{k}" for k in ("pass", "fail", "skip")
-             if k in _as_dict(summary.get("gates")) and summary["gates"][k] != computed["gates"][k]]
+    mism = [f"verdicts.{k}" for k, v in _as_dict(summary.get("verdicts")).items()
+            if k in VERDICT_CLASS and v != computed["verdicts"][k]]
+    mism += [f"gates.{k}" for k, v in _as_dict(summary.get("gates")).items() if v != computed["gates"].get(k, 0)]
+    if "scenes" in summary and summary["scenes"] != computed["scenes"]:
+        mism.insert(0, "scenes")
     if mism:
         warn = (f'<p class="note">The summary\'s counts ({esc(", ".join(mism))}) differ from the scenes listed '
                 'below; the scene sections are what was recorded per scene.</p>')
@@ -500,23 +574,27 @@ def _header(results, computed):
 
 
 def _failing_links(scenes, ids, order, gids):
+    """Every scene that is not PASS (or NOT SUPPORTED), grouped: its failing gates, else its reasons."""
     items = []
     for i in order:
         sc = scenes[i]
+        v = _scene_verdict(sc)
+        if v in ("PASS", "NOT SUPPORTED"):
+            continue
         gl = [(j, g) for j, g in enumerate(_as_list(sc.get("gates")))
               if isinstance(g, dict) and _status(g.get("status")) in ("fail", "error")]
-        for j, g in gl:
-            items.append(f'<li data-scene="{i}"><a href="#{gids[(i, j)]}">{esc(sc.get("name", "?"))}'
-                         f'::{esc(_gate_label(g))}</a> {esc(fmt(g.get("value")))} '
-                         f'<span class="dim">/ {esc(fmt(g.get("threshold")))}</span>'
-                         f'{" — " + esc(g.get("metric")) if g.get("metric") else ""}'
-                         f'{" · outlier: " + esc(sc.get("outlier")) if sc.get("outlier") else ""}</li>')
-        if not gl and _status(sc.get("status")) in ("fail", "error"):
-            items.append(f'<li data-scene="{i}"><a href="#{ids[i]}">{esc(sc.get("name", "?"))}</a> '
-                         'failed without a failing gate (see its section)</li>')
+        sub = [f'<li><a href="#{gids[(i, j)]}">{esc(_gate_label(g))}</a> {esc(fmt(g.get("value")))} '
+               f'<span class="dim">/ {esc(fmt(g.get("threshold")))}</span>'
+               f'{" — " + esc(g.get("metric")) if g.get("metric") else ""}</li>' for j, g in gl]
+        if not gl:
+            sub = [f'<li>{esc(r)}</li>' for r in _as_list(sc.get("reasons"))[:6]] or \
+                ['<li>no failing gate (see its section)</li>']
+        outl = f' <span class="dim">· outlier: {esc(sc.get("outlier"))}</span>' if sc.get("outlier") else ""
+        items.append(f'<li data-scene="{i}">{_badge(VERDICT_CLASS[v])} <a href="#{ids[i]}">'
+                     f'{esc(sc.get("name", "?"))}</a>{outl}<ul>{"".join(sub)}</ul></li>')
     if not items:
         return ""
-    return f'<nav class="failing"><h2>Failing</h2><ul>{"".join(items)}</ul></nav>'
+    return f'<nav class="failing"><h2>Not passing</h2><ul>{"".join(items)}</ul></nav>'
 
 
 def _provenance(results):
@@ -561,9 +639,8 @@ def render_html(results: dict, out_dir) -> str:
                   f'<p class="dim">Error against a converged reference, against wall time, per renderer and sample '
                   f'count; {len(evt_scenes)} of {len(scenes)} scenes have this data.</p>'
                   f'{_combined_plot(scenes, ids)}<div class="mults">{small}</div></section>')
-    else:
-        timing = ('<section id="timing"><h2>Error against run time</h2><p class="dim">No scene recorded '
-                  'error-against-time data in this run.</p></section>')
+    else:  # an empty section is left out, with its link
+        timing = ""
 
     zoom_opts = "".join(f'<option value="{z}"{" selected" if z == zoom else ""}>{z}×</option>'
                         for z in (1, 2, 3, 4, 6, 8))
@@ -571,13 +648,15 @@ def render_html(results: dict, out_dir) -> str:
         '<div class="toolbar" id="toolbar" role="search">'
         '<label>Filter <input id="q" type="search" placeholder="scene name or description" autocomplete="off"></label>'
         '<label>Show <select id="status"><option value="all">all</option><option value="fail">failures</option>'
+        '<option value="error">errors</option><option value="incomplete">incomplete</option>'
+        '<option value="not_supported">not supported</option>'
         '<option value="skip" title="a scene, gate or reference was skipped">skipped</option>'
         '<option value="pass">passed</option>'
         '</select></label>'
         f'<span id="shown" aria-live="polite">showing {len(scenes)} of {len(scenes)} scenes</span>'
         f'<label>Zoom <select id="zoom">{zoom_opts}</select></label>'
         '<label><input id="pixelated" type="checkbox" checked> pixelated</label>'
-        '<nav class="jump"><a href="#summary">summary</a> <a href="#timing">timing</a> '
+        '<nav class="jump"><a href="#summary">summary</a> ' + ('<a href="#timing">timing</a> ' if timing else "") +
         '<a href="#scenes">scenes</a> <a href="#provenance">provenance</a></nav></div>')
     body = "".join([
         header,
@@ -586,8 +665,9 @@ def render_html(results: dict, out_dir) -> str:
         '<noscript><p class="note">Sorting, filtering and hover-swap need JavaScript; everything is shown.'
         '</p></noscript>',
         '<p id="imgwarn" class="note" hidden></p>',
-        '<section id="summary-sec"><h2>Summary</h2><p class="dim">Each cell: status, value / threshold; '
-        'hover for the metric and why. Failures first; click a header to sort.</p>',
+        '<section id="summary-sec"><h2>Summary</h2><p class="dim">Per reference, the worst status of its gates; '
+        'tick a reference to show its gate columns (status, value / threshold; hover for the metric and why). '
+        'Failures first; click a header to sort.</p>',
         _summary_table(scenes, ids, order, gids) if scenes else '<p class="note">The record lists no scenes.</p>',
         '</section>', timing,
         '<div id="scenes">', "".join(_scene_html(scenes[i], i, ids[i], images, gids) for i in order), '</div>',

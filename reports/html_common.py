@@ -14,12 +14,14 @@ from pathlib import Path
 RENDERERS = ("ours", "povray", "mitsuba")
 RENDERER_LABELS = {"ours": "ours", "povray": "POV-Ray", "mitsuba": "Mitsuba"}
 REFERENCES = ("povray", "mitsuba")
-STATUS_RANK = {"fail": 0, "error": 0, "skip": 1, "pass": 2}
+STATUS_RANK = {"fail": 0, "error": 0, "incomplete": 1, "skip": 2, "not_supported": 2, "pass": 3}
+VERDICT_CLASS = {"PASS": "pass", "FAIL": "fail", "INCOMPLETE": "incomplete", "ERROR": "error",
+                 "NOT SUPPORTED": "not_supported"}
 EXIT_MEANING = {
-    0: "every gate passed",
+    0: "everything passed (or is not supported by the tracer)",
     1: "a gate failed",
     2: "bad input",
-    3: "a reference that a gate needs is missing (strict mode)",
+    3: "incomplete or error: a needed comparison could not run, or a renderer crashed",
 }
 SERIES_STYLE = {  # colour, marker
     "ours": ("#d62f3a", "circle"),
@@ -27,9 +29,10 @@ SERIES_STYLE = {  # colour, marker
     "mitsuba": ("#e08a00", "triangle"),
 }
 EXTRA_COLOURS = ("#7a4fa8", "#2a9d8f", "#8c6d31", "#c2549b", "#555555")
-GROUP_ORDER = ("renders", "diff", "flip", "hits", "shadows", "csg")
+GROUP_ORDER = ("renders", "crop", "diff", "flip", "hits", "shadows", "csg")
 GROUP_TITLES = {
     "renders": "Renders",
+    "crop": "Crops at the worst pixels of failing gates",
     "diff": "Difference heat maps",
     "flip": "FLIP error maps",
     "hits": "Hit masks",
@@ -110,7 +113,7 @@ def _status(x) -> str:
 def _badge(status) -> str:
     s = _status(status)
     cls = s if s in STATUS_RANK else "unknown"
-    return f'<span class="badge {cls}">{esc(s.upper())}</span>'
+    return f'<span class="badge {cls}">{esc(s.upper().replace("_", " "))}</span>'
 
 
 def _rlabel(name) -> str:

@@ -226,15 +226,26 @@ def test_html_summary_table_controls_and_order(report):
         assert ctl in text
     assert "showing 4 of 4 scenes" in text
     head = re.search(r"<thead>(.*?)</thead>", text, re.S).group(1)
-    assert head.count("<button") == 4 + 4  # scene, status, outlier, time + (hits, shadows, shading, csg) x ref
+    # scene, verdict, outlier, time + one summary per reference + (hits, shadows, csg | shading) columns
+    assert head.count("<button") == 4 + 2 + 4
     assert 'data-type="rank"' in head and 'data-type="num"' in head
+    # Gate columns are grouped by reference, each group behind its reference's summary column (folded by the
+    # script; a checkbox per reference shows them).
+    cols = re.findall(r'<th [^>]*class="(rsum|gcol gd)" data-ref="(\w+)"', head)
+    assert cols == [("rsum", "povray"), ("gcol gd", "povray"), ("gcol gd", "povray"), ("gcol gd", "povray"),
+                    ("rsum", "mitsuba"), ("gcol gd", "mitsuba")]
+    assert 'class="cols" data-ref="povray"' in text and 'class="cols" data-ref="mitsuba"' in text
     rows = re.findall(r'<tr data-scene="(\d+)" data-order="(\d+)" data-status="(\w+)"', text)
-    assert [r[2] for r in rows] == ["fail", "skip", "pass", "pass"]  # failures first
+    assert [r[2] for r in rows] == ["fail", "incomplete", "pass", "pass"]  # failures first
     # the failing cell shows value and threshold, with a tooltip naming the metric
-    cell = re.search(r'<td class="g fail"[^>]*>(.*?)</td>', text, re.S).group(1)
+    cell = re.search(r'<td class="g gd fail"[^>]*>(.*?)</td>', text, re.S).group(1)
     assert "0.12" in cell and "/ 0.01" in cell and "silhouette IoU deficit" in cell
-    # quick links to failing gates in the header
-    assert re.search(r'<nav class="failing">.*::csg\[povray\]</a> 0.12', text, re.S)
+    # quick links to what is not passing, grouped by scene: the failing gates, else the reasons
+    nav = re.search(r'<nav class="failing">(.*?)</nav>', text, re.S).group(1)
+    assert re.search(r'FAIL</span> <a href="#s1-[^"]*">&lt;script&gt;.*?<ul><li><a href="#s1-[^"]*-g0">'
+                     r'csg\[povray\]</a> 0.12', nav, re.S)
+    assert "INCOMPLETE</span> <a href=\"#s2-25_nonsquare_pixels\">" in nav
+    assert "02_sphere" not in nav
 
 
 def test_html_scene_sections(report):
@@ -271,6 +282,33 @@ def test_html_error_vs_time_plots(report):
     labels = re.findall(r'class="plab"[^>]*>([^<]*)<', svg)
     assert sorted(labels) == sorted(["1", "2", "4", "8"] * 3)
     assert "POV-Ray" in svg and "Mitsuba" in svg
+
+
+def test_html_colours_every_verdict_apart(tmp_path):
+    verdicts = ["PASS", "FAIL", "INCOMPLETE", "ERROR", "NOT SUPPORTED"]
+    results = {"summary": {"verdict": "FAIL", "exit_status": 1},
+               "scenes": [{"name": f"s{i}", "verdict": v, "reasons": [f"reason {i}"] if v != "PASS" else [],
+                           "gates": []} for i, v in enumerate(verdicts)]}
+    text = render_html(results, tmp_path)
+    classes = re.findall(r'<section class="scene st-(\w+)"', text)
+    assert sorted(classes) == sorted(["pass", "fail", "incomplete", "error", "not_supported"])
+    css = re.search(r"<style>(.*)</style>", text, re.S).group(1)
+    colours = {c: re.search(r"\.badge\." + c + r"\{background:var\((--[a-z]+)\)", css).group(1)
+               for c in classes}
+    assert len(set(colours.values())) == 5  # five verdicts, five colours
+    for v in verdicts:
+        assert f"1 {v}</span>" in text  # the header counts each verdict
+    assert "reason 3" in text
+    # No error-against-time data: the section and its link are left out, not shown empty.
+    assert 'id="timing"' not in text and 'href="#timing"' not in text
+
+
+def test_html_without_keep_images_writes_no_img_folder(tmp_path):
+    root = tmp_path / "r"
+    results = build_record(root)
+    page = write_html(results, root, keep_images=False)
+    assert page.is_file() and not (root / "img").exists()
+    assert page.read_text(encoding="utf-8").count("data:image/png;base64,") >= 5
 
 
 def test_html_flags_a_summary_that_disagrees_with_the_scenes(report, tmp_path):

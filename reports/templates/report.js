@@ -41,6 +41,13 @@ if(table){
     b.addEventListener('click',function(){ sortBy(i, sortCol===i ? -sortDir : 1); });
   });
 }
+// Gate columns are folded per reference by default; a checkbox per reference shows them.
+if(table){
+  table.classList.remove('all-cols');
+  $$('input.cols').forEach(function(cb){
+    cb.addEventListener('change',function(){ table.classList.toggle('show-'+cb.getAttribute('data-ref'), cb.checked); });
+  });
+}
 function matches(el,want){
   if(want==='all') return true;
   var flags=(el.getAttribute('data-flags')||'').split(' ');
