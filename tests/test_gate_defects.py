@@ -144,3 +144,55 @@ def test_too_small_extent_fails_hits(monkeypatch):
     assert _status(rec, "hits", "povray") == "fail"
     # Mitsuba's float32 hits gate allows 0.2% of interior pixels, more than this cut.
     assert rec["outlier"] == "ours"
+
+
+def test_mislabelled_object_ids_fail_objects_not_hits():
+    # An id-labelling bug reads as one: the object gate fails, hit-versus-miss still passes.
+    def swapped_ids(scene):
+        frame = render(scene, aovs="all")
+        ids = np.asarray(frame["id"])
+        frame["id"] = np.where(ids == 0, 1, np.where(ids == 1, 0, ids))
+        return frame
+
+    rec = _run("09_shadow", tracer=swapped_ids)
+    for ref in ("povray", "mitsuba"):
+        assert _status(rec, "objects", ref) == "fail"
+        assert _status(rec, "hits", ref) == "pass"
+    g = [g for g in rec["gates"] if g["name"] == "objects" and g["reference"] == "povray"][0]
+    assert "ours -> reference object ids: 0->1" in g["why"] or "1->0" in g["why"]
+    assert g["repro"].startswith("raycheck probe ") and "--pixel" in g["repro"]
+
+
+def test_z_along_the_unnormalised_ray_fails_depth():
+    from raycheck.tracer import primary_rays
+
+    def z_as_t(scene):
+        frame = render(scene, aovs="all")
+        _, d = primary_rays(scene)
+        frame["Z"] = np.asarray(frame["Z"]) / np.linalg.norm(d, axis=1).reshape(frame["Z"].shape)
+        return frame
+
+    rec = _run("02_sphere", tracer=z_as_t)
+    assert rec["verdict"] == "FAIL"
+    for ref in ("povray", "mitsuba"):
+        assert _status(rec, "depth", ref) == "fail"
+        assert _status(rec, "positions", ref) == "pass"
+    g = [g for g in rec["gates"] if g["name"] == "depth" and g["reference"] == "povray"][0]
+    assert "Z must be the distance along the unit ray" in g["why"]
+
+
+def test_lit_channels_numbered_from_1_fail_the_shadow_gates():
+    # lit.K numbered from 1: the shadow gates must fail and say why, never vanish.
+    def from_one(scene):
+        frame = render(scene, aovs="all")
+        for k in reversed(range(len(scene.lights))):
+            frame[f"lit.{k + 1}"] = frame.pop(f"lit.{k}")
+        return frame
+
+    rec = _run("09_shadow", tracer=from_one)
+    assert rec["verdict"] == "FAIL"
+    for gate, ref in (("shadows", "povray"), ("shadows_on_off", "povray"), ("shadows", "mitsuba")):
+        assert _status(rec, gate, ref) == "fail"
+        g = [g for g in rec["gates"] if g["name"] == gate and g["reference"] == ref][0]
+        assert "lacks channels lit.0" in g["why"] and "found lit.1" in g["why"]
+    assert _status(rec, "positions", "povray") == "pass"

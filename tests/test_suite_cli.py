@@ -151,3 +151,19 @@ def test_export_commands_write_sdl_and_xml(tmp_path, capsys):
                  "-o", str(tmp_path / "n.xml")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "square pixels" in err[0] and not (tmp_path / "n.xml").exists()
+
+
+def test_a_gate_under_its_minimum_pixel_count_is_incomplete(tmp_path, capsys, povray_present):
+    # 16 x 12 pixels: the sphere covers fewer than the 50 interior pixels the positions gate needs.
+    doc = yaml.safe_load((BUILTIN_SUITE / "02_sphere.yaml").read_text())
+    doc["camera"]["resolution"] = [16, 12]
+    doc["suite"] = {"references": ["povray"]}
+    scene = tmp_path / "tiny.yaml"
+    scene.write_text(yaml.safe_dump(doc))
+    assert main(["suite", str(scene), "-q", "--json", str(tmp_path / "r.json")]) == 3
+    out = capsys.readouterr().out
+    assert "INCOMPLETE tiny: positions[povray] incomplete" in out and "fewer than the minimum 50" in out
+    sc = json.loads((tmp_path / "r.json").read_text())["scenes"][0]
+    pos = [g for g in sc["gates"] if g["name"] == "positions"][0]
+    assert pos["status"] == "incomplete" and pos["pixels"] < pos["min_pixels"] == 50
+    assert sc["verdict"] == "INCOMPLETE"
