@@ -14,7 +14,7 @@ def _series_style(name, idx):
     return EXTRA_COLOURS[idx % len(EXTRA_COLOURS)], "diamond"
 
 
-def _marker(shape, x, y, r, colour, extra="", inner=""):
+def _marker(shape, x, y, r, colour, *, extra="", inner=""):
     if shape == "square":
         tag, geo = "rect", f'x="{x - r:.1f}" y="{y - r:.1f}" width="{2 * r:.1f}" height="{2 * r:.1f}"'
     elif shape == "triangle":
@@ -138,7 +138,7 @@ def _svg_plot(series, *, title, width=520, height=330, labels=True, note="", fai
         for p in ok:
             x, y = X(p["x"]), Y(p["y"])
             mk = _marker(shape, x, y, 2.6 if thin else 4, colour,
-                         ' class="pt thin"' if thin else ' class="pt"',
+                         extra=' class="pt thin"' if thin else ' class="pt"',
                          inner=f"<title>{esc(p.get('tip', ''))}</title>")
             if p.get("href"):
                 mk = f'<a href="{esc(p["href"])}">{mk}</a>'

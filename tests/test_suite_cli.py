@@ -43,7 +43,7 @@ def test_passing_scene_exits_0_and_writes_every_output(tmp_path, capsys, povray_
     assert any(x["what"] == "mitsuba" for x in rec["scenes"][0]["left_out"])
     suite = ET.parse(out / "j.xml").getroot()
     assert suite.find(".//testcase") is not None
-    assert "02_sphere" in (out / "s.md").read_text()
+    assert "02\\_sphere | PASS" in (out / "s.md").read_text()  # Markdown-escaped
 
 
 def test_failing_gate_exits_1(tmp_path, capsys, povray_present):
@@ -154,16 +154,19 @@ def test_export_commands_write_sdl_and_xml(tmp_path, capsys):
 
 
 def test_a_gate_under_its_minimum_pixel_count_is_incomplete(tmp_path, capsys, povray_present):
-    # 16 x 12 pixels: the sphere covers fewer than the 50 interior pixels the positions gate needs.
+    # 16 x 12 pixels: the sphere covers fewer interior pixels than the positions gate's declared minimum.
+    from raycheck.reports.gates import POSITIONS
+
     doc = yaml.safe_load((BUILTIN_SUITE / "02_sphere.yaml").read_text())
-    doc["camera"]["resolution"] = [16, 12]
+    doc["camera"]["resolution"] = [12, 9]
     doc["suite"] = {"references": ["povray"]}
     scene = tmp_path / "tiny.yaml"
     scene.write_text(yaml.safe_dump(doc))
     assert main(["suite", str(scene), "-q", "--json", str(tmp_path / "r.json")]) == 3
     out = capsys.readouterr().out
-    assert "INCOMPLETE tiny: positions[povray] incomplete" in out and "fewer than the minimum 50" in out
+    assert "INCOMPLETE tiny: positions[povray] incomplete" in out
+    assert f"fewer than the minimum {POSITIONS.min_pixels})" in out
     sc = json.loads((tmp_path / "r.json").read_text())["scenes"][0]
     pos = [g for g in sc["gates"] if g["name"] == "positions"][0]
-    assert pos["status"] == "incomplete" and pos["pixels"] < pos["min_pixels"] == 50
+    assert pos["status"] == "incomplete" and pos["pixels"] < pos["min_pixels"] == POSITIONS.min_pixels
     assert sc["verdict"] == "INCOMPLETE"

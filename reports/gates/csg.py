@@ -46,6 +46,13 @@ class _Csg(Gate):
         return g
 
 
+def _min_gap(intervals) -> float:
+    ends = np.sort(np.ravel(np.asarray(intervals, float)))
+    ends = ends[np.isfinite(ends)]
+    gaps = np.diff(ends)
+    return float(np.min(gaps[gaps > 0], initial=np.inf))
+
+
 class _CsgTlists(Gate):
     """``extra``: ``ours_lists``, ``ref_lists`` (object -> list of (k, 2) intervals per ray) and ``step``.
 
@@ -62,11 +69,10 @@ class _CsgTlists(Gate):
             ref_j = ref_lists[j]
             keep = []
             for i, (a, b) in enumerate(zip(ours_j, ref_j)):
-                ends = np.sort(np.concatenate([np.ravel(a), np.ravel(b)]))
-                ends = ends[np.isfinite(ends)]
-                gaps = np.diff(ends)
-                if len(ends) > 1 and np.min(gaps[gaps > 0], initial=np.inf) < 4 * step[j][i]:
-                    continue  # crossings closer than the oracle's step: below its resolution
+                # Crossings of one list closer than the oracle's step are below its resolution. (Each list on
+                # its own: across the two lists, matching crossings are close by design.)
+                if min(_min_gap(a), _min_gap(b)) < 4 * step[j][i]:
+                    continue
                 keep.append(i)
             agree = metrics.tlist_agreement([ref_j[i] for i in keep], [ours_j[i] for i in keep], rtol=rtol)
             rows.append({"object": j, "rays": len(keep),

@@ -169,6 +169,10 @@ class _Normals(Gate):
         sin = np.linalg.norm(np.cross(c.N_ours, c.N_ref), axis=-1)
         ang = np.where(judged, np.arctan2(sin, np.einsum("...i,...i", c.N_ours, c.N_ref)), 0.0)
         n = int(judged.sum())
+        if exact is not None and n == 0 and c.same.any():
+            return GateResult(self.name, inp.reference, "skip", pixels=0, min_pixels=self.min_pixels,
+                              why="every object seen here is tessellated for this reference: its normals are "
+                                  "facet-limited, so positions are judged within the tessellation bound instead")
         return self.result(inp, "max normal angle, radians (interior" +
                            (", exactly represented objects)" if exact is not None else ")"),
                            float(ang.max()) if n else 0.0, pixels=n,
@@ -180,21 +184,21 @@ HITS = _HitMiss(
     "Fraction of interior pixels (outside the one-pixel silhouette band) where one renderer hits and the "
     "other misses.")
 OBJECTS = _Objects(
-    "objects", ("povray", "mitsuba"), ("id",), 50, {"povray": 0.0, "mitsuba": 2e-3},
+    "objects", ("povray", "mitsuba"), ("id",), 10, {"povray": 0.0, "mitsuba": 2e-3},
     "Fraction of interior pixels hit by both renderers where the object hit differs (an id-labelling bug "
     "reads as this gate alone).")
 POSITIONS = _Positions(
-    "positions", ("povray", "mitsuba"), ("id", "P", "N"), 50, {"povray": 1e-9, "mitsuba": 1e-5},
+    "positions", ("povray", "mitsuba"), ("id", "P", "N"), 10, {"povray": 1e-9, "mitsuba": 1e-5},
     "Largest distance between the two first-hit points of a pixel, divided by the scene size, over interior "
     "pixels that hit the same object (Mitsuba, and the float32 class: divided by Z/|cos|, plus each object's "
     "tessellation bound).",
     float32={"povray": 1e-5, "mitsuba": 1e-5})
 DEPTH = _Depth(
-    "depth", ("povray", "mitsuba"), ("id", "Z", "P", "N"), 50, {"povray": 1e-9, "mitsuba": 1e-5},
+    "depth", ("povray", "mitsuba"), ("id", "Z", "P", "N"), 10, {"povray": 1e-9, "mitsuba": 1e-5},
     "Largest difference of Z (the distance from the eye along the unit ray) over interior pixels that hit the "
     "same object, scaled as positions.",
     float32={"povray": 1e-5, "mitsuba": 1e-5})
 NORMALS = _Normals(
-    "normals", ("povray", "mitsuba"), ("id", "N", "P"), 50, {"povray": 1e-6, "mitsuba": 2e-3},
+    "normals", ("povray", "mitsuba"), ("id", "N", "P"), 10, {"povray": 1e-6, "mitsuba": 2e-3},
     "Largest angle in radians between the two outward normals at the first hit, interior pixels.",
     float32={"povray": 2e-3, "mitsuba": 2e-3})

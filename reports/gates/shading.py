@@ -57,7 +57,7 @@ class _Shading(Gate):
 
 
 SHADING = _Shading(
-    "shading", ("povray", "mitsuba", "mitsuba_whitted"), ("R", "G", "B", "id"), 50,
+    "shading", ("povray", "mitsuba", "mitsuba_whitted"), ("R", "G", "B", "id"), 10,
     {"povray": 1e-3, "mitsuba": 1e-3, "mitsuba_whitted": 1e-3},
     "The fraction of interior pixels whose colour differs by more than the tolerance: POV-Ray, 2 steps in 65535 "
     "per channel of the linear colour (half-float steps where POV-Ray's value exceeds 1); Mitsuba, 1e-4 relative "

@@ -45,6 +45,10 @@ class _Shadows(Gate):
             total += int(region.sum())
             worst_map = diff if worst_map is None else worst_map | diff
         worst = max(per_light, key=lambda r: r["fraction"])
+        if exact is not None and total == 0 and (c.interior & c.same & ~exact).any():
+            return GateResult(self.name, inp.reference, "skip", pixels=0, min_pixels=self.min_pixels,
+                              why="every object seen here is tessellated for this reference: its shadows are "
+                                  "facet-limited")
         g = self.result(inp, "worst light: mismatched shadow verdicts (fraction of lit-facing interior pixels)",
                         worst["fraction"], pixels=total, details={"lights": per_light},
                         worst_pixels=worst_pixels(worst_map.astype(float), worst_map))

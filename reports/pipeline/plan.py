@@ -42,7 +42,12 @@ class ScenePlan:
     precision: str = "float64"
     external: bool = False
     tlists: bool = False
+    tlist_objects: list = field(default_factory=list)  # CSG objects whose t-lists POV-Ray's oracle can give
     error_vs_time: bool = False
+
+
+def _has_union(node) -> bool:
+    return node.is_csg and (node.shape == "union" or any(_has_union(c) for c in node.children))
 
 
 def only_direct_light(scene) -> bool:
@@ -87,9 +92,14 @@ def make_scene_plan(scene, task: SceneTask, *, available: dict) -> ScenePlan:
         left.append({"what": "shadows gates", "why": "the scene has no lights"})
     if not csg:
         left.append({"what": "csg gates", "why": "the scene has no CSG object"})
-    plan.tlists = csg and not plan.external
+    plan.tlist_objects = [j for j, ob in enumerate(scene.objects) if ob.is_csg and not _has_union(ob)]
+    plan.tlists = bool(plan.tlist_objects) and not plan.external
     if csg and plan.external:
         left.append({"what": "csg_tlists gate", "why": "an external tracer reports no t-lists"})
+    elif csg and len(plan.tlist_objects) < sum(ob.is_csg for ob in scene.objects):
+        left.append({"what": "csg_tlists of CSG objects with a union",
+                     "why": "the POV-Ray export writes union, which keeps its children's inner surfaces, so "
+                            "POV-Ray's trace() reports crossings inside the solid (merge would not)"})
     plan.error_vs_time = bool(opts.error_vs_time and (scene.suite or {}).get("error_vs_time")
                               and task.tracer is None and not opts.tracer_cmd)
 

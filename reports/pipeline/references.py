@@ -21,7 +21,7 @@ from raycheck.tracer.errors import ReferenceFailed, ReferenceMissing
 from raycheck.tracer.imageio import stack_rgb
 
 from .ours import OursOutput, local_render
-from .plan import RefPlan, ScenePlan
+from .plan import ScenePlan
 
 __all__ = ["RefData", "reference_module", "query_references", "TLIST_RAYS"]
 
@@ -89,9 +89,10 @@ def _pov_frame(res: dict, d: np.ndarray, shape) -> dict:
     return frame
 
 
-def _povray(scene, rp: RefPlan, ours: OursOutput, task, data: RefData):
+def _povray(scene, plan: ScenePlan, ours: OursOutput, task, data: RefData):
     from raycheck.reference import povray
 
+    rp = plan.references[data.name]
     no_cache = task.options.no_cache
     data.info.update(version=povray.version(), mismatches=list(rp.export_notes))
     t = data.info.setdefault("times", {})
@@ -115,7 +116,7 @@ def _povray(scene, rp: RefPlan, ours: OursOutput, task, data: RefData):
         t["shadows_on_off_s"] = time.perf_counter() - t0
     if "csg_tlists" in rp.gates and "id" in ours.frame:
         t0 = time.perf_counter()
-        data.tlists = _tlists(scene, ours.frame, data.frame, (o, d), task)
+        data.tlists = _tlists(scene, ours.frame, data.frame, (o, d), task, objects=plan.tlist_objects)
         t["tlist_oracle_s"] = time.perf_counter() - t0
     if "shading" in rp.gates:
         t0 = time.perf_counter()
@@ -128,7 +129,7 @@ def _povray(scene, rp: RefPlan, ours: OursOutput, task, data: RefData):
             data.shaded_ours = stack_rgb(ours.frame)
 
 
-def _tlists(scene, ours, frame, rays, task):
+def _tlists(scene, ours, frame, rays, task, *, objects):
     from raycheck.reference import povray
     from raycheck.tracer import object_tlists
 
@@ -136,9 +137,7 @@ def _tlists(scene, ours, frame, rays, task):
     tlister = getattr(task.tracer, "tlists", None) or (lambda sc, oo, dd, j: object_tlists(sc, oo, dd, j))
     rng = np.random.default_rng(1234)
     ours_lists, ref_lists, steps = {}, {}, {}
-    for j, ob in enumerate(scene.objects):
-        if not ob.is_csg:
-            continue
+    for j in objects:
         pix = np.nonzero((np.asarray(ours["id"]).ravel() == j) | (np.asarray(frame["id"]).ravel() == j))[0]
         if len(pix) == 0:
             continue
@@ -149,9 +148,10 @@ def _tlists(scene, ours, frame, rays, task):
     return {"ours_lists": ours_lists, "ref_lists": ref_lists, "step": steps}
 
 
-def _mitsuba(scene, rp: RefPlan, ours: OursOutput, task, data: RefData):
+def _mitsuba(scene, plan: ScenePlan, ours: OursOutput, task, data: RefData):
     from raycheck.reference import mitsuba
 
+    rp = plan.references[data.name]
     no_cache = task.options.no_cache
     data.info.update(version=mitsuba.version(), mismatches=list(rp.export_notes),
                      variant=mitsuba.select_variant()[0])
@@ -203,7 +203,7 @@ def query_references(scene, plan: ScenePlan, ours: OursOutput, task) -> dict:
             continue
         t0 = time.perf_counter()
         try:
-            (_povray if name == "povray" else _mitsuba)(scene, rp, ours, task, data)
+            (_povray if name == "povray" else _mitsuba)(scene, plan, ours, task, data)
         except ReferenceMissing as e:
             data.info.update(status="missing", reason=str(e))
             data.frame = None
