@@ -172,6 +172,11 @@ def cmd_plan(a) -> int:
 def cmd_schema(a) -> int:
     from raycheck.tracer.spec import json_schema, markdown_reference
 
+    if getattr(a, "canonical", False):
+        from raycheck.exporters.canonical import canonical_schema
+
+        print(json.dumps(canonical_schema(), indent=2))
+        return 0
     if a.markdown:
         print(markdown_reference())
     else:
@@ -183,6 +188,11 @@ def cmd_export(a) -> int:
     from raycheck.tracer import load_scene
 
     scene = load_scene(a.scene)
+    if a.to == "json":
+        from raycheck.exporters.canonical import to_json
+
+        _write_text(a.output, to_json(scene) + "\n")
+        return 0
     if a.to == "povray":
         from raycheck.exporters.povray import to_sdl
 
@@ -269,11 +279,13 @@ def _parser() -> argparse.ArgumentParser:
 
     sc = sub.add_parser("schema", help="print the scene-file JSON Schema")
     sc.add_argument("--markdown", action="store_true", help="print the format reference page instead")
+    sc.add_argument("--canonical", action="store_true",
+                    help="print the JSON Schema of the canonical JSON scene (raycheck export --to json)")
     sc.set_defaults(func=cmd_schema)
 
-    ex = sub.add_parser("export", help="write a scene as POV-Ray SDL or Mitsuba 3 XML")
+    ex = sub.add_parser("export", help="write a scene as POV-Ray SDL, Mitsuba 3 XML or canonical JSON")
     ex.add_argument("scene")
-    ex.add_argument("--to", choices=("povray", "mitsuba"), required=True)
+    ex.add_argument("--to", choices=("povray", "mitsuba", "json"), required=True)
     ex.add_argument("-o", "--output", required=True)
     ex.set_defaults(func=cmd_export)
 
