@@ -68,12 +68,17 @@ def cmd_render(a) -> int:
 
     scene = load_scene(a.scene)
     out = Path(a.output)
-    if out.suffix.lower() not in (".exr", ".png"):
-        raise UsageError(f"{out}: -o must end in .exr or .png")
+    if out.suffix.lower() not in (".exr", ".png", ".npyd"):
+        raise UsageError(f"{out}: -o must end in .exr, .png or .npyd (a folder of .npy files)")
     stats = RenderStats()
-    aovs = a.aov if a.aov is not None else ("all" if out.suffix.lower() == ".exr" else None)
+    aovs = a.aov if a.aov is not None else ("all" if out.suffix.lower() in (".exr", ".npyd") else None)
     frame = render(scene, samples=a.samples, aovs=aovs, stats=stats, progress=not a.quiet)
-    write_image(out, frame, metadata={"scene": a.scene, "samples": stats.samples})
+    if out.suffix.lower() == ".npyd":
+        from raycheck.tracer.imageio import write_npyd
+
+        write_npyd(out, frame)
+    else:
+        write_image(out, frame, metadata={"scene": a.scene, "samples": stats.samples})
     report = None
     if a.extents_report:
         from raycheck.tracer.render import extent_report
