@@ -15,6 +15,7 @@ __all__ = [
     "ReferenceMissing",
     "ReferenceFailed",
     "GateFailed",
+    "TracerFailed",
 ]
 
 
@@ -83,3 +84,19 @@ class GateFailed(RaycheckError):
     """A conformance gate failed."""
 
     exit_status = 1
+
+
+class TracerFailed(RaycheckError):
+    """An external tracer (``--tracer CMD``) crashed, ran past its timeout or wrote no readable image.
+
+    The message names the command, the exit status and the tail of its stderr;
+    ``stderr`` keeps all of it for the report.
+    """
+
+    exit_status = 1
+
+    def __init__(self, message: str, *, stderr: str = "", argv: list | None = None, returncode: int | None = None):
+        super().__init__(message)
+        self.stderr = stderr
+        self.argv = list(argv or [])
+        self.returncode = returncode
