@@ -1,0 +1,163 @@
+#!/usr/bin/env python3
+"""raycheck's own tracer with one classic bug planted: the mutation matrix's external tracer.
+
+    python mutant_tracer.py BUG SCENE -o OUT        # OUT ends in .exr or .npyd
+    python mutant_tracer.py --list                  # the bugs, one a line
+
+``BUG`` is one of :data:`MUTANTS` or ``none`` (the honest wrapper). A bug is
+planted in one of three ways, each as small as the bug itself:
+
+- *source*: one line of a tracer function is replaced (the function is
+  recompiled from its own source with the edit; the edit must match, so a
+  refactor of the tracer breaks the mutant loudly instead of silently);
+- *scene*: the scene model the tracer sees is changed (a camera convention);
+- *frame*: the written channels are changed (AOV conventions).
+
+The references always see the scene file itself (it is run through
+``raycheck suite --tracer``), exactly as an external tracer would be.
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import sys
+import textwrap
+
+import numpy as np
+
+from raycheck.tracer import csg, load_scene, primary_rays, render, shading
+from raycheck.tracer import transforms as tf
+from raycheck.tracer.imageio import write_image, write_npyd
+
+
+def patch_source(owner, name: str, old: str, new: str) -> None:
+    """Replace ``old`` by ``new`` in the source of ``owner.name`` (a function or method) and rebind it."""
+    func = getattr(owner, name)
+    src = textwrap.dedent(inspect.getsource(func))
+    if old not in src:
+        raise SystemExit(f"mutant: {owner.__name__}.{name} no longer contains {old!r}; update the mutant")
+    # Lines after the first of a multi-line edit get the indentation of the line edited.
+    line = next(l for l in src.splitlines() if old.splitlines()[0] in l)
+    indent = line[: len(line) - len(line.lstrip())]
+    new = new.replace("\n", "\n" + indent)
+    module = sys.modules[func.__module__]
+    ns = dict(module.__dict__)
+    exec(compile(src.replace(old, new), f"<mutant {func.__module__}.{name}>", "exec"), ns)
+    setattr(owner, name, ns[name])
+
+
+# ---- the bugs --------------------------------------------------------------------------------
+# name -> (kind, one-line description). Planting is in plant() / mutate_scene() / mutate_frame().
+
+MUTANTS = {
+    "camera_fov_vertical": ("scene", "fov taken as the vertical field of view (H = N tan(fov/2), W = H N_C/N_R)"),
+    "pixel_corners": ("source", "rays through pixel corners (c, r) instead of centres (c + 1/2, r + 1/2)"),
+    "normals_inverse": ("source", "normals transformed by M^-1 instead of M^-T"),
+    "csg_difference_normals": ("source", "a subtracted operand's normal is not reversed"),
+    "blinn": ("source", "Blinn-Phong half-vector highlight instead of Phong's R.L"),
+    "shadow_acne": ("source", "shadow feelers start exactly at the hit point (no offset)"),
+    "feelers_past_light": ("source", "shadow feelers count occluders beyond the light"),
+    "falloff_ignored": ("source", "inverse-square falloff ignored"),
+    "ior_inverted": ("source", "refraction with the inverse ior (eta = ior entering)"),
+    "tir_ignored": ("source", "total internal reflection adds nothing (the mirror ray is dropped)"),
+    "lit_from_1": ("frame", "lit.K numbered from 1"),
+    "z_unnormalised": ("frame", "Z written as t along the unnormalised pixel direction"),
+    "rows_flipped": ("frame", "row 0 written at the bottom (every channel mirrored vertically)"),
+    "ambient_missing": ("source", "the ambient term is left out"),
+    "depth_background": ("source", "a path deeper than max_depth returns the background, not black"),
+}
+
+
+def plant(bug: str) -> None:
+    """Apply a *source* bug to the imported tracer."""
+    I = shading.Integrator
+    if bug == "pixel_corners":
+        from raycheck.tracer import scene as scene_mod
+
+        patch_source(scene_mod.Camera, "directions", "u, v, n = self.frame()",
+                     "u, v, n = self.frame()\ncols = cols - 0.5\nrows = rows - 0.5")
+    elif bug == "normals_inverse":
+        patch_source(tf, "transform_normals", "_apply(object_from_world[:3, :3].T, n_obj)",
+                     "_apply(object_from_world[:3, :3], n_obj)")
+    elif bug == "csg_difference_normals":
+        patch_source(csg, "combine", 'sign_b = -b.sign if op == "difference" else b.sign', "sign_b = b.sign")
+    elif bug == "blinn":
+        patch_source(I, "radiance", "c = _dot(Dn, Lh)",
+                     "hv = Lh - D\nc = _dot(N, hv / np.sqrt(_dot(hv, hv))[:, None])")
+    elif bug == "shadow_acne":
+        patch_source(I, "radiance", "origin = spawn_ray(p[j], n_out[j], Lj, delta=delta[j])", "origin = p[j]")
+    elif bug == "feelers_past_light":
+        patch_source(I, "_transmittance", "t_max = feeler_t_max(eng.dtype)", "t_max = np.inf")
+    elif bug == "falloff_ignored":
+        patch_source(I, "radiance", "if inv_sq:", "if False:")
+    elif bug == "ior_inverted":
+        patch_source(I, "radiance", "eta = np.where(entering, 1.0 / ior[tr], ior[tr])",
+                     "eta = np.where(entering, ior[tr], 1.0 / ior[tr])")
+    elif bug == "tir_ignored":
+        patch_source(I, "radiance", 'I[j] += self.radiance(org, dirs, depth + 1, kind="tir", record=rec)', "pass")
+    elif bug == "ambient_missing":
+        patch_source(I, "radiance", "I = (alpha * ka)[:, None] * C * self.ambient_light",
+                     "I = np.zeros((len(idx), 3))")
+    elif bug == "depth_background":
+        patch_source(I, "radiance", "if depth > self.max_depth:",
+                     "if depth > self.max_depth:\n    color[:] = self.background")
+
+
+def mutate_scene(bug: str, scene, raw: dict):
+    if bug == "camera_fov_vertical" and raw.get("camera", {}).get("fov") is not None:
+        nc, nr = scene.camera.resolution
+        h = scene.camera.half_width  # N tan(fov/2), now taken as the half height
+        return scene.with_camera(half_height=h, half_width=h * nc / nr)
+    return scene
+
+
+def mutate_frame(bug: str, scene, frame: dict) -> dict:
+    if bug == "lit_from_1":
+        lits = {k: v for k, v in frame.items() if k.startswith("lit.")}
+        frame = {k: v for k, v in frame.items() if not k.startswith("lit.")}
+        frame.update({f"lit.{int(k[4:]) + 1}": v for k, v in lits.items()})
+    elif bug == "z_unnormalised":
+        _, d = primary_rays(scene)
+        dl = np.linalg.norm(d, axis=1).reshape(frame["Z"].shape)
+        frame = dict(frame, Z=frame["Z"] / dl)
+    elif bug == "rows_flipped":
+        frame = {k: np.ascontiguousarray(v[::-1]) for k, v in frame.items()}
+    return frame
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("bug", nargs="?")
+    ap.add_argument("scene", nargs="?")
+    ap.add_argument("-o", "--output")
+    ap.add_argument("--list", action="store_true")
+    a = ap.parse_args(argv)
+    if a.list:
+        for k, (kind, what) in MUTANTS.items():
+            print(f"{k}\t{kind}\t{what}")
+        return 0
+    if a.bug != "none" and a.bug not in MUTANTS:
+        ap.error(f"unknown bug {a.bug!r}; see --list")
+    if not (a.scene and a.output):
+        ap.error("give BUG SCENE -o OUT")
+    import yaml
+
+    with open(a.scene) as f:
+        raw = yaml.safe_load(f) if not a.scene.endswith(".json") else __import__("json").load(f)
+    if a.bug != "none":
+        plant(a.bug)
+    scene = load_scene(a.scene)
+    frame = render(mutate_scene(a.bug, scene, raw), aovs="all")
+    frame = mutate_frame(a.bug, scene, frame)
+    if a.output.endswith(".npyd"):
+        if a.bug == "lit_from_1":  # a 1-based C array: slot 0 unused
+            frame["lit.0"] = np.zeros_like(frame["R"])
+        write_npyd(a.output, frame)
+    else:
+        write_image(a.output, frame)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
