@@ -1,0 +1,90 @@
+"""The contract from a second language: tests/clients/c/rc_tracer.c (C99 + libm).
+
+It reads the canonical JSON scene and writes the .npyd image format. Built
+with the system C compiler when there is one (skipped otherwise). Its frames
+are checked against raycheck's tracer directly (an independent
+implementation of the same contract, from docs/tracer-contract.md), and it
+runs through ``raycheck suite --tracer`` against POV-Ray and Mitsuba.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from raycheck.reports.contract import query_capabilities, run_tracer, unsupported
+from raycheck.reports.suite import BUILTIN_SUITE, scene_size
+from raycheck.tracer import load_scene, render
+
+from conftest import require_reference
+
+CLIENT = Path(__file__).resolve().parent / "clients" / "c"
+# Scenes the client's declared subset covers, run through the whole suite in CI
+# (a few small ones: the direct comparison below covers every supported scene).
+SUITE_SCENES = ["02_sphere", "04_cube", "09_shadow", "13_mirror"]
+
+
+@pytest.fixture(scope="module")
+def rc_tracer(tmp_path_factory) -> Path:
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler (cc or gcc) on PATH")
+    exe = tmp_path_factory.mktemp("rc") / "rc_tracer"
+    r = subprocess.run([cc, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror", "-o", str(exe),
+                        str(CLIENT / "rc_tracer.c"), "-lm"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return exe
+
+
+def test_capabilities_answer(rc_tracer):
+    caps = query_capabilities(f"{rc_tracer} {{scene_json}} -o {{out}}", timeout=30)
+    assert caps.declared and caps.precision == "float64" and caps.image_output == "npy"
+    assert caps.shapes == {"sphere", "cube", "plane"} and "refraction" not in caps.features
+
+
+def _supported(caps):
+    return [p for p in sorted(BUILTIN_SUITE.glob("*.yaml")) if not unsupported(load_scene(p), caps)]
+
+
+def test_client_matches_raycheck_on_every_supported_scene(rc_tracer, tmp_path):
+    cmd = f"{rc_tracer} {{scene_json}} -o {{out}}"
+    caps = query_capabilities(cmd, timeout=30)
+    scenes = _supported(caps)
+    assert len(scenes) >= 8, [p.stem for p in scenes]
+    for path in scenes:
+        scene = load_scene(path)
+        run = run_tracer(cmd, path, scene, timeout=120, workdir=tmp_path / path.stem, caps=caps)
+        assert run.missing == [] and run.unexpected == [] and run.storage == "float64", path.stem
+        ours = render(scene, aovs="all")
+        f = run.frame
+        np.testing.assert_array_equal(f["id"], ours["id"], err_msg=path.stem)
+        hit = ours["id"] >= 0
+        size = scene_size(scene)
+        for c in ("P.X", "P.Y", "P.Z"):
+            assert np.max(np.abs(f[c] - ours[c])[hit], initial=0) <= 1e-9 * size, (path.stem, c)
+        for c in ("N.X", "N.Y", "N.Z"):
+            assert np.max(np.abs(f[c] - ours[c])[hit], initial=0) <= 1e-9, (path.stem, c)
+        assert np.all(np.isinf(f["Z"][~hit]))
+        assert np.max(np.abs(f["Z"][hit] - ours["Z"][hit]), initial=0) <= 1e-9 * size
+        for k in range(len(scene.lights)):
+            np.testing.assert_array_equal(f[f"lit.{k}"], ours[f"lit.{k}"], err_msg=path.stem)
+        for c in "RGB":
+            assert np.max(np.abs(f[c] - ours[c])) <= 1e-9, (path.stem, c)
+
+
+def test_client_passes_the_suite(rc_tracer, tmp_path):
+    require_reference("povray")
+    require_reference("mitsuba")
+    # TODO(lead): with the pipeline's NOT SUPPORTED verdict and --capabilities auto, run the whole default
+    # suite: raycheck suite --tracer "rc_tracer {scene_json} -o {out}" --capabilities auto (exit 0 expected).
+    tracer = f"{sys.executable} {CLIENT / 'exr_shim.py'} {rc_tracer} {{scene}} {{out}}"
+    r = subprocess.run([sys.executable, "-m", "raycheck", "suite", *(str(BUILTIN_SUITE / f"{s}.yaml")
+                                                                     for s in SUITE_SCENES),
+                        "--tracer", tracer, "-q"], capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert f"{len(SUITE_SCENES)} passed" in r.stdout
