@@ -224,3 +224,28 @@ def _check_finite(doc) -> bool:  # used by tests: the document never holds inf/N
     if isinstance(doc, float):
         return math.isfinite(doc)
     return True
+
+
+def camera_worked_example(scene: Scene, pixels=((0, 0), None)) -> str:
+    """The camera basis and pixel mapping of a scene, written out with numbers (docs/tracer-contract.md).
+
+    ``pixels`` lists (row, col) pairs; None means the pixel below-right of the image centre.
+    """
+    cam = scene.camera
+    u, v, n = cam.frame()
+    nc, nr = cam.resolution
+    f = lambda x: "(" + ", ".join(f"{c:.10f}" for c in x) + ")"  # noqa: E731
+    lines = [f"eye = {f(cam.eye)}, look_at = {f(cam.look_at)}, up = {f(cam.up)}",
+             f"N_C x N_R = {nc} x {nr}, distance N = {cam.distance:.10f}",
+             f"n = normalize(eye - look_at) = {f(n)}",
+             f"u = normalize(up x n)        = {f(u)}",
+             f"v = n x u                    = {f(v)}",
+             f"W = N tan(fov/2) = {cam.half_width:.10f}, H = W N_R / N_C = {cam.half_height:.10f}"]
+    for px in pixels:
+        i, c = px if px is not None else (nr // 2, nc // 2)
+        uc = cam.half_width * (2 * (c + 0.5) / nc - 1)
+        vr = cam.half_height * (1 - 2 * (i + 0.5) / nr)
+        d = pixel_direction(scene, c + 0.5, i + 0.5)
+        lines.append(f"pixel row {i}, column {c}: u_c = {uc:.10f}, v_r = {vr:.10f}, dir = {f(d)}, "
+                     f"|dir| = {float(np.linalg.norm(d)):.10f}")
+    return "\n".join(lines)
