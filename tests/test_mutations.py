@@ -1,0 +1,118 @@
+"""The mutation matrix: every classic bug, planted through the --tracer path, makes the suite exit 1.
+
+Each case runs ``raycheck suite --tracer "python tests/mutants/mutant_tracer.py BUG {scene} -o {out}"``
+on a few small scenes and requires exit status 1 with at least two scenes other than the showcase
+failing; the honest wrapper (``none``) must pass the same scenes. Bugs that today's suite cannot
+catch are xfail with the reason (the scene or gate that will catch them is another helper's part of
+issue 9) -- the check itself is never weakened, and scenes numbered 28 and up (the new suite
+scenes) are added to those cases automatically. docs/mutation-matrix.md is the full bug x scenes
+table (tests/mutants/matrix.py).
+
+A fast subset always runs; the whole matrix is marked slow.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from raycheck.reports.suite import BUILTIN_SUITE
+
+from conftest import require_reference
+
+HERE = Path(__file__).resolve().parent
+MUTANT = HERE / "mutants" / "mutant_tracer.py"
+SHOWCASE = "26_showcase"
+
+NEW_SCENES = "needs the new suite scenes of issue 9 (faults helper: 28_... onward)"
+Z_GATE = "needs the Z gate against the references' distance (pipeline helper)"
+AOV_FAIL = "needs a missing or misnamed lit.K to FAIL instead of dropping the shadow gates (pipeline helper)"
+FALLOFF = ("needs a falloff scene gated against POV-Ray (fade_power 2) and Mitsuba's direct render for "
+           "external tracers (faults + pipeline helpers)")
+
+# bug -> (scenes, xfail reason or None). Scenes are small ones that the matrix shows catching the bug.
+CASES: dict[str, tuple[list[str], str | None]] = {
+    "camera_fov_vertical": (["02_sphere", "04_cube"], None),
+    "pixel_corners": (["02_sphere", "04_cube"], None),
+    "normals_inverse": (["04_cube", "10_two_lights"], None),
+    "csg_difference_normals": (["19_csg_drilled_cube", "21_csg_half_sphere"], None),
+    "blinn": (["02_sphere", "09_shadow"], None),
+    "shadow_acne": (["09_shadow", "10_two_lights"], None),
+    "feelers_past_light": (["09_shadow", "10_two_lights"], NEW_SCENES),
+    "falloff_ignored": (["23_inverse_square"], FALLOFF),
+    "ior_inverted": (["14_glass_sphere", "15_glass_tir"], None),
+    "tir_ignored": (["15_glass_tir", "14_glass_sphere"], NEW_SCENES),
+    "lit_from_1": (["09_shadow", "10_two_lights"], AOV_FAIL),
+    "z_unnormalised": (["02_sphere", "09_shadow"], Z_GATE),
+    "rows_flipped": (["02_sphere", "04_cube"], None),
+    "ambient_missing": (["02_sphere", "09_shadow"], None),
+}
+FAST = ("pixel_corners", "csg_difference_normals", "shadow_acne", "ior_inverted")
+
+
+def _new_scenes() -> list[str]:
+    return sorted(p.stem for p in BUILTIN_SUITE.glob("*.yaml") if p.stem[:2].isdigit() and int(p.stem[:2]) >= 28)
+
+
+def run_suite_with(bug: str, scenes: list[str], tmp_path: Path) -> tuple[int, dict]:
+    """Exit status and {scene: [failed gate keys]} of the suite with the mutant as --tracer."""
+    out = tmp_path / f"{bug}.json"
+    tracer = f"{sys.executable} {MUTANT} {bug} {{scene}} -o {{out}}"
+    r = subprocess.run([sys.executable, "-m", "raycheck", "suite", *(str(BUILTIN_SUITE / f"{s}.yaml") for s in scenes),
+                        "--tracer", tracer, "--json", str(out), "-q"], capture_output=True, text=True, timeout=1500)
+    assert out.exists(), r.stderr[-2000:]
+    res = json.loads(out.read_text())
+    fails = {sc["name"]: [f"{g['name']}[{g['reference']}]" for g in sc["gates"] if g["status"] == "fail"]
+             for sc in res["scenes"] if sc["status"] == "fail"}
+    return r.returncode, fails
+
+
+@pytest.fixture
+def references():
+    require_reference("povray")
+    require_reference("mitsuba")
+
+
+def _params():
+    out = []
+    for bug, (scenes, reason) in CASES.items():
+        marks = [] if bug in FAST else [pytest.mark.slow]
+        if reason:
+            marks.append(pytest.mark.xfail(reason=reason, strict=False))
+        out.append(pytest.param(bug, scenes, reason, id=bug, marks=marks))
+    return out
+
+
+@pytest.mark.parametrize("bug, scenes, reason", _params())
+def test_planted_bug_is_caught_by_two_non_showcase_scenes(references, tmp_path, bug, scenes, reason):
+    if reason:
+        scenes = scenes + [s for s in _new_scenes() if s not in scenes]
+    rc, fails = run_suite_with(bug, scenes, tmp_path)
+    catching = [s for s in fails if s != SHOWCASE]
+    assert rc == 1, f"{bug}: the suite exited {rc}; failing: {fails}"
+    assert len(catching) >= 2, f"{bug}: caught only by {fails}"
+
+
+def test_honest_wrapper_passes(references, tmp_path):
+    scenes = sorted({s for bug in FAST for s in CASES[bug][0]})
+    rc, fails = run_suite_with("none", scenes, tmp_path)
+    assert rc == 0 and not fails, fails
+
+
+@pytest.mark.slow
+def test_honest_wrapper_passes_every_matrix_scene(references, tmp_path):
+    scenes = sorted({s for sc, _ in CASES.values() for s in sc} | set(_new_scenes()))
+    rc, fails = run_suite_with("none", scenes, tmp_path)
+    assert rc == 0 and not fails, fails
+
+
+def test_mutant_list_covers_the_issue():
+    sys.path.insert(0, str(MUTANT.parent))
+    from mutant_tracer import MUTANTS
+
+    assert set(CASES) <= set(MUTANTS)
+    assert len([b for b in CASES if b not in ("rows_flipped", "ambient_missing")]) >= 12
