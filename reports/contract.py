@@ -18,9 +18,7 @@ An external tracer is any program run as ``--tracer CMD`` (docs/tracer-contract.
 from __future__ import annotations
 
 import json
-import os
 import shlex
-import signal
 import subprocess
 import time
 from dataclasses import dataclass, field
@@ -166,40 +164,17 @@ def split_command(cmd: str) -> list[str]:
 
 
 def _run_child(argv: list[str], *, timeout: float, cwd=None) -> tuple[int, str, str, float]:
-    """Run a child in its own process group; on timeout the whole group is killed.
+    """Run a child through raycheck.tracer.procs: its own process group, a parent-death
+    signal and the limits table's rlimits; on timeout the whole group is killed.
 
     Returns (exit status, stdout, stderr, seconds). Raises subprocess.TimeoutExpired
     (after the kill) with the output gathered so far.
     """
-    # TODO(lead): switch to raycheck.tracer.procs (faults branch) once merged: parent-death signal, rlimits.
+    from raycheck.tracer import procs
+
     t0 = time.perf_counter()
-    proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, errors="replace", start_new_session=True, cwd=cwd)
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        _kill_group(proc)
-        out, err = proc.communicate()
-        raise subprocess.TimeoutExpired(argv, timeout, output=out, stderr=err) from None
-    except BaseException:
-        _kill_group(proc)
-        proc.communicate()
-        raise
-    finally:
-        # Grandchildren left behind by a tracer that exited are ended with its group.
-        if proc.returncode is not None:
-            try:
-                os.killpg(proc.pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
-    return proc.returncode, out or "", err or "", time.perf_counter() - t0
-
-
-def _kill_group(proc: subprocess.Popen) -> None:
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except (ProcessLookupError, PermissionError):
-        proc.kill()
+    res = procs.run(argv, timeout=timeout, cwd=cwd, text=True, errors="replace")
+    return res.returncode, res.stdout or "", res.stderr or "", time.perf_counter() - t0
 
 
 def _tail(text: str, lines: int = STDERR_TAIL_LINES) -> str:
@@ -351,13 +326,15 @@ def _known(name: str, n_lights: int) -> bool:
     return False
 
 
-def run_tracer(cmd: str, scene_path, scene, *, timeout: float, workdir, caps: Capabilities) -> TracerRun:
+def run_tracer(cmd: str, scene_path, scene, *, timeout: float, workdir=None,
+               caps: Capabilities | None = None) -> TracerRun:
     """Run ``cmd`` on one scene and read back its frame.
 
     ``{scene}`` becomes the scene file, ``{scene_json}`` a canonical JSON export
     written into ``workdir``, and ``{out}`` ``workdir/out.exr`` or, with
     ``image_output: npy``, the folder ``workdir/out.npyd`` (created empty beforehand,
-    so a tracer needs no mkdir).
+    so a tracer needs no mkdir). ``workdir`` None: a temporary folder, removed after
+    the frame is read. ``caps`` None: the undeclared defaults.
 
     Raises
     ------
@@ -371,6 +348,13 @@ def run_tracer(cmd: str, scene_path, scene, *, timeout: float, workdir, caps: Ca
     if "{out}" not in cmd or ("{scene}" not in cmd and "{scene_json}" not in cmd):
         raise UsageError("--tracer must contain {out} and {scene} or {scene_json}, "
                          "e.g. 'mytracer {scene_json} -o {out}'")
+    if workdir is None:
+        # A private folder for this run; the frame is read into memory before it goes.
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="raycheck-tracer-") as tmp:
+            return run_tracer(cmd, scene_path, scene, timeout=timeout, workdir=tmp, caps=caps)
+    caps = caps if caps is not None else Capabilities()
     work = Path(workdir)
     work.mkdir(parents=True, exist_ok=True)
     scene_json = work / "scene.json"

@@ -105,6 +105,9 @@ def test_scene_json_is_written_and_substituted(tmp_path):
         run_tracer(cmd, BUILTIN_SUITE / "02_sphere.yaml", scene, timeout=30, workdir=tmp_path / "w",
                    caps=Capabilities())
     assert json.loads((tmp_path / "w" / "scene.json").read_text())["camera"]["resolution"] == [96, 72]
+    # Without a workdir (as the pipeline calls it) a private folder is used and removed.
+    with pytest.raises(TracerFailed, match="exit status 3"):
+        run_tracer(cmd, BUILTIN_SUITE / "02_sphere.yaml", scene, timeout=30, workdir=None, caps=None)
 
 
 def test_crash_names_command_exit_status_and_stderr_tail(tmp_path):
