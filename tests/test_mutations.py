@@ -60,6 +60,9 @@ def _new_scenes() -> list[str]:
 
 def run_suite_with(bug: str, scenes: list[str], tmp_path: Path) -> tuple[int, dict]:
     """Exit status and {scene: [failed gate keys]} of the suite with the mutant as --tracer."""
+    plant = subprocess.run([sys.executable, str(MUTANT), "--plant-only", bug], capture_output=True, text=True) \
+        if bug != "none" else None
+    assert plant is None or plant.returncode == 0, f"{bug} no longer plants: {plant.stderr}"
     out = tmp_path / f"{bug}.json"
     tracer = f"{sys.executable} {MUTANT} {bug} {{scene}} -o {{out}}"
     r = subprocess.run([sys.executable, "-m", "raycheck", "suite", *(str(BUILTIN_SUITE / f"{s}.yaml") for s in scenes),
@@ -108,6 +111,12 @@ def test_honest_wrapper_passes_every_matrix_scene(references, tmp_path):
     scenes = sorted({s for sc, _ in CASES.values() for s in sc} | set(_new_scenes()))
     rc, fails = run_suite_with("none", scenes, tmp_path)
     assert rc == 0 and not fails, fails
+
+
+def test_every_bug_still_plants():
+    # A bug that no longer applies would make the mutant crash, which the suite reads as "caught".
+    r = subprocess.run([sys.executable, str(MUTANT), "--check"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
 
 
 def test_mutant_list_covers_the_issue():

@@ -38,6 +38,11 @@ def tracer_command(bug: str) -> str:
 
 def run_bug(bug: str, scenes: list[Path], *, timeout: float = 1200) -> dict:
     """Run one bug (or ``none``) over scene files; returns {exit, scenes: {name: [failed gate keys]}}."""
+    if bug != "none":
+        plant = subprocess.run([sys.executable, str(HERE / "mutant_tracer.py"), "--plant-only", bug],
+                               capture_output=True, text=True)
+        if plant.returncode != 0:
+            return {"exit": None, "error": "does not plant: " + plant.stderr.strip()[-300:], "scenes": {}}
     with tempfile.TemporaryDirectory(prefix="raycheck-mut-") as tmp:
         out = Path(tmp) / "r.json"
         cmd = [sys.executable, "-m", "raycheck", "suite", *map(str, scenes), "--tracer", tracer_command(bug),

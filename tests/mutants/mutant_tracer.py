@@ -31,12 +31,16 @@ from raycheck.tracer import transforms as tf
 from raycheck.tracer.imageio import write_image, write_npyd
 
 
+PLANT_FAILED = 97  # exit status when a bug cannot be planted: never to be mistaken for a caught bug
+
+
 def patch_source(owner, name: str, old: str, new: str) -> None:
     """Replace ``old`` by ``new`` in the source of ``owner.name`` (a function or method) and rebind it."""
     func = getattr(owner, name)
     src = textwrap.dedent(inspect.getsource(func))
     if old not in src:
-        raise SystemExit(f"mutant: {owner.__name__}.{name} no longer contains {old!r}; update the mutant")
+        print(f"mutant: {owner.__name__}.{name} no longer contains {old!r}; update the mutant", file=sys.stderr)
+        raise SystemExit(PLANT_FAILED)
     # Lines after the first of a multi-line edit get the indentation of the line edited.
     line = next(l for l in src.splitlines() if old.splitlines()[0] in l)
     indent = line[: len(line) - len(line.lstrip())]
@@ -95,7 +99,8 @@ def plant(bug: str) -> None:
         patch_source(I, "radiance", "eta = np.where(entering, 1.0 / ior[tr], ior[tr])",
                      "eta = np.where(entering, ior[tr], 1.0 / ior[tr])")
     elif bug == "tir_ignored":
-        patch_source(I, "radiance", 'I[j] += self.radiance(org, dirs, depth + 1, kind="tir", record=rec)', "pass")
+        patch_source(I, "radiance", 'I[j] += self.radiance(org, dirs, depth + 1, kind="tir"',
+                     'I[j] += 0.0 * self.radiance(org, dirs, depth + 1, kind="tir"')
     elif bug == "ambient_missing":
         patch_source(I, "radiance", "I = (alpha * ka)[:, None] * C * self.ambient_light",
                      "I = np.zeros((len(idx), 3))")
@@ -132,10 +137,24 @@ def main(argv=None) -> int:
     ap.add_argument("scene", nargs="?")
     ap.add_argument("-o", "--output")
     ap.add_argument("--list", action="store_true")
+    ap.add_argument("--check", action="store_true", help="plant every bug (each in turn) and exit 0 if all apply")
+    ap.add_argument("--plant-only", metavar="BUG", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.list:
         for k, (kind, what) in MUTANTS.items():
             print(f"{k}\t{kind}\t{what}")
+        return 0
+    if a.check:
+        import subprocess
+
+        for k in MUTANTS:  # each in a fresh process: plants must not stack
+            r = subprocess.run([sys.executable, __file__, "--plant-only", k], capture_output=True, text=True)
+            if r.returncode != 0:
+                print(r.stderr.strip(), file=sys.stderr)
+                return PLANT_FAILED
+        return 0
+    if a.plant_only:
+        plant(a.plant_only)
         return 0
     if a.bug != "none" and a.bug not in MUTANTS:
         ap.error(f"unknown bug {a.bug!r}; see --list")
