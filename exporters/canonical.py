@@ -109,7 +109,8 @@ def to_canonical(scene: Scene) -> dict:
         "camera": _camera(scene),
         "render": {"samples": int(r.samples), "max_depth": int(r.max_depth), "background": _vec(r.background),
                    "ambient_light": _vec(r.ambient_light), "transparent_shadows": bool(r.transparent_shadows),
-                   "precision": r.precision, "extents": bool(r.extents)},
+                   "precision": r.precision, "extents": bool(r.extents),
+                   "adc_bailout": float(getattr(r, "adc_bailout", 0.0))},
         "lights": [{"index": k, "position": _vec(l.position), "color": _vec(l.color), "falloff": l.falloff}
                    for k, l in enumerate(scene.lights)],
         "materials": {name: _material(m) for name, m in scene.materials.items()},
@@ -194,12 +195,16 @@ def canonical_schema() -> dict:
                                                       "dir_per_row": _VEC3}}}}
     render = {"type": "object", "additionalProperties": False,
               "required": ["samples", "max_depth", "background", "ambient_light", "transparent_shadows",
-                           "precision", "extents"],
+                           "precision", "extents", "adc_bailout"],
               "properties": {"samples": {"type": "integer", "minimum": 1},
                              "max_depth": {"type": "integer", "minimum": 1},
                              "background": _VEC3, "ambient_light": _VEC3,
                              "transparent_shadows": {"type": "boolean"},
-                             "precision": {"enum": ["float64", "float32"]}, "extents": {"type": "boolean"}}}
+                             "precision": {"enum": ["float64", "float32"]}, "extents": {"type": "boolean"},
+                             "adc_bailout": {"type": "number", "minimum": 0,
+                                             "description": "a ray whose weight (product of the reflect and "
+                                                            "transmit factors along its path) falls below this "
+                                                            "returns black without being traced"}}}
     light = {"type": "object", "additionalProperties": False, "required": ["index", "position", "color", "falloff"],
              "properties": {"index": {"type": "integer", "minimum": 0}, "position": _VEC3, "color": _VEC3,
                             "falloff": {"enum": ["none", "inverse_square"]}}}

@@ -88,3 +88,21 @@ def test_client_passes_the_suite(rc_tracer, tmp_path):
                         "--tracer", tracer, "-q"], capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stdout + r.stderr
     assert f"{len(SUITE_SCENES)} passed" in r.stdout
+
+
+@pytest.mark.parametrize("reflect, bailout", [(0.1, 1 / 255), (0.1, 0.0), (0.9, 1 / 255)])
+def test_client_follows_depth_limit_and_adc_bailout(rc_tracer, tmp_path, reflect, bailout):
+    # Facing mirrors: the paths run into max_depth or the bailout, depending on reflect.
+    p = tmp_path / "mirrors.yaml"
+    p.write_text("camera: {eye: [0, 0, 6], look_at: [0, 0, 0], fov: 40, resolution: [32, 24]}\n"
+                 f"render: {{max_depth: 8, background: [0.2, 0.3, 0.5], adc_bailout: {bailout}}}\n"
+                 "lights: [{position: [2, 3, 5]}]\n"
+                 f"materials: {{m: {{color: [0.8, 0.8, 0.8], reflect: {reflect}, diffuse: 0.3, specular: 0.2}}}}\n"
+                 "objects:\n  - {shape: sphere, material: m, transform: [{translate: [-1.05, 0, 0]}]}\n"
+                 "  - {shape: sphere, material: m, transform: [{translate: [1.05, 0, 0]}]}\n")
+    scene = load_scene(p)
+    cmd = f"{rc_tracer} {{scene_json}} -o {{out}}"
+    run = run_tracer(cmd, p, scene, timeout=60, workdir=tmp_path / "w", caps=query_capabilities(cmd, timeout=30))
+    ours = render(scene, aovs="all")
+    for c in "RGB":
+        assert np.max(np.abs(run.frame[c] - ours[c])) <= 1e-9

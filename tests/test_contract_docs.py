@@ -46,6 +46,7 @@ def test_default_material_and_render_defaults():
             f"transmit {m.transmit:g}, ior {m.ior:g}")
     assert text in DOC
     assert r.max_depth == 5 and r.samples == 1 and r.ambient_light == (1, 1, 1) and r.background == (0, 0, 0)
+    assert r.adc_bailout == pytest.approx(1 / 255) and "`adc_bailout` 1/255" in DOC
 
 
 def test_fov_with_half_width_is_rejected():

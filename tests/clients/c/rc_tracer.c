@@ -155,6 +155,7 @@ static Object *objs; static int n_objs;
 static Light *lights; static int n_lights;
 static V bg, ambient_light;
 static int max_depth;
+static double adc_bailout; /* POV-Ray's adaptive depth control */
 
 static void mat34(J *a, double m[3][4]) {
     for (int i = 0; i < 3; i++)
@@ -258,7 +259,7 @@ static V offset(V p, V n_geo, V dir) {
 
 /* ---- shading: POV-Ray 3.7's classic model, docs/shading.md ---- */
 
-static V radiance(V o, V d, int depth, Hit *first, double *lit) {
+static V radiance(V o, V d, int depth, double weight, Hit *first, double *lit) {
     if (depth > max_depth) return v3(0, 0, 0);
     Hit h;
     if (!intersect(o, d, 0.0, INFINITY, &h)) {
@@ -291,9 +292,10 @@ static V radiance(V o, V d, int depth, Hit *first, double *lit) {
         double c = dot(R, Lh);
         if (m->specular > 0 && c > 0) I = add(I, mul(Lc, m->specular * pow(c, m->shininess)));
     }
-    if (m->reflect > 0) {
+    /* A reflected ray whose weight (the product of reflect factors) falls below the bailout is black. */
+    if (m->reflect > 0 && weight * m->reflect >= adc_bailout) {
         V org = offset(h.p, h.n, R);
-        I = add(I, mul(radiance(org, R, depth + 1, NULL, NULL), m->reflect));
+        I = add(I, mul(radiance(org, R, depth + 1, weight * m->reflect, NULL, NULL), m->reflect));
     }
     return I;
 }
@@ -349,6 +351,7 @@ int main(int argc, char **argv) {
     int nc = (int)need(cam, "resolution")->kids[0].num, nr = (int)need(cam, "resolution")->kids[1].num;
     int k_samples = (int)num(rs, "samples");
     max_depth = (int)num(rs, "max_depth");
+    adc_bailout = get(rs, "adc_bailout") ? num(rs, "adc_bailout") : 0.0;
     bg = vec(need(rs, "background"));
     ambient_light = vec(need(rs, "ambient_light"));
     J *jl = need(&doc, "lights");
@@ -394,14 +397,14 @@ int main(int argc, char **argv) {
             double uc = W * (2.0 * (c + 0.5) / nc - 1.0), vr = H * (1.0 - 2.0 * (i + 0.5) / nr);
             V dir = sub(add(mul(u, uc), mul(v, vr)), mul(n, N));
             Hit h;
-            V col = radiance(eye, dir, 1, &h, lit_px);
+            V col = radiance(eye, dir, 1, 1.0, &h, lit_px);
             if (k_samples > 1) { /* a k x k grid, box filter */
                 col = v3(0, 0, 0);
                 for (int a = 0; a < k_samples; a++)
                     for (int b = 0; b < k_samples; b++) {
                         double uu = W * (2.0 * (c + (b + 0.5) / k_samples) / nc - 1.0);
                         double vv = H * (1.0 - 2.0 * (i + (a + 0.5) / k_samples) / nr);
-                        col = add(col, radiance(eye, sub(add(mul(u, uu), mul(v, vv)), mul(n, N)), 1, NULL, NULL));
+                        col = add(col, radiance(eye, sub(add(mul(u, uu), mul(v, vv)), mul(n, N)), 1, 1.0, NULL, NULL));
                     }
                 col = mul(col, 1.0 / (k_samples * k_samples));
             }
