@@ -177,27 +177,38 @@ def _lit_pairs(scene, ours, refs):
 
 
 def rule_feelers_past_light(scene, ours, refs, failed) -> str | None:
-    """Our extra shadows all have an occluder beyond the light and none between the point and the light."""
-    ref = _lit_pairs(scene, ours, refs)
+    """Our extra shadows all have an occluder beyond the light and none between the point and the light.
+
+    "Extra" is judged against a reference's ``lit.K`` where it has one; otherwise the
+    segment from the point to the light is traced with raycheck's own intersector.
+    """
+    n_l = len(scene.lights)
     p, hit = _vec(ours, "P"), _hit(ours)
-    if ref is None or p is None:
+    if not n_l or p is None or hit is None or not all(f"lit.{k}" in ours for k in range(n_l)):
         return None
+    ref = _lit_pairs(scene, ours, refs)
     from raycheck.tracer import intersect_rays
 
     extra, beyond, before = 0, 0, 0
     for k, light in enumerate(scene.lights):
-        mine = hit & (np.asarray(ours[f"lit.{k}"]) < 0.5) & (np.asarray(ref[f"lit.{k}"]) >= 0.5)
+        mine = hit & (np.asarray(ours[f"lit.{k}"]) < 0.5)
+        if ref is not None:
+            mine &= np.asarray(ref[f"lit.{k}"]) >= 0.5
         if not mine.any():
             continue
         pts = p[mine]
         q = np.broadcast_to(np.asarray(light.position, float), pts.shape).copy()
         d = q - pts
-        extra += len(pts)
-        # Beyond the light: the same line, from the light onwards (t > 0 from q).
-        beyond += int(intersect_rays(scene, q, d)["hit"].sum())
-        # Between the point and the light, from the light backwards, stopping short of the point.
+        # Between the point and the light: from the light backwards, stopping short of the point.
         h = intersect_rays(scene, q, -d)
-        before += int((h["hit"] & (h["t"] < 1.0 - 1e-6)).sum())
+        clear = ~(h["hit"] & (h["t"] < 1.0 - 1e-6))
+        if ref is None:
+            pts, q, d = pts[clear], q[clear], d[clear]  # only shadows the segment does not explain
+            clear = clear[clear]
+        extra += len(pts)
+        before += int((~clear).sum())
+        # Beyond the light: the same line, from the light onwards (t > 0 from q).
+        beyond += int(intersect_rays(scene, q, d)["hit"].sum()) if len(q) else 0
     if extra >= 5 and beyond >= 0.9 * extra and before <= 0.1 * extra:
         return ("shadow feelers not limited to the light distance: the extra shadows have their occluder beyond "
                 "the light (accept hits only for 0 < t < 1 along P + (L - P) t)")

@@ -99,8 +99,15 @@ def test_feelers_past_the_light(tmp_path):
                  "lights: [{position: [0, 2, 0]}]\n"
                  "objects:\n  - {shape: plane, transform: [{translate: [0, -1, 0]}]}\n"
                  "  - {shape: sphere, transform: [{scale: 1.2}, {translate: [0, 4.5, 0]}]}\n")
-    _check(p, _mutant("feelers_past_light", p, tmp_path), "shadow feelers not limited to the light distance",
-           failed=["shadows[povray]"])
+    bug = _mutant("feelers_past_light", p, tmp_path)
+    _check(p, bug, "shadow feelers not limited to the light distance", failed=["shadows[povray]"])
+    # Without the reference's shadow verdicts, the segment is traced by raycheck itself.
+    scene = load_scene(p)
+    honest = render(scene, aovs="all")
+    geo_only = {k: v for k, v in honest.items() if not k.startswith("lit.")}
+    assert likely_causes(scene, honest, {"povray": geo_only}, ["shadows[povray]"]) == []
+    assert any(c.startswith("shadow feelers") for c in likely_causes(scene, bug, {"povray": geo_only},
+                                                                      ["shadows[povray]"]))
 
 
 def test_grazing_light_shadow_offset(tmp_path):
