@@ -115,8 +115,9 @@ def build_record(root: Path) -> dict:
                                   "mismatches": [f"mismatch {HOSTILE}"], "seconds": 2.0},
                        "mitsuba": {"status": "skipped", "reason": f"non-square pixels & {HOSTILE}",
                                    "version": None, "mismatches": [], "seconds": None}},
-        "gates": [_gate("csg", "povray", "fail", 0.12, 0.01, why=f"silhouette moved {HOSTILE}\x01",
-                        metric="silhouette IoU deficit"),
+        "gates": [{**_gate("csg", "povray", "fail", 0.12, 0.01, why=f"silhouette moved {HOSTILE}\x01",
+                           metric="silhouette IoU deficit"),
+                   "worst_pixels": [[3, 4]], "repro": "raycheck probe suite/evil.yaml --pixel 3 4"},
                   _gate("hits", "povray", "pass", 3e-12, 1e-9),
                   _gate("shading", "mitsuba", "skip", None, 0.02, why="Mitsuba skipped: non-square pixels")],
         "outlier": "ours",
@@ -225,15 +226,26 @@ def test_html_summary_table_controls_and_order(report):
         assert ctl in text
     assert "showing 4 of 4 scenes" in text
     head = re.search(r"<thead>(.*?)</thead>", text, re.S).group(1)
-    assert head.count("<button") == 4 + 4  # scene, status, outlier, time + (hits, shadows, shading, csg) x ref
+    # scene, verdict, outlier, time + one summary per reference + (hits, shadows, csg | shading) columns
+    assert head.count("<button") == 4 + 2 + 4
     assert 'data-type="rank"' in head and 'data-type="num"' in head
+    # Gate columns are grouped by reference, each group behind its reference's summary column (folded by the
+    # script; a checkbox per reference shows them).
+    cols = re.findall(r'<th [^>]*class="(rsum|gcol gd)" data-ref="(\w+)"', head)
+    assert cols == [("rsum", "povray"), ("gcol gd", "povray"), ("gcol gd", "povray"), ("gcol gd", "povray"),
+                    ("rsum", "mitsuba"), ("gcol gd", "mitsuba")]
+    assert 'class="cols" data-ref="povray"' in text and 'class="cols" data-ref="mitsuba"' in text
     rows = re.findall(r'<tr data-scene="(\d+)" data-order="(\d+)" data-status="(\w+)"', text)
-    assert [r[2] for r in rows] == ["fail", "skip", "pass", "pass"]  # failures first
+    assert [r[2] for r in rows] == ["fail", "incomplete", "pass", "pass"]  # failures first
     # the failing cell shows value and threshold, with a tooltip naming the metric
-    cell = re.search(r'<td class="g fail"[^>]*>(.*?)</td>', text, re.S).group(1)
+    cell = re.search(r'<td class="g gd fail"[^>]*>(.*?)</td>', text, re.S).group(1)
     assert "0.12" in cell and "/ 0.01" in cell and "silhouette IoU deficit" in cell
-    # quick links to failing gates in the header
-    assert re.search(r'<nav class="failing">.*::csg\[povray\]</a> 0.12', text, re.S)
+    # quick links to what is not passing, grouped by scene: the failing gates, else the reasons
+    nav = re.search(r'<nav class="failing">(.*?)</nav>', text, re.S).group(1)
+    assert re.search(r'FAIL</span> <a href="#s1-[^"]*">&lt;script&gt;.*?<ul><li><a href="#s1-[^"]*-g0">'
+                     r'csg\[povray\]</a> 0.12', nav, re.S)
+    assert "INCOMPLETE</span> <a href=\"#s2-25_nonsquare_pixels\">" in nav
+    assert "02_sphere" not in nav
 
 
 def test_html_scene_sections(report):
@@ -272,6 +284,33 @@ def test_html_error_vs_time_plots(report):
     assert "POV-Ray" in svg and "Mitsuba" in svg
 
 
+def test_html_colours_every_verdict_apart(tmp_path):
+    verdicts = ["PASS", "FAIL", "INCOMPLETE", "ERROR", "NOT SUPPORTED"]
+    results = {"summary": {"verdict": "FAIL", "exit_status": 1},
+               "scenes": [{"name": f"s{i}", "verdict": v, "reasons": [f"reason {i}"] if v != "PASS" else [],
+                           "gates": []} for i, v in enumerate(verdicts)]}
+    text = render_html(results, tmp_path)
+    classes = re.findall(r'<section class="scene st-(\w+)"', text)
+    assert sorted(classes) == sorted(["pass", "fail", "incomplete", "error", "not_supported"])
+    css = re.search(r"<style>(.*)</style>", text, re.S).group(1)
+    colours = {c: re.search(r"\.badge\." + c + r"\{background:var\((--[a-z]+)\)", css).group(1)
+               for c in classes}
+    assert len(set(colours.values())) == 5  # five verdicts, five colours
+    for v in verdicts:
+        assert f"1 {v}</span>" in text  # the header counts each verdict
+    assert "reason 3" in text
+    # No error-against-time data: the section and its link are left out, not shown empty.
+    assert 'id="timing"' not in text and 'href="#timing"' not in text
+
+
+def test_html_without_keep_images_writes_no_img_folder(tmp_path):
+    root = tmp_path / "r"
+    results = build_record(root)
+    page = write_html(results, root, keep_images=False)
+    assert page.is_file() and not (root / "img").exists()
+    assert page.read_text(encoding="utf-8").count("data:image/png;base64,") >= 5
+
+
 def test_html_flags_a_summary_that_disagrees_with_the_scenes(report, tmp_path):
     results, root, page = report
     assert "differ from the scenes listed" not in page.read_text(encoding="utf-8")
@@ -304,12 +343,18 @@ def test_junit(report, tmp_path):
     cases = root.findall("testcase")
     assert int(root.get("tests")) == len(cases) == 3 + 3 + 1 + 1
     assert int(root.get("failures")) == 1 and int(root.get("skipped")) == 2 and int(root.get("errors")) == 0
-    names = [c.get("name") for c in cases]
-    assert "02_sphere::hits[povray]" in names and "27_many_objects::scene" in names
-    assert f"{HOSTILE_NAME}::csg[povray]" in names  # escaped in the file, exact after parsing
+    # One class per suite and scene, so CI groups the cases per scene; the case is the gate.
+    by = {(c.get("classname"), c.get("name")) for c in cases}
+    assert ("raycheck.default.02_sphere", "hits[povray]") in by
+    assert ("raycheck.default.27_many_objects", "scene") not in by  # no file: the suite is unknown
+    assert ("raycheck.suite.27_many_objects", "scene") in by
+    assert (f"raycheck.suite.{HOSTILE_NAME}", "csg[povray]") in by  # escaped in the file, exact after parsing
+    assert len({c.get("classname") for c in cases}) == 4
     (fail,) = [c.find("failure") for c in cases if c.find("failure") is not None]
-    assert "silhouette IoU deficit = 0.12, threshold 0.01" in fail.get("message")
+    # The message compares the value with the threshold of the same metric.
+    assert "csg[povray] silhouette IoU deficit = 0.12 > limit 0.01" in fail.get("message")
     assert "outlier: ours" in fail.text and "\ufffd" in fail.text  # the control character was replaced
+    assert "repro: raycheck probe suite/evil.yaml --pixel 3 4" in fail.text
     skips = [c.find("skipped").get("message") for c in cases if c.find("skipped") is not None]
     assert "Mitsuba skipped: non-square pixels" in skips and "POV-Ray missing" in skips
     raw = path.read_text(encoding="utf-8")
@@ -318,36 +363,49 @@ def test_junit(report, tmp_path):
                                              for s in results["scenes"])) < 0.01
     props = {p.get("name"): p.get("value") for p in root.iter("property")}
     assert props["povray.version"] == "3.7.0.10" and props["mitsuba.version"] == "not available"
+    assert props["verdict"] == "FAIL"
 
 
-def test_junit_scene_without_gates_carries_its_status(tmp_path):
+def test_junit_verdicts_other_than_pass_and_fail(tmp_path):
     results = {"scenes": [{"name": "a", "status": "fail", "gates": []},
-                          {"name": "b", "status": "skip", "left_out": [{"what": "x", "why": "no lights"}]},
-                          {"name": "c", "status": "pass", "gates": [_gate("hits", None, "error", 1.0, 0.1)]}]}
+                          {"name": "b", "verdict": "NOT SUPPORTED", "reasons": ["the tracer lacks: shape torus"]},
+                          {"name": "c", "status": "pass", "gates": [_gate("hits", None, "error", 1.0, 0.1)]},
+                          {"name": "d", "verdict": "INCOMPLETE",
+                           "gates": [_gate("shadows", "povray", "incomplete", None, None, why="povray is missing")]},
+                          {"name": "e", "verdict": "ERROR", "error": "the tracer command failed (exit 139)",
+                           "gates": []}]}
     root = ET.parse(write_junit(results, tmp_path / "j.xml")).getroot()
-    assert (root.get("tests"), root.get("failures"), root.get("skipped"), root.get("errors")) == ("3", "1", "1", "1")
-    assert root.find("testcase[@name='b::scene']/skipped").get("message") == "no lights"
-    assert root.find("testcase[@name='c::hits']/error") is not None
+    assert (root.get("tests"), root.get("failures"), root.get("skipped"), root.get("errors")) == \
+        ("5", "1", "1", "3")
+    assert "the tracer lacks: shape torus" in root.find("testcase[@classname='raycheck.suite.b']/skipped").get("message")
+    assert root.find("testcase[@classname='raycheck.suite.c'][@name='hits']/error") is not None
+    inc = root.find("testcase[@classname='raycheck.suite.d']/error")
+    assert inc.get("type") == "Incomplete" and "povray is missing" in inc.get("message")
+    err = root.find("testcase[@classname='raycheck.suite.e'][@name='scene']/error")
+    assert err.get("type") == "SceneError" and "exit 139" in err.get("message")
 
 
 # ---- Markdown -------------------------------------------------------------------------------
 
 
-def test_markdown_summary(report, tmp_path):
+def test_markdown_summary_is_a_pr_comment(report, tmp_path):
     results, _, _ = report
     md = markdown_summary(results)
     lines = md.splitlines()
     assert lines[0] == "## raycheck: FAIL"
-    table = [ln for ln in lines if ln.startswith("|")]
-    assert table[0] == "| scene | status | gates | failed gates and notes |"
-    assert len(table) == 2 + 4
-    for ln in table:  # hostile text cannot add columns
-        assert len(re.findall(r"(?<!\\)\|", ln)) == 5, ln
-    bad = table[2]
-    assert bad.startswith("| \\<script\\>alert(1)\\</script\\>") and "**FAIL**" in bad
-    assert "csg\\[povray\\] 0.12 (threshold 0.01)" in bad and "outlier: ours" in bad
+    assert "**2** PASS · **1** FAIL · **1** INCOMPLETE · **0** ERROR · **0** NOT SUPPORTED (of 4 scenes)" in md
+    tables = [ln for ln in lines if ln.startswith("|")]
+    for ln in tables:  # hostile text cannot add columns
+        assert len(re.findall(r"(?<!\\)\|", ln)) in (4, 6), ln
+    failing = lines.index("### Failing gates")
+    assert lines[failing + 2] == "| scene | gate | value | threshold | repro |"
+    row = lines[failing + 4]
+    assert row.startswith("| \\<script\\>alert(1)\\</script\\>") and "csg\\[povray\\] | 0.12 | ≤ 0.01 |" in row
+    assert "`raycheck probe suite/evil.yaml --pixel 3 4`" in row
+    scenes = lines.index("### Scenes")
+    assert lines[scenes + 2] == "| scene | verdict | reasons |"
+    assert "**FAIL**" in lines[scenes + 4] and "outlier: ours" in lines[scenes + 4]
     assert HOSTILE not in md
-    assert "**Totals:** 4 scenes: 2 passed, 1 failed, 1 skipped · gates: 4 pass, 1 fail, 2 skip" in md
     assert "**Verdict:** FAIL, exit status 1 (a gate failed)" in md
     short = markdown_summary(results, only_problems=True)
     assert "02\\_sphere" not in short and "02_sphere" not in short and "2 passing scene(s) not listed." in short
@@ -359,7 +417,8 @@ def test_markdown_verdict_pass(report):
     results["scenes"] = [results["scenes"][0]]
     results["summary"] = {"exit_status": 0}
     md = markdown_summary(results)
-    assert md.startswith("## raycheck: PASS") and "exit status 0 (every gate passed)" in md
+    assert md.startswith("## raycheck: PASS") and "exit status 0 (everything passed" in md
+    assert "### Failing gates" not in md
 
 
 # ---- headless Chromium ------------------------------------------------------------------------
