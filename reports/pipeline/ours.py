@@ -55,7 +55,8 @@ def render_ours(scene, path, task) -> OursOutput:
                             f"({', '.join(bad[:4])}), expected {nc}x{nr}")
     if all(f"P.{c}" in frame for c in "XYZ") and not bad:
         p = np.stack([frame[f"P.{c}"] for c in "XYZ"], -1)
-        if np.array_equal(p, p.astype(np.float32).astype(float)):
+        storage = getattr(run, "storage", None)  # the contract's reader says how P was stored
+        if storage == "float32" or (storage is None and np.array_equal(p, p.astype(np.float32).astype(float))):
             # A float32 image (EXR) holds positions and depths only as exact as their storage.
             out.slack = 2.0 * np.sqrt(3.0) * np.spacing(np.abs(p).max(-1).astype(np.float32)).astype(float)
             if "Z" in frame:

@@ -113,6 +113,9 @@ def run_scene(task: SceneTask) -> SceneResult:
         if getattr(e, "exit_status", 1) == 2:
             raise
         res.error = str(e)
+        if getattr(e, "stderr", None) is not None and task.options.tracer_cmd:  # a crashed tracer's stderr
+            res.tracer = {"command": task.options.tracer_cmd, "argv": list(getattr(e, "argv", []) or []),
+                          "stderr": str(e.stderr)[-20000:], "returncode": getattr(e, "returncode", None)}
     except Exception as e:  # a bug must not lose the run: this scene is ERROR, with the cause
         if os.environ.get("RAYCHECK_DEBUG"):
             raise
