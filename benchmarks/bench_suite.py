@@ -20,7 +20,7 @@ from raycheck.reports.suite import BUILTIN_SUITE, SuiteOptions, discover, run_su
 
 def once(label, report_dir):
     t0 = time.perf_counter()
-    results = run_suite(discover([str(BUILTIN_SUITE)]), SuiteOptions(report_dir=Path(report_dir)))
+    results = run_suite(discover([str(BUILTIN_SUITE)]), SuiteOptions(report_dir=Path(report_dir))).as_dict()
     t_suite = time.perf_counter() - t0
     t0 = time.perf_counter()
     from raycheck.reports.html import write_html

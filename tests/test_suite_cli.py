@@ -170,3 +170,60 @@ def test_a_gate_under_its_minimum_pixel_count_is_incomplete(tmp_path, capsys, po
     pos = [g for g in sc["gates"] if g["name"] == "positions"][0]
     assert pos["status"] == "incomplete" and pos["pixels"] < pos["min_pixels"] == POSITIONS.min_pixels
     assert sc["verdict"] == "INCOMPLETE"
+
+
+F32_TRACER = '''
+import sys
+import numpy as np
+from raycheck.tracer import load_scene, render
+from raycheck.tracer.imageio import write_image
+
+scene_path, out = sys.argv[1], sys.argv[2]
+frame = render(load_scene(scene_path), aovs="all")
+# What computing in float32 does to first hits: a relative error of a few float32 ulps along the ray.
+p = np.stack([frame[f"P.{c}"] for c in "XYZ"], -1)
+eye = np.asarray(load_scene(scene_path).camera.eye, float)
+hit = np.asarray(frame["id"]) >= 0
+p = np.where(hit[..., None], eye + (p - eye) * (1 + 2e-7), p)
+for i, c in enumerate("XYZ"):
+    frame[f"P.{c}"] = p[..., i]
+frame["Z"] = np.where(hit, frame["Z"] * (1 + 2e-7), frame["Z"])
+print("float32 build", file=sys.stderr)
+write_image(out, frame)
+'''
+
+
+def test_float32_tracer_is_judged_in_its_class_and_an_undeclared_one_is_told(tmp_path, capsys, povray_present):
+    script = tmp_path / "f32.py"
+    script.write_text(F32_TRACER)
+    scene = _scene(tmp_path, "02_sphere", references=["povray"])
+    cmd = f"{sys.executable} {script} {{scene}} {{out}}"
+    # Undeclared: judged as float64, fails positions, and is told in one line that float32 would pass.
+    assert main(["suite", str(scene), "-q", "--tracer", cmd, "--json", str(tmp_path / "a.json")]) == 1
+    out = capsys.readouterr().out
+    assert "FAIL 02_sphere: positions[povray]" in out and "tracer stderr: float32 build" in out
+    note = [ln for ln in out.splitlines() if "within the float32 thresholds" in ln]
+    assert len(note) == 1 and '"precision": "float32"' in note[0]
+    sc = json.loads((tmp_path / "a.json").read_text())["scenes"][0]
+    assert sc["precision"] == "float64" and sc["tracer"]["stderr"].strip() == "float32 build"
+    # Declared float32: the float32 class (Z/|cos| scale) passes it, and the record says which class was used.
+    caps = tmp_path / "caps.json"
+    caps.write_text(json.dumps({"contract": 1, "name": "f32", "precision": "float32"}))
+    assert main(["suite", str(scene), "-q", "--tracer", cmd, "--capabilities", str(caps),
+                 "--json", str(tmp_path / "b.json")]) == 0, capsys.readouterr().out
+    sc = json.loads((tmp_path / "b.json").read_text())["scenes"][0]
+    assert sc["precision"] == "float32" and not sc["precision_note"]
+    assert any(x["what"] == "precision class" and "float32 tracer (declared)" in x["why"] for x in sc["left_out"])
+    pos = [g for g in sc["gates"] if g["name"] == "positions"][0]
+    assert "float32 precision class" in pos["allowance"] and pos["threshold"] == 1e-5
+
+
+def test_capabilities_lacking_a_feature_make_the_scene_not_supported(tmp_path, capsys):
+    scene = _scene(tmp_path, "19_csg_drilled_cube", references=["povray"])
+    caps = tmp_path / "caps.json"
+    caps.write_text(json.dumps({"contract": 1, "shapes": ["sphere", "cube", "plane"]}))
+    exe = shutil.which("raycheck") or f"{sys.executable} -m raycheck"
+    cmd = f"{exe} render {{scene}} -o {{out}} -q"
+    assert main(["suite", str(scene), "-q", "--tracer", cmd, "--capabilities", str(caps)]) == 0
+    out = capsys.readouterr().out
+    assert "1 NOT SUPPORTED" in out and "NOT SUPPORTED 19_csg_drilled_cube:" in out
