@@ -164,7 +164,7 @@ def test_a_gate_under_its_minimum_pixel_count_is_incomplete(tmp_path, capsys, po
     scene.write_text(yaml.safe_dump(doc))
     assert main(["suite", str(scene), "-q", "--json", str(tmp_path / "r.json")]) == 3
     out = capsys.readouterr().out
-    assert "INCOMPLETE tiny: positions[povray] incomplete" in out
+    assert "INCOMPLETE tiny: positions[povray] max |P_ours - P_ref|" in out
     assert f"fewer than the minimum {POSITIONS.min_pixels})" in out
     sc = json.loads((tmp_path / "r.json").read_text())["scenes"][0]
     pos = [g for g in sc["gates"] if g["name"] == "positions"][0]

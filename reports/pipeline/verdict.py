@@ -22,7 +22,7 @@ def decide(res: SceneResult) -> SceneResult:
             reasons.append(g.message())
         elif g.status == "incomplete" and not g.why.startswith(f"{g.reference} is missing") \
                 and not g.why.startswith(f"{g.reference} failed"):
-            reasons.append(f"{g.key} incomplete: {g.message()}")
+            reasons.append(g.message())
         elif g.status == "not_supported":
             reasons.append(f"{g.key} not supported: {g.why}")
     res.verdict = scene_verdict(res)
