@@ -227,3 +227,19 @@ def test_capabilities_lacking_a_feature_make_the_scene_not_supported(tmp_path, c
     assert main(["suite", str(scene), "-q", "--tracer", cmd, "--capabilities", str(caps)]) == 0
     out = capsys.readouterr().out
     assert "1 NOT SUPPORTED" in out and "NOT SUPPORTED 19_csg_drilled_cube:" in out
+
+
+def test_report_shows_the_mitsuba_render_whenever_mitsuba_rendered(tmp_path, capsys):
+    # 17_csg_union is tessellated for Mitsuba, so no Mitsuba shading gate runs; its render is still shown.
+    require_reference("mitsuba")
+    scene = _scene(tmp_path, "17_csg_union", references=["mitsuba"])
+    out = tmp_path / "report"
+    assert main(["suite", str(scene), "-q", "--report", str(out)]) == 0
+    rec = json.loads((out / "results.json").read_text())["scenes"][0]
+    assert "mitsuba" in rec["images"] and not any(g["name"] == "shading" for g in rec["gates"])
+    page = (out / "index.html").read_text(encoding="utf-8")
+    assert "record has no &#x27;mitsuba&#x27; image" not in page and "has no 'mitsuba' image" not in page
+    # Self-contained: no img/ folder beside it unless asked; summary.md beside it.
+    assert not (out / "img").exists() and (out / "summary.md").is_file()
+    assert main(["suite", str(scene), "-q", "--report", str(out), "--keep-images"]) == 0
+    assert (out / "img" / "17_csg_union" / "mitsuba.png").is_file()
