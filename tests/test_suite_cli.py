@@ -66,7 +66,7 @@ def test_missing_reference_is_incomplete_and_exits_3(tmp_path, capsys, monkeypat
     scene = _scene(tmp_path, references=["povray"])
     assert main(["suite", str(scene), "-q", "--json", str(tmp_path / "r.json")]) == 3
     out = capsys.readouterr().out
-    assert "INCOMPLETE 02_sphere: povray is missing" in out and "1 INCOMPLETE" in out
+    assert "INCOMPLETE 02_sphere: povray is missing" in out and "1 incomplete" in out
     rec = json.loads((tmp_path / "r.json").read_text())
     sc = rec["scenes"][0]
     assert sc["verdict"] == "INCOMPLETE" and rec["summary"]["exit_status"] == 3
@@ -89,7 +89,7 @@ def test_without_a_renderer_every_scene_says_incomplete(tmp_path, capsys, monkey
     scenes = [_scene(tmp_path, "02_sphere"), _scene(tmp_path, "09_shadow")]
     assert main(["suite", *map(str, scenes), "-q", "--json", str(tmp_path / "r.json")]) == 3
     out = capsys.readouterr().out
-    assert out.startswith("INCOMPLETE: 2 scenes: 0 PASS, 0 FAIL, 2 INCOMPLETE")
+    assert out.startswith("INCOMPLETE: 2 scenes: 0 passed, 0 failed, 2 incomplete, 0 errors, 0 not supported;")
     rec = json.loads((tmp_path / "r.json").read_text())
     gone = ["povray", "mitsuba"] if lacking == "both" else [lacking]
     for sc in rec["scenes"]:
@@ -226,7 +226,7 @@ def test_capabilities_lacking_a_feature_make_the_scene_not_supported(tmp_path, c
     cmd = f"{exe} render {{scene}} -o {{out}} -q"
     assert main(["suite", str(scene), "-q", "--tracer", cmd, "--capabilities", str(caps)]) == 0
     out = capsys.readouterr().out
-    assert "1 NOT SUPPORTED" in out and "NOT SUPPORTED 19_csg_drilled_cube:" in out
+    assert "1 not supported" in out and "NOT SUPPORTED 19_csg_drilled_cube:" in out
 
 
 def test_report_shows_the_mitsuba_render_whenever_mitsuba_rendered(tmp_path, capsys):

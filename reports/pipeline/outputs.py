@@ -65,10 +65,12 @@ def write_json(path, obj) -> Path:
 
 
 def summary_line(summary: dict) -> str:
-    """``N scenes: a PASS, b FAIL, ...; gates ...`` from a SuiteResult.summary() dict."""
+    """``VERDICT: N scenes: a passed, b failed, c incomplete, d errors, e not supported; gates ...``."""
     v = summary.get("verdicts", {})
     g = summary.get("gates", {})
-    verdicts = ", ".join(f"{v.get(k, 0)} {k}" for k in ("PASS", "FAIL", "INCOMPLETE", "ERROR", "NOT SUPPORTED"))
+    words = {"PASS": "passed", "FAIL": "failed", "INCOMPLETE": "incomplete", "ERROR": "errors",
+             "NOT SUPPORTED": "not supported"}
+    verdicts = ", ".join(f"{v.get(k, 0)} {w}" for k, w in words.items())
     gates = ", ".join(f"{g.get(k, 0)} {k.replace('_', ' ')}" for k in ("pass", "fail", "incomplete",
                                                                         "not_supported", "skip") if g.get(k))
     return (f"{summary.get('verdict', '?')}: {summary.get('scenes', 0)} scenes: {verdicts}; "
