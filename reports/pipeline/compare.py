@@ -25,6 +25,7 @@ __all__ = ["CompareOutput", "compare", "scene_size", "GEOMETRIC"]
 
 GEOMETRIC = ("hits", "objects", "positions", "depth", "normals", "shadows", "csg", "csg_tlists")
 CROP = 7  # half-width of the crops at a failing gate's worst pixel
+CROP_ZOOM = 6
 
 
 @dataclass
@@ -123,7 +124,9 @@ def _crop(img: np.ndarray, rc) -> np.ndarray:
     r, c = rc
     h, w = img.shape[:2]
     r0, c0 = max(0, min(r - CROP, h - 2 * CROP - 1)), max(0, min(c - CROP, w - 2 * CROP - 1))
-    return img[r0:r0 + 2 * CROP + 1, c0:c0 + 2 * CROP + 1]
+    crop = img[r0:r0 + 2 * CROP + 1, c0:c0 + 2 * CROP + 1]
+    # Enlarged (nearest neighbour) so that single pixels read at a glance in the report.
+    return np.repeat(np.repeat(crop, CROP_ZOOM, 0), CROP_ZOOM, 1)
 
 
 def _gate_one(gate, inp, ref, out) -> G.GateResult:
