@@ -4,8 +4,10 @@
 Every command is a few lines over the library. Errors from the exception
 family become one line on stderr and an exit status:
 
-    0 success, 1 failure (a gate failed, a render broke), 2 bad input or usage,
-    3 a reference a gate needs is missing (strict mode).
+    0 success (suite: every scene PASS or NOT SUPPORTED), 1 failure (a gate
+    failed, a render broke), 2 bad input or usage, 3 INCOMPLETE or ERROR
+    without a failure (suite: a needed comparison could not run, or a
+    renderer crashed; --allow-incomplete exits 0 on INCOMPLETE).
 
 Set ``RAYCHECK_DEBUG=1`` to see tracebacks of unexpected errors.
 """
@@ -98,16 +100,21 @@ def cmd_render(a) -> int:
 
     scene = load_scene(a.scene)
     out = Path(a.output)
-    if out.suffix.lower() not in (".exr", ".png"):
-        raise UsageError(f"{out}: -o must end in .exr or .png")
+    if out.suffix.lower() not in (".exr", ".png", ".npyd"):
+        raise UsageError(f"{out}: -o must end in .exr, .png or .npyd (a folder of .npy files)")
     _check_outputs(a.output, a.stats)
     stats = RenderStats()
-    aovs = a.aov if a.aov is not None else ("all" if out.suffix.lower() == ".exr" else None)
+    aovs = a.aov if a.aov is not None else ("all" if out.suffix.lower() in (".exr", ".npyd") else None)
     from raycheck.tracer.limits import check_render
 
     check_render(scene, samples=a.samples, aovs=aovs)
     frame = render(scene, samples=a.samples, aovs=aovs, stats=stats, progress=not a.quiet)
-    write_image(out, frame, metadata={"scene": a.scene, "samples": stats.samples})
+    if out.suffix.lower() == ".npyd":
+        from raycheck.tracer.imageio import write_npyd
+
+        write_npyd(out, frame)
+    else:
+        write_image(out, frame, metadata={"scene": a.scene, "samples": stats.samples})
     report = None
     if a.extents_report:
         from raycheck.tracer.render import extent_report
@@ -207,6 +214,11 @@ def cmd_plan(a) -> int:
 def cmd_schema(a) -> int:
     from raycheck.tracer.spec import json_schema, markdown_reference
 
+    if getattr(a, "canonical", False):
+        from raycheck.exporters.canonical import canonical_schema
+
+        print(json.dumps(canonical_schema(), indent=2))
+        return 0
     if a.markdown:
         print(markdown_reference())
     else:
@@ -219,6 +231,11 @@ def cmd_export(a) -> int:
 
     scene = load_scene(a.scene)
     _check_outputs(a.output)
+    if a.to == "json":
+        from raycheck.exporters.canonical import to_json
+
+        _write_text(a.output, to_json(scene) + "\n")
+        return 0
     if a.to == "povray":
         from raycheck.exporters.povray import to_sdl
 
@@ -464,6 +481,17 @@ def _package_commands(sub) -> None:
     cp.set_defaults(func=cmd_completion)
 
 
+def _suite_verdict_arguments(p) -> None:
+    """Options of suite and compare for verdicts, capabilities and the report (reports.pipeline)."""
+    p.add_argument("--allow-incomplete", action="store_true",
+                   help="exit 0 when scenes are INCOMPLETE (a renderer missing, e.g. a laptop without POV-Ray); "
+                        "FAIL still exits 1")
+    p.add_argument("--capabilities", metavar="FILE|auto",
+                   help="the --tracer's capabilities (JSON/YAML), or 'auto' to run its program with --capabilities")
+    p.add_argument("--keep-images", action="store_true",
+                   help="keep the report's img/ folder beside the self-contained index.html")
+
+
 def _parser() -> argparse.ArgumentParser:
     from raycheck import __version__
 
@@ -500,11 +528,13 @@ def _parser() -> argparse.ArgumentParser:
 
     sc = sub.add_parser("schema", help="print the scene-file JSON Schema")
     sc.add_argument("--markdown", action="store_true", help="print the format reference page instead")
+    sc.add_argument("--canonical", action="store_true",
+                    help="print the JSON Schema of the canonical JSON scene (raycheck export --to json)")
     sc.set_defaults(func=cmd_schema)
 
-    ex = sub.add_parser("export", help="write a scene as POV-Ray SDL or Mitsuba 3 XML")
+    ex = sub.add_parser("export", help="write a scene as POV-Ray SDL, Mitsuba 3 XML or canonical JSON")
     ex.add_argument("scene")
-    ex.add_argument("--to", choices=("povray", "mitsuba"), required=True)
+    ex.add_argument("--to", choices=("povray", "mitsuba", "json"), required=True)
     ex.add_argument("-o", "--output", required=True)
     ex.set_defaults(func=cmd_export)
 
@@ -525,9 +555,11 @@ def _parser() -> argparse.ArgumentParser:
     su.add_argument("--json", help="write the results record (JSON)")
     su.add_argument("--junit", help="write JUnit XML")
     su.add_argument("--markdown", help="write a Markdown summary")
-    su.add_argument("--strict", action="store_true", help="a missing reference is a failure (exit 3)")
+    su.add_argument("--strict", action="store_true",
+                    help="kept for compatibility: INCOMPLETE already exits 3 unless --allow-incomplete")
     su.add_argument("--tracer", help="command with {scene} and {out} that renders a scene to EXR")
     su.add_argument("--no-cache", action="store_true")
+    _suite_verdict_arguments(su)
     su.set_defaults(func=cmd_suite)
 
     co = sub.add_parser("compare", help="compare one scene with the references, full metric table")
@@ -537,6 +569,7 @@ def _parser() -> argparse.ArgumentParser:
     co.add_argument("--strict", action="store_true")
     co.add_argument("--tracer")
     co.add_argument("--no-cache", action="store_true")
+    _suite_verdict_arguments(co)
     co.set_defaults(func=cmd_compare)
 
     st = sub.add_parser("stability", help="run the numerical-stability cases")
