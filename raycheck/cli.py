@@ -298,6 +298,7 @@ def _parser() -> argparse.ArgumentParser:
     su.add_argument("--tracer", help="command with {scene} and {out} that renders a scene to EXR")
     su.add_argument("--no-cache", action="store_true")
     su.add_argument("-q", "--quiet", action="store_true")
+    _add_distributed_and_baseline_args(su)
     su.set_defaults(func=cmd_suite)
 
     co = sub.add_parser("compare", help="compare one scene with the references, full metric table")
@@ -316,7 +317,64 @@ def _parser() -> argparse.ArgumentParser:
     st.add_argument("--json")
     st.add_argument("--report")
     st.set_defaults(func=cmd_stability)
+    _add_history_and_bless(sub)
     return p
+
+
+# ---- distributed runs, baselines, history and bless (reports.executors / baseline / history) ----
+
+
+def _add_distributed_and_baseline_args(su) -> None:
+    su.add_argument("--dask", metavar="ADDRESS",
+                    help="run scenes on Dask: tcp://HOST:PORT (an existing scheduler) or local[:N] "
+                         "(a LocalCluster of N single-thread workers); see docs/distributed.md")
+    su.add_argument("--save-baseline", metavar="FILE",
+                    help="record every gate's value per scene, with provenance, in FILE (or DIR/baseline.json)")
+    su.add_argument("--baseline", metavar="FILE", help="compare the run with this baseline and report regressions")
+    su.add_argument("--fail-on-regression", action="store_true",
+                    help="a regression against --baseline fails the scene and the run (exit 1)")
+    su.add_argument("--regression-factor", type=float, metavar="X",
+                    help="a metric worse than X times its baseline (and above its noise floor) regressed "
+                         "(default: the baseline's, 2)")
+    su.add_argument("--history", metavar="DIR", help="append this run to DIR/history.sqlite; --report then "
+                                                     "plots each scene's key metrics over the last runs")
+    su.add_argument("--history-runs", type=int, default=20, metavar="N", help="runs the report plots (default 20)")
+
+
+def _add_history_and_bless(sub) -> None:
+    hi = sub.add_parser("history", help="show, or add to, the run history in DIR/history.sqlite")
+    hi.add_argument("dir", help="the history folder (or a .sqlite file)")
+    hi.add_argument("--add", nargs="+", metavar="RESULTS", help="append results records (raycheck suite --json)")
+    hi.add_argument("--last", type=int, default=20, help="how many recent runs to show (default 20)")
+    hi.add_argument("-k", dest="filter", help="only scenes whose name contains this")
+    hi.add_argument("--html", metavar="FILE", help="write the sparkline page to FILE")
+    hi.set_defaults(func=cmd_history)
+
+    bl = sub.add_parser("bless", help="accept the current gate values of the named scenes into a baseline")
+    bl.add_argument("paths", nargs="*", help="scene files or folders to run (default: the built-in suite)")
+    bl.add_argument("--baseline", required=True, metavar="FILE", help="the baseline to update (created if absent)")
+    bl.add_argument("-k", dest="filter", help="only scenes whose name contains this (or a glob)")
+    bl.add_argument("--results", metavar="FILE", help="take the values from this results record instead of "
+                                                      "running the scenes")
+    bl.add_argument("--force", action="store_true", help="bless even scenes that FAIL or ERROR")
+    bl.add_argument("--tracer", help="as for suite: the tracer command to run")
+    bl.add_argument("--no-cache", action="store_true")
+    bl.add_argument("-j", dest="jobs", type=int, default=1)
+    bl.add_argument("--dask", metavar="ADDRESS")
+    bl.add_argument("-q", "--quiet", action="store_true")
+    bl.set_defaults(func=cmd_bless)
+
+
+def cmd_history(a) -> int:
+    from raycheck.reports.runextras import history_cli
+
+    return history_cli(a)
+
+
+def cmd_bless(a) -> int:
+    from raycheck.reports.runextras import bless_cli
+
+    return bless_cli(a)
 
 
 def main(argv: list[str] | None = None) -> int:

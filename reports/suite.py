@@ -39,6 +39,7 @@ from raycheck.tracer.errors import RaycheckError, ReferenceFailed, ReferenceMiss
 from raycheck.tracer.imageio import read_exr, stack_rgb, write_image
 
 from . import gates as G
+from .progress import stage
 
 __all__ = ["BUILTIN_SUITE", "SuiteOptions", "discover", "run_scene", "run_suite", "run_suite_cli",
            "run_compare_cli", "scene_size", "REFERENCES"]
@@ -286,6 +287,7 @@ def run_scene(path: Path, options: SuiteOptions, *, refs: _Refs | None = None,
     gates: list[G.GateResult] = []
 
     # Stage 1: our tracer.
+    stage("rendering")
     ours, t_ours, slack = _ours(scene, path, options, tracer)
     rec["timings"]["ours"] = t_ours
     nc, nr = scene.camera.resolution
@@ -317,6 +319,7 @@ def run_scene(path: Path, options: SuiteOptions, *, refs: _Refs | None = None,
     ref_frames: dict[str, dict] = {}
     mitsuba_tolerance = None  # (allowed position error, exactly represented) maps of Mitsuba's geometry
     for ref in wanted:
+        stage(f"references: {ref}")
         info = {"status": "ran", "reason": "", "version": "", "mismatches": [], "seconds": 0.0}
         rec["references"][ref] = info
         if not refs.ok(ref):
@@ -339,12 +342,14 @@ def run_scene(path: Path, options: SuiteOptions, *, refs: _Refs | None = None,
         rec["timings"][ref] = info["seconds"]
 
     # Stage 3: who is the odd one out?
+    stage("gates")
     rec["outlier"] = _outlier(scene, gates, ref_frames, size, mitsuba_tolerance)
 
     # Stage 4: error against run time, for the scenes that ask for it.
     if options.error_vs_time and (scene.suite or {}).get("error_vs_time") and tracer is None \
             and not options.tracer_cmd:
         t0 = time.perf_counter()
+        stage("error vs time")
         rec["error_vs_time"] = _error_vs_time(scene, refs, wanted, options)
         rec["timings"]["error_vs_time"] = time.perf_counter() - t0
 
@@ -689,43 +694,56 @@ def _run_one(args):
     try:
         return run_scene(Path(path), options)
     except RaycheckError as e:
-        return {"name": Path(path).stem, "file": str(path), "status": "fail", "error": str(e),
-                "gates": [{"name": "run", "reference": "", "status": "fail", "why": str(e)}],
-                "left_out": [], "references": {}, "images": {}, "metrics": {}, "timings": {},
-                "error_vs_time": [], "plan": {"runs": [], "left_out": []}, "outlier": None, "description": ""}
+        return _failed_record(path, str(e))
+
+
+def _lost_record(args, why: str, *, status: str = "error") -> dict:
+    """The record of a scene whose worker died twice, or whose run raised: ERROR."""
+    return _failed_record(args[0], why, status=status)
+
+
+def _failed_record(path, why: str, *, status: str = "fail") -> dict:
+    return {"name": Path(path).stem, "file": str(path), "status": status, "error": why,
+            "gates": [{"name": "run", "reference": "", "status": status, "why": why}],
+            "left_out": [], "references": {}, "images": {}, "metrics": {}, "timings": {},
+            "error_vs_time": [], "plan": {"runs": [], "left_out": []}, "outlier": None, "description": ""}
 
 
 def run_suite(paths: list[Path], options: SuiteOptions, *, jobs: int = 1,
-              progress: Callable[[int, int, dict], None] | None = None) -> dict:
+              progress: Callable[[int, int, dict], None] | None = None, executor=None, on_event=None) -> dict:
     """Run every scene; returns the results record (reports/html.py documents it)."""
     # Bad input stops the run before anything is rendered (exit status 2).
     for p in paths:
         load_scene(p)
     refs = _Refs(options.references)
     t0 = time.perf_counter()
-    scenes = []
-    if jobs > 1 and len(paths) > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+    # Where the scenes run: reports.executors (inline, local pool, Dask); results in scene order.
+    from .executors import make_executor
 
-        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
-            for i, rec in enumerate(pool.map(_run_one, [(str(p), options) for p in paths])):
-                scenes.append(rec)
-                if progress:
-                    progress(i + 1, len(paths), rec)
-    else:
-        for i, p in enumerate(paths):
-            rec = _run_one((str(p), options))
-            scenes.append(rec)
-            if progress:
-                progress(i + 1, len(paths), rec)
+    done = [0]
+
+    def events(kind, key, info):
+        if on_event:
+            on_event(kind, key, info)
+        if kind == "done" and progress:
+            done[0] += 1
+            progress(done[0], len(paths), info["result"])
+
+    own = executor is None
+    executor = executor or make_executor(None, jobs=jobs if len(paths) > 1 else 1)
+    try:
+        scenes = executor.map(_run_one, [(str(p), options) for p in paths], keys=[p.stem for p in paths],
+                              lost=_lost_record, on_event=events)
+    finally:
+        if own:
+            executor.close()
     counts = {"pass": 0, "fail": 0, "skip": 0}
     for s in scenes:
         for g in s["gates"]:
             counts[g["status"]] = counts.get(g["status"], 0) + 1
     missing_needed = [s["name"] for s in scenes for g in s["gates"] if g["status"] == "skip"
                       and "is missing" in g.get("why", "")]
-    exit_status = 1 if counts["fail"] else 0
+    exit_status = 1 if counts["fail"] else (3 if counts.get("error") else 0)
     if options.strict and missing_needed and exit_status == 0:
         exit_status = 3
     summary = {"scenes": len(scenes), "passed": sum(s["status"] == "pass" for s in scenes),
@@ -805,9 +823,14 @@ def run_suite_cli(a) -> int:
         import shutil
 
         shutil.rmtree(options.report_dir / "img")
-    results = run_suite(paths, options, jobs=max(1, a.jobs), progress=None if a.quiet else _print_progress)
+    from . import runextras
+
+    with runextras.running(a, len(paths)) as (ex, on_event):  # -j / --dask, and the progress display
+        results = run_suite(paths, options, executor=ex, on_event=on_event)
+    runextras.before_outputs(results, paths, a)  # --baseline / --fail-on-regression / --history
     print_summary(results)
     _finish_outputs(results, a)
+    runextras.after_outputs(results, paths, a)  # --save-baseline, the report's history section
     return results["summary"]["exit_status"]
 
 

@@ -1,0 +1,457 @@
+"""Where the suite's scenes run: in this process, a local process pool, or a Dask cluster.
+
+The suite hands an executor ONE picklable per-scene function and a list of
+picklable tasks; the executor returns the results in task order, whatever
+order they finished in. Three kinds:
+
+- :class:`InlineExecutor`: one after the other, in this process (``-j 1``).
+- :class:`PoolExecutor`: a local pool of spawned processes (``-j N``). The
+  workers die with this process (a parent-death signal), and each is told to
+  use ``cores // N`` threads (``NUMBA_NUM_THREADS``, ``OMP_NUM_THREADS``, ...)
+  so that N workers do not oversubscribe the machine.
+- :class:`DaskExecutor`: a ``distributed`` cluster, either an existing
+  scheduler (``--dask tcp://HOST:PORT``) or a ``LocalCluster`` of N
+  single-thread worker processes started here (``--dask local[:N]``).
+
+Lost workers. A scene whose worker process dies under it is run once more; if
+its worker dies again, the scene's result is made by ``lost(task, why)`` (the
+suite's ERROR record), and the run goes on. For the local pool the executor
+counts the deaths itself (a broken pool is rebuilt and the unfinished scenes
+resubmitted). For Dask the scheduler counts them: ``LocalCluster`` is started
+with ``distributed.scheduler.allowed-failures = 1``; an existing scheduler
+uses its own setting (default 3), which the executor reads and reports when
+it is not 1 (start it with ``DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=1``).
+An exception raised by the function itself (not a death) is not retried: it
+is deterministic, and the scene becomes ERROR at once.
+
+Progress. Inside a task, :func:`raycheck.reports.progress.stage` reports the
+stage a scene is in; the executor carries those events back (a queue for the
+pool, Dask's worker events for a cluster) to ``on_event(kind, key, info)``,
+called in the calling thread only, with kind one of ``"start"``, ``"stage"``,
+``"retry"``, ``"done"``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import re
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+from raycheck.tracer.errors import UsageError
+
+from . import progress as P
+
+__all__ = ["Executor", "InlineExecutor", "PoolExecutor", "DaskExecutor", "make_executor", "parse_dask",
+           "THREAD_VARS"]
+
+# Thread-count variables of the libraries a worker may load (numba reads only its own).
+# RAYCHECK_WORKERS is the tracer's own count of render processes (tracer.render).
+THREAD_VARS = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+               "RAYCHECK_WORKERS")
+_TOPIC = "raycheck-progress"
+_POLL_S = 0.2
+
+Event = Callable[[str, str, dict], None]
+Lost = Callable[[Any, str], Any]
+
+
+def _noop(kind, key, info):
+    return None
+
+
+class Executor:
+    """Runs ``fn(task)`` for every task; subclasses decide where."""
+
+    name = "inline"
+    workers = 1
+
+    def map(self, fn: Callable, tasks: Sequence, *, keys: Sequence[str], lost: Lost,
+            on_event: Event | None = None) -> list:
+        """``[fn(t) for t in tasks]``, in task order.
+
+        Parameters
+        ----------
+        fn : callable
+            A module-level (picklable) function of one task.
+        tasks : sequence
+            Picklable arguments, one per scene.
+        keys : sequence of str
+            One unique label per task (the scene names), used in events.
+        lost : callable
+            ``lost(task, why) -> result``: the result of a task whose worker
+            died twice, or whose function raised.
+        on_event : callable, optional
+            ``on_event(kind, key, info)``, see the module docstring.
+        """
+        raise NotImplementedError
+
+    def describe(self) -> str:
+        return self.name
+
+    def close(self) -> None:
+        return None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class InlineExecutor(Executor):
+    """Every task in this process, in order."""
+
+    def map(self, fn, tasks, *, keys, lost, on_event=None):
+        on_event = on_event or _noop
+        out = []
+        for key, task in zip(keys, tasks):
+            on_event("start", key, {"worker": "main"})
+            with P.reporting(key, lambda ev: on_event("stage", ev["key"], ev)):
+                try:
+                    res = fn(task)
+                except (KeyboardInterrupt, SystemExit):
+                    raise
+                except Exception as e:  # the suite's function raised: ERROR, not a lost run
+                    res = lost(task, f"{type(e).__name__}: {' '.join(str(e).split())}")
+            out.append(res)
+            on_event("done", key, {"result": res})
+        return out
+
+
+# ---- local process pool ------------------------------------------------------------
+
+
+def _set_pdeathsig():
+    """Ask Linux to kill this process when its parent dies (no-op elsewhere)."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+_WORKER_QUEUE = None
+
+
+def _pool_init(threads: int, events, parent: int):
+    """Pool worker start-up: die with the parent, bounded threads, an event queue."""
+    global _WORKER_QUEUE
+    _set_pdeathsig()
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os._exit(1)
+    for var in THREAD_VARS:
+        os.environ[var] = str(threads)
+    _WORKER_QUEUE = events
+
+
+def _pool_task(fn, key, task):
+    q = _WORKER_QUEUE
+    pid = os.getpid()
+
+    def sink(ev):
+        try:
+            q.put(("stage", key, ev))
+        except Exception:  # a progress message is never worth a scene
+            pass
+
+    sink({"key": key, "stage": "started", "worker": f"pid {pid}", "t": time.time()})
+    with P.reporting(key, sink):
+        return fn(task)
+
+
+@dataclass
+class _Pending:
+    index: int
+    attempts: int = 0
+
+
+class PoolExecutor(Executor):
+    """A local pool of ``jobs`` spawned worker processes.
+
+    Spawn, not fork: numba's OpenMP layer and drjit's LLVM are not fork-safe.
+    """
+
+    name = "pool"
+
+    def __init__(self, jobs: int, *, threads: int | None = None):
+        if jobs < 1:
+            raise UsageError(f"-j {jobs}: expected a number of worker processes of at least 1")
+        self.workers = jobs
+        self.threads = threads or max(1, (os.cpu_count() or 1) // jobs)
+
+    def describe(self) -> str:
+        return f"local pool of {self.workers} processes ({self.threads} thread(s) each)"
+
+    def map(self, fn, tasks, *, keys, lost, on_event=None):
+        import multiprocessing as mp
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        from concurrent.futures.process import BrokenProcessPool
+
+        on_event = on_event or _noop
+        ctx = mp.get_context("spawn")
+        results: dict[int, Any] = {}
+        todo = {i: _Pending(i) for i in range(len(tasks))}
+        while todo:
+            events = ctx.SimpleQueue()  # put() writes the pipe at once: a 'started' survives a kill
+            started: set[str] = set()
+            pool = ProcessPoolExecutor(min(self.workers, len(todo)), mp_context=ctx, initializer=_pool_init,
+                                       initargs=(self.threads, events, os.getpid()))
+            broken = False
+            try:
+                futs = {pool.submit(_pool_task, fn, keys[i], tasks[i]): i for i in sorted(todo)}
+                live = set(futs)
+                while live:
+                    done, live = wait(live, timeout=_POLL_S, return_when=FIRST_COMPLETED)
+                    self._drain(events, started, on_event)
+                    for f in done:
+                        i = futs[f]
+                        try:
+                            res = f.result()
+                        except BrokenProcessPool:
+                            broken = True
+                            continue
+                        except Exception as e:  # raised by fn: deterministic, not retried
+                            res = lost(tasks[i], f"{type(e).__name__}: {' '.join(str(e).split())}")
+                        results[i] = res
+                        todo.pop(i, None)
+                        on_event("done", keys[i], {"result": res})
+                    if broken:
+                        break
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
+                self._drain(events, started, on_event)
+                events.close()
+            if not broken:
+                break
+            # The pool broke: a worker died. Scenes that had started count one death each (if none
+            # said so, every unfinished scene does, so that a scene that kills at once still ends).
+            anyone = any(keys[i] in started for i in todo)
+            for i in sorted(todo):
+                if anyone and keys[i] not in started:
+                    continue
+                todo[i].attempts += 1
+                if todo[i].attempts >= 2:
+                    results[i] = lost(tasks[i], "its worker process died twice while running it")
+                    todo.pop(i)
+                    on_event("done", keys[i], {"result": results[i]})
+                else:
+                    on_event("retry", keys[i], {"why": "its worker process died; running it once more"})
+        return [results[i] for i in range(len(tasks))]
+
+    @staticmethod
+    def _drain(events, started, on_event):
+        while True:
+            try:
+                if events.empty():
+                    return
+                kind, key, ev = events.get()
+            except (OSError, ValueError, EOFError):
+                return
+            if ev.get("stage") == "started":
+                started.add(key)
+                on_event("start", key, {"worker": ev.get("worker", "")})
+            else:
+                on_event(kind, key, ev)
+
+
+# ---- Dask ----------------------------------------------------------------------------
+
+
+def parse_dask(spec: str) -> tuple[str, int | None]:
+    """``--dask`` values: ``("local", N or None)`` or ``("address", "tcp://HOST:PORT")``."""
+    m = re.fullmatch(r"local(?::(\d+))?", spec.strip())
+    if m:
+        n = int(m.group(1)) if m.group(1) else None
+        if n is not None and n < 1:
+            raise UsageError(f"--dask {spec}: expected local or local:N with N >= 1 workers")
+        return "local", n
+    if re.fullmatch(r"(tcp|tls|ws|wss|inproc|ucx)://\S+", spec.strip()):
+        return "address", spec.strip()
+    raise UsageError(f"--dask {spec!r}: expected tcp://HOST:PORT (an existing scheduler) or local[:N]")
+
+
+def _dask_task(fn, key, task):
+    """Runs on a Dask worker: bounded threads, stage events through the worker's event log."""
+    from distributed import get_worker
+
+    import multiprocessing as mp
+
+    for var in THREAD_VARS:
+        os.environ.setdefault(var, "1")
+    if mp.current_process().daemon:  # a nanny's worker may not start processes of its own
+        os.environ["RAYCHECK_WORKERS"] = "1"
+    worker = get_worker()
+
+    def sink(ev):
+        try:
+            worker.log_event(_TOPIC, ev)
+        except Exception:  # a progress message is never worth a scene
+            pass
+
+    sink({"key": key, "stage": "started", "worker": worker.address, "t": time.time()})
+    with P.reporting(key, sink):
+        return fn(task)
+
+
+class DaskExecutor(Executor):
+    """Tasks on a ``distributed`` cluster: an existing scheduler or a LocalCluster started here.
+
+    Parameters
+    ----------
+    spec : str
+        ``tcp://HOST:PORT`` or ``local`` / ``local:N``.
+    connect_timeout : float
+        Seconds to wait for the scheduler.
+    """
+
+    name = "dask"
+
+    def __init__(self, spec: str, *, connect_timeout: float = 30.0):
+        try:
+            import dask
+            from distributed import Client, LocalCluster
+        except ImportError:
+            raise UsageError("--dask needs the 'distributed' package: pip install 'raycheck[dask]'") from None
+        kind, arg = parse_dask(spec)
+        self.spec = spec
+        self.cluster = None
+        self.notes: list[str] = []
+        if kind == "local":
+            n = arg or (os.cpu_count() or 1)
+            # One retry after a worker death, as for the local pool.
+            with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+                self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                            dashboard_address=None, env={v: "1" for v in THREAD_VARS},
+                                            silence_logs=logging.ERROR)
+            self.client = Client(self.cluster, timeout=connect_timeout)
+        else:
+            try:
+                self.client = Client(arg, timeout=connect_timeout)
+            except OSError as e:
+                raise UsageError(f"--dask {arg}: cannot reach the scheduler ({' '.join(str(e).split())}); "
+                                 "start one with 'dask scheduler' and workers with 'dask worker ADDRESS "
+                                 "--nthreads 1'") from None
+            try:
+                allowed = self.client.run_on_scheduler(_allowed_failures)
+                if allowed != 1:
+                    self.notes.append(f"the scheduler retries a scene up to {allowed} times after worker deaths "
+                                      "(raycheck's rule is once: start it with "
+                                      "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=1)")
+            except Exception:
+                self.notes.append("could not read the scheduler's allowed-failures setting")
+        self.workers = len(self.client.scheduler_info(n_workers=-1).get("workers", {})) \
+            if _takes_n_workers(self.client) else len(self.client.scheduler_info().get("workers", {}))
+
+    def describe(self) -> str:
+        where = "LocalCluster" if self.cluster is not None else f"scheduler {self.spec}"
+        return f"dask ({where}, {self.workers} worker(s))"
+
+    def map(self, fn, tasks, *, keys, lost, on_event=None):
+        from distributed import wait
+        from distributed.scheduler import KilledWorker
+
+        on_event = on_event or _noop
+        inbox: queue.Queue = queue.Queue()
+        by_key = {k: i for i, k in enumerate(keys)}
+        seen_start: dict[str, str] = {}
+
+        def handler(event):  # runs in the client's event-loop thread: only enqueue
+            _, msg = event
+            inbox.put(msg)
+
+        self.client.subscribe_topic(_TOPIC, handler)
+        token = f"{os.getpid()}-{time.time_ns()}"
+        futs = {}
+        for i, (k, t) in enumerate(zip(keys, tasks)):
+            f = self.client.submit(_dask_task, fn, k, t, key=f"raycheck-scene-{i}-{token}", pure=False,
+                                   retries=0)
+            futs[f] = i
+        results: dict[int, Any] = {}
+        live = set(futs)
+        try:
+            while live:
+                try:
+                    done = wait(list(live), timeout=_POLL_S, return_when="FIRST_COMPLETED").done
+                except TimeoutError:
+                    done = ()
+                self._drain(inbox, by_key, seen_start, on_event)
+                for f in list(done):
+                    live.discard(f)
+                    i = futs[f]
+                    if f.status == "finished":
+                        out = f.result()
+                    else:
+                        exc = f.exception()
+                        if isinstance(exc, KilledWorker):
+                            why = "its Dask worker died while running it, and again on the retry"
+                        else:
+                            why = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+                        out = lost(tasks[i], why)
+                    results[i] = out
+                    on_event("done", keys[i], {"result": out})
+        finally:
+            self._drain(inbox, by_key, seen_start, on_event)
+            try:
+                self.client.unsubscribe_topic(_TOPIC)
+            except Exception:
+                pass
+            for f in futs:
+                f.release()
+        return [results[i] for i in range(len(tasks))]
+
+    @staticmethod
+    def _drain(inbox, by_key, seen_start, on_event):
+        while True:
+            try:
+                ev = inbox.get_nowait()
+            except queue.Empty:
+                return
+            key = ev.get("key")
+            if key not in by_key:
+                continue
+            if ev.get("stage") == "started":
+                if key in seen_start:  # the same scene started again: its worker was lost
+                    on_event("retry", key, {"why": f"its worker {seen_start[key]} was lost; running it again"})
+                seen_start[key] = ev.get("worker", "")
+                on_event("start", key, {"worker": ev.get("worker", "")})
+            else:
+                on_event("stage", key, ev)
+
+    def close(self):
+        try:
+            self.client.close()
+        finally:
+            if self.cluster is not None:
+                self.cluster.close()
+
+
+def _allowed_failures(dask_scheduler=None):
+    return int(dask_scheduler.allowed_failures)
+
+
+def _takes_n_workers(client) -> bool:
+    import inspect
+
+    try:
+        return "n_workers" in inspect.signature(client.scheduler_info).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+def make_executor(dask: str | None = None, *, jobs: int = 1) -> Executor:
+    """The executor a command line asks for: ``--dask`` if given, else ``-j``'s pool, else inline."""
+    if dask:
+        return DaskExecutor(dask)
+    if jobs > 1:
+        return PoolExecutor(jobs)
+    return InlineExecutor()
