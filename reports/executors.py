@@ -164,7 +164,7 @@ def _pool_task(fn, key, task):
         except Exception:  # a progress message is never worth a scene
             pass
 
-    sink({"key": key, "stage": "started", "worker": f"pid {pid}", "t": time.time()})
+    sink({"key": key, "stage": "started", "worker": f"pid {pid}", "pid": pid, "t": time.time()})
     with P.reporting(key, sink):
         return fn(task)
 
@@ -203,15 +203,17 @@ class PoolExecutor(Executor):
         todo = {i: _Pending(i) for i in range(len(tasks))}
         while todo:
             events = ctx.SimpleQueue()  # put() writes the pipe at once: a 'started' survives a kill
-            started: set[str] = set()
+            started: dict[str, int] = {}  # scene -> pid of the worker that took it
             pool = ProcessPoolExecutor(min(self.workers, len(todo)), mp_context=ctx, initializer=_pool_init,
                                        initargs=(self.threads, events, os.getpid()))
             broken = False
+            procs: dict = {}  # pid -> Process, to tell afterwards which worker died
             try:
                 futs = {pool.submit(_pool_task, fn, keys[i], tasks[i]): i for i in sorted(todo)}
                 live = set(futs)
                 while live:
                     done, live = wait(live, timeout=_POLL_S, return_when=FIRST_COMPLETED)
+                    procs.update(getattr(pool, "_processes", None) or {})
                     self._drain(events, started, on_event)
                     for f in done:
                         i = futs[f]
@@ -228,16 +230,21 @@ class PoolExecutor(Executor):
                     if broken:
                         break
             finally:
+                procs.update(getattr(pool, "_processes", None) or {})
                 pool.shutdown(wait=True, cancel_futures=True)
                 self._drain(events, started, on_event)
                 events.close()
             if not broken:
                 break
-            # The pool broke: a worker died. Scenes that had started count one death each (if none
-            # said so, every unfinished scene does, so that a scene that kills at once still ends).
-            anyone = any(keys[i] in started for i in todo)
+            # The pool broke: a worker died, and the pool ended the others (SIGTERM). Only the scenes
+            # that were running on a worker that died otherwise count a death; if that cannot be told,
+            # every scene that had started does (and, if none had, every unfinished one), so that a
+            # scene that kills its worker always ends.
+            dead = {pid for pid, pr in procs.items() if pr.exitcode not in (None, 0, -15)}
+            charged = [i for i in todo if started.get(keys[i]) in dead] \
+                or [i for i in todo if keys[i] in started] or list(todo)
             for i in sorted(todo):
-                if anyone and keys[i] not in started:
+                if i not in charged:
                     continue
                 todo[i].attempts += 1
                 if todo[i].attempts >= 2:
@@ -258,7 +265,7 @@ class PoolExecutor(Executor):
             except (OSError, ValueError, EOFError):
                 return
             if ev.get("stage") == "started":
-                started.add(key)
+                started[key] = ev.get("pid")
                 on_event("start", key, {"worker": ev.get("worker", "")})
             else:
                 on_event(kind, key, ev)

@@ -135,7 +135,10 @@ _TRACER = textwrap.dedent("""
     scene, out, marker, target, mode = sys.argv[1:6]
     if os.path.basename(scene).startswith(target):
         if mode == "always":
-            os.kill(os.getppid(), signal.SIGKILL)
+            ppid = os.getppid()  # only a Dask worker process, never whatever adopted us
+            with open(f"/proc/{ppid}/cmdline", "rb") as f:
+                if b"multiprocessing" in f.read():
+                    os.kill(ppid, signal.SIGKILL)
             time.sleep(30)
         elif not os.path.exists(marker):
             with open(marker + ".tmp", "w") as f:
