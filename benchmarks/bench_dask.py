@@ -4,7 +4,7 @@
     python benchmarks/bench_dask.py --with-references   # plus POV-Ray / Mitsuba, from a warmed cache
     python benchmarks/bench_dask.py --scenes 40 --workers 1,2
 
-Scenes: generated, 64x48, one light, a floor and 3-10 random spheres and
+Scenes: generated, 64x48 (2x2 rays per pixel unless --samples), one light, a floor and 3-10 random spheres and
 cubes (seeded, so every run renders the same suite). By default the suite
 runs our tracer and no reference (``SuiteOptions(references=())``): the
 figures are the executors' scaling of the per-scene work, with every gate
@@ -34,7 +34,7 @@ from raycheck.reports.executors import DaskExecutor, InlineExecutor, PoolExecuto
 from raycheck.reports.suite import SuiteOptions, run_suite
 
 
-def make_scenes(folder: Path, n: int, *, seed: int = 2026) -> list[Path]:
+def make_scenes(folder: Path, n: int, *, samples: int = 1, seed: int = 2026) -> list[Path]:
     rng = np.random.default_rng(seed)
     paths = []
     for i in range(n):
@@ -54,7 +54,7 @@ def make_scenes(folder: Path, n: int, *, seed: int = 2026) -> list[Path]:
                "materials": {"a": {"color": [0.9, 0.3, 0.2], "diffuse": 0.7, "specular": 0.3, "shininess": 30},
                              "b": {"color": [0.2, 0.5, 0.9], "diffuse": 0.7},
                              "floor": {"color": [0.75, 0.75, 0.7], "ambient": 0.15, "diffuse": 0.6}},
-               "objects": objects}
+               "render": {"samples": samples}, "objects": objects}
         p = folder / f"s{i:03d}.yaml"
         p.write_text(yaml.safe_dump(doc))
         paths.append(p)
@@ -79,6 +79,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=100)
     ap.add_argument("--workers", default="1,2,4")
+    ap.add_argument("--samples", type=int, default=2, help="k x k rays per pixel (default 2)")
     ap.add_argument("--with-references", action="store_true")
     ap.add_argument("--no-dask", action="store_true")
     a = ap.parse_args(argv)
@@ -87,10 +88,10 @@ def main(argv=None):
         tmp = Path(tmp)
         if a.with_references:
             os.environ["RAYCHECK_CACHE_DIR"] = str(tmp / "cache")
-        paths = make_scenes(tmp, a.scenes)
+        paths = make_scenes(tmp, a.scenes, samples=a.samples)
         refs = ("povray", "mitsuba") if a.with_references else ()
         options = SuiteOptions(references=refs, error_vs_time=False, quiet=True)
-        print(f"{a.scenes} scenes of 64x48, references: {', '.join(refs) or 'none (our tracer and the plan only)'}; "
+        print(f"{a.scenes} scenes of 64x48 at {a.samples}x{a.samples} rays per pixel, references: {', '.join(refs) or 'none (our tracer and the plan only)'}; "
               f"{os.cpu_count()} cores")
         if a.with_references:
             t0 = time.perf_counter()

@@ -41,24 +41,29 @@ from pathlib import Path
 from raycheck.tracer.errors import UsageError
 
 __all__ = ["FLOORS", "DEFAULT_FACTOR", "Regression", "Comparison", "provenance_of", "scene_hashes",
-           "make_baseline", "compare", "mark_regressions", "bless", "load", "save", "gate_key"]
+           "make_baseline", "compare", "apply_regressions", "regression_gate", "bless", "load", "save", "gate_key",
+           "floor_for"]
 
 DEFAULT_FACTOR = 2.0
 
-# Noise floor per metric kind (gate) and reference: a value at or below its
-# floor is never a regression. Fractions of pixels: 1e-4 (just under one pixel
-# of a 96x72 image). Relative distances and angles against POV-Ray, which
-# works in double precision: far above float64 rounding (~1e-14) and far under
-# the gates. Against Mitsuba, which works in float32: a tenth of the gate.
+# Noise floor per metric kind (gate) and reference ("*": any other): a value at
+# or below its floor is never a regression. Fractions of pixels: 1e-4 (just
+# under one pixel of a 96x72 image). Relative distances, depths and angles
+# against POV-Ray, which works in double precision: far above float64 rounding
+# (~1e-14) and far under the gates. Against Mitsuba, which works in float32: a
+# tenth of the gate. For a gate judged with ">=" (the CSG gate's IoU when it
+# fails) the metric compared is the shortfall 1 - value.
 FLOORS: dict[str, dict[str, float]] = {
-    "hits": {"povray": 1e-4, "mitsuba": 1e-4},
-    "positions": {"povray": 1e-12, "mitsuba": 1e-6},
-    "normals": {"povray": 1e-10, "mitsuba": 2e-4},
-    "shadows": {"povray": 1e-4, "mitsuba": 1e-4},
-    "shadows_on_off": {"povray": 1e-4},
-    "csg": {"povray": 0.5, "mitsuba": 0.5},  # pixels of Hausdorff distance
-    "csg_tlists": {"povray": 1e-12},
-    "shading": {"povray": 1e-4, "mitsuba": 1e-4},
+    "hits": {"*": 1e-4},
+    "objects": {"*": 1e-4},
+    "positions": {"povray": 1e-12, "*": 1e-6},
+    "depth": {"povray": 1e-12, "*": 1e-6},
+    "normals": {"povray": 1e-10, "*": 2e-4},
+    "shadows": {"*": 1e-4},
+    "shadows_on_off": {"*": 1e-4},
+    "csg": {"*": 0.5},  # pixels of Hausdorff distance
+    "csg_tlists": {"*": 1e-12},
+    "shading": {"*": 1e-4},
 }
 DEFAULT_FLOOR = 1e-12
 
@@ -76,7 +81,8 @@ def _split_key(key: str) -> tuple[str, str]:
 
 
 def floor_for(name: str, reference: str, floors: dict | None = None) -> float:
-    return (floors or FLOORS).get(name, {}).get(reference, DEFAULT_FLOOR)
+    table = (floors or FLOORS).get(name, {})
+    return float(table.get(reference, table.get("*", DEFAULT_FLOOR)))
 
 
 def _now() -> str:
@@ -111,13 +117,14 @@ def _gate_values(scene: dict) -> dict[str, dict]:
         if not isinstance(g, dict) or str(g.get("name", "")).startswith("regression:"):
             continue
         v = g.get("value")
-        out[gate_key(g)] = {"value": float(v) if isinstance(v, (int, float)) else None,
-                            "threshold": g.get("threshold"), "status": g.get("status")}
+        out[gate_key(g)] = {"value": float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None,
+                            "threshold": g.get("threshold"), "status": g.get("status"), "op": g.get("op") or "<="}
     return out
 
 
 def _scene_entry(scene: dict, prov: dict, hashes: dict) -> dict:
-    return {"provenance": dict(prov, scene_hash=hashes.get(scene["name"])), "status": scene.get("status"),
+    return {"provenance": dict(prov, scene_hash=hashes.get(scene["name"])),
+            "status": scene.get("verdict") or scene.get("status"),
             "recorded": _now(), "gates": _gate_values(scene)}
 
 
@@ -220,7 +227,13 @@ def compare(results: dict, baseline: dict, hashes: dict[str, str], *, factor: fl
                 continue
             if old.get("value") is None:
                 continue
+            if (old.get("op") or "<=") != new["op"]:
+                out.not_compared.append(f"{name}: {key}: judged on another metric than in the baseline "
+                                        f"({old.get('op') or '<='} then, {new['op']} now)")
+                continue
             a, b = float(old["value"]), float(new["value"])
+            if new["op"] == ">=":  # higher is better: compare the shortfall
+                a, b = 1.0 - a, 1.0 - b
             if not (math.isfinite(a) and math.isfinite(b)):
                 continue
             out.compared += 1
@@ -232,43 +245,43 @@ def compare(results: dict, baseline: dict, hashes: dict[str, str], *, factor: fl
     return out
 
 
-def mark_regressions(results: dict, comparison: Comparison, *, fail: bool) -> None:
-    """Put the comparison into the results record (in place).
+def regression_gate(r: Regression):
+    """A regression as a failed gate ``regression:GATE[reference]`` of the results model."""
+    from .gates import GateResult
 
-    Always: ``results["baseline"]`` (the comparison) and each scene's
-    ``regressions``. With ``fail``: each regression also becomes a failed gate
-    ``regression:GATE`` of its scene (so the terminal, JSON, JUnit, Markdown
-    and HTML name it like any failure), the scene fails and the exit status is 1.
+    return GateResult(f"regression:{r.gate}", r.reference, "fail",
+                      metric=f"{r.key} against its baseline {r.baseline:.3g} (x{r.factor:g}, noise floor "
+                             f"{r.floor:.3g})",
+                      value=r.value, threshold=max(r.factor * r.baseline, r.floor),
+                      why=f"regression: {r.text()}", details={"baseline": r.baseline})
+
+
+def apply_regressions(result, comparison: Comparison, *, fail: bool) -> dict:
+    """The results record of ``result`` (a pipeline SuiteResult) with the comparison in it.
+
+    Always: ``record["baseline"]`` (the comparison), each scene's
+    ``regressions`` and ``summary["regressions"]``. With ``fail``, first each
+    regression becomes a failed gate ``regression:GATE`` of its scene and the
+    scene's verdict is decided again (FAIL), so the terminal, JSON, JUnit,
+    Markdown and HTML name it like any failure and the run exits 1.
     """
-    results["baseline"] = comparison.as_dict()
     by_scene: dict[str, list[Regression]] = {}
     for r in comparison.regressions:
         by_scene.setdefault(r.scene, []).append(r)
-    summary = results.setdefault("summary", {})
-    for scene in results.get("scenes", []):
-        regs = by_scene.get(scene["name"], [])
-        scene["regressions"] = [dict(asdict(r), key=r.key, text=r.text()) for r in regs]
-        if not (fail and regs):
-            continue
-        for r in regs:
-            scene.setdefault("gates", []).append({
-                "name": f"regression:{r.gate}", "reference": r.reference, "status": "fail",
-                "metric": f"{r.key} against the baseline: worse than x{r.factor:g} its baseline value "
-                          f"{r.baseline:.3g} and above the noise floor {r.floor:.3g}",
-                "value": r.value, "threshold": max(r.factor * r.baseline, r.floor),
-                "why": f"regression: {r.text()}", "details": {"baseline": r.baseline}})
-            gates = summary.setdefault("gates", {})
-            gates["fail"] = gates.get("fail", 0) + 1
-        if scene.get("status") != "fail":
-            was = scene.get("status")
-            scene["status"] = "fail"
-            key = {"pass": "passed", "skip": "skipped"}.get(was)
-            if key and summary.get(key):
-                summary[key] -= 1
-            summary["failed"] = summary.get("failed", 0) + 1
-    summary["regressions"] = len(comparison.regressions)
-    if fail and comparison.regressions:
-        summary["exit_status"] = 1
+    if fail and by_scene:
+        from .pipeline.verdict import decide
+
+        for scene in result.scenes:
+            for r in by_scene.get(scene.name, []):
+                scene.gates.append(regression_gate(r))
+            if scene.name in by_scene:
+                decide(scene)
+    record = result.as_dict()
+    record["baseline"] = comparison.as_dict()
+    for scene in record["scenes"]:
+        scene["regressions"] = [dict(asdict(r), key=r.key, text=r.text()) for r in by_scene.get(scene["name"], [])]
+    record["summary"]["regressions"] = len(comparison.regressions)
+    return record
 
 
 # ---- bless -------------------------------------------------------------------------------
@@ -292,7 +305,7 @@ def bless(baseline: dict | None, results: dict, hashes: dict[str, str], *, filte
     chosen = [s for s in results.get("scenes", []) if _matches(s["name"], filter)]
     if not chosen:
         raise UsageError(f"bless: no scene of the run matches -k {filter!r}; pass a name the run contains")
-    bad = [f"{s['name']} ({s.get('status')})" for s in chosen
+    bad = [f"{s['name']} ({s.get('verdict') or s.get('status')})" for s in chosen
            if str(s.get("status", "")).lower() in ("fail", "error")
            or any(str(g.get("name", "")).startswith("regression:") for g in s.get("gates", []))]
     if bad and not force:

@@ -42,7 +42,9 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
-from raycheck.tracer.errors import UsageError
+from pathlib import Path
+
+from raycheck.tracer.errors import RaycheckError, UsageError
 
 from . import progress as P
 
@@ -64,30 +66,75 @@ def _noop(kind, key, info):
     return None
 
 
+def _key_of(task, i: int) -> str:
+    path = getattr(task, "path", None)
+    if path is None and isinstance(task, (tuple, list)) and task:
+        path = task[0]
+    return Path(str(path)).stem if path is not None else str(i)
+
+
+def lost_scene(task, why: str):
+    """The result of a scene whose worker died twice, or whose function raised: an ERROR SceneResult."""
+    from .pipeline.model import SceneResult
+    from .pipeline.run import display_path
+    from .pipeline.verdict import decide
+
+    path = getattr(task, "path", task)
+    return decide(SceneResult(name=Path(str(path)).stem, file=display_path(path), error=why))
+
+
+def _fatal(exc) -> bool:
+    """Bad usage (exit status 2) stops the whole run rather than making one scene ERROR."""
+    return isinstance(exc, RaycheckError) and getattr(exc, "exit_status", 1) == 2
+
+
+def _why(exc) -> str:
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+
+
 class Executor:
-    """Runs ``fn(task)`` for every task; subclasses decide where."""
+    """Runs ``fn(task)`` for every task; subclasses decide where.
+
+    ``on_event``, if set, receives every event (see the module docstring);
+    ``map``'s own ``on_event`` argument overrides it.
+    """
 
     name = "inline"
     workers = 1
+    on_event: Event | None = None
 
-    def map(self, fn: Callable, tasks: Sequence, *, keys: Sequence[str], lost: Lost,
-            on_event: Event | None = None) -> list:
+    def map(self, fn: Callable, tasks: Sequence, on_result: Callable | None = None, *,
+            keys: Sequence[str] | None = None, lost: Lost | None = None, on_event: Event | None = None) -> list:
         """``[fn(t) for t in tasks]``, in task order.
 
         Parameters
         ----------
         fn : callable
-            A module-level (picklable) function of one task.
+            A module-level (picklable) function of one task (the pipeline's ``run_scene``).
         tasks : sequence
-            Picklable arguments, one per scene.
-        keys : sequence of str
-            One unique label per task (the scene names), used in events.
-        lost : callable
+            Picklable arguments, one per scene (``SceneTask``).
+        on_result : callable, optional
+            ``on_result(i, result)`` as each task finishes (the pipeline's Executor protocol).
+        keys : sequence of str, optional
+            One unique label per task, used in events; default: the scene file's stem.
+        lost : callable, optional
             ``lost(task, why) -> result``: the result of a task whose worker
-            died twice, or whose function raised.
+            died twice, or whose function raised; default :func:`lost_scene`.
         on_event : callable, optional
             ``on_event(kind, key, info)``, see the module docstring.
         """
+        keys = list(keys) if keys is not None else [_key_of(t, i) for i, t in enumerate(tasks)]
+        user = on_event or self.on_event or _noop
+        index = {k: i for i, k in enumerate(keys)}
+
+        def events(kind, key, info):
+            user(kind, key, info)
+            if kind == "done" and on_result is not None:
+                on_result(index[key], info["result"])
+
+        return self._map(fn, list(tasks), keys, lost or lost_scene, events)
+
+    def _map(self, fn, tasks, keys, lost, on_event) -> list:
         raise NotImplementedError
 
     def describe(self) -> str:
@@ -106,18 +153,17 @@ class Executor:
 class InlineExecutor(Executor):
     """Every task in this process, in order."""
 
-    def map(self, fn, tasks, *, keys, lost, on_event=None):
-        on_event = on_event or _noop
+    def _map(self, fn, tasks, keys, lost, on_event):
         out = []
         for key, task in zip(keys, tasks):
             on_event("start", key, {"worker": "main"})
             with P.reporting(key, lambda ev: on_event("stage", ev["key"], ev)):
                 try:
                     res = fn(task)
-                except (KeyboardInterrupt, SystemExit):
-                    raise
                 except Exception as e:  # the suite's function raised: ERROR, not a lost run
-                    res = lost(task, f"{type(e).__name__}: {' '.join(str(e).split())}")
+                    if _fatal(e):
+                        raise
+                    res = lost(task, _why(e))
             out.append(res)
             on_event("done", key, {"result": res})
         return out
@@ -192,12 +238,11 @@ class PoolExecutor(Executor):
     def describe(self) -> str:
         return f"local pool of {self.workers} processes ({self.threads} thread(s) each)"
 
-    def map(self, fn, tasks, *, keys, lost, on_event=None):
+    def _map(self, fn, tasks, keys, lost, on_event):
         import multiprocessing as mp
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
         from concurrent.futures.process import BrokenProcessPool
 
-        on_event = on_event or _noop
         ctx = mp.get_context("spawn")
         results: dict[int, Any] = {}
         todo = {i: _Pending(i) for i in range(len(tasks))}
@@ -223,7 +268,9 @@ class PoolExecutor(Executor):
                             broken = True
                             continue
                         except Exception as e:  # raised by fn: deterministic, not retried
-                            res = lost(tasks[i], f"{type(e).__name__}: {' '.join(str(e).split())}")
+                            if _fatal(e):
+                                raise
+                            res = lost(tasks[i], _why(e))
                         results[i] = res
                         todo.pop(i, None)
                         on_event("done", keys[i], {"result": res})
@@ -363,11 +410,10 @@ class DaskExecutor(Executor):
         where = "LocalCluster" if self.cluster is not None else f"scheduler {self.spec}"
         return f"dask ({where}, {self.workers} worker(s))"
 
-    def map(self, fn, tasks, *, keys, lost, on_event=None):
+    def _map(self, fn, tasks, keys, lost, on_event):
         from distributed import wait
         from distributed.scheduler import KilledWorker
 
-        on_event = on_event or _noop
         inbox: queue.Queue = queue.Queue()
         by_key = {k: i for i, k in enumerate(keys)}
         seen_start: dict[str, str] = {}
@@ -399,10 +445,12 @@ class DaskExecutor(Executor):
                         out = f.result()
                     else:
                         exc = f.exception()
+                        if _fatal(exc):
+                            raise exc
                         if isinstance(exc, KilledWorker):
                             why = "its Dask worker died while running it, and again on the retry"
                         else:
-                            why = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+                            why = _why(exc)
                         out = lost(tasks[i], why)
                     results[i] = out
                     on_event("done", keys[i], {"result": out})

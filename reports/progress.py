@@ -54,16 +54,19 @@ def stage(name: str, **info) -> None:
 
 
 def _status_of(rec) -> str:
-    if isinstance(rec, dict):
-        return str(rec.get("verdict") or rec.get("status") or "?")
-    return str(getattr(rec, "verdict", None) or getattr(rec, "status", "?"))
+    """A scene result's verdict (a pipeline SceneResult, or a record dict)."""
+    v = rec.get("verdict") or rec.get("status") if isinstance(rec, dict) else getattr(rec, "verdict", None)
+    return str(getattr(v, "value", v) or "?")
 
 
 def _failed_gates(rec) -> list[str]:
-    if not isinstance(rec, dict):
-        return []
-    return [f"{g.get('name')}[{g.get('reference')}]" for g in rec.get("gates", [])
-            if isinstance(g, dict) and g.get("status") in ("fail", "error")]
+    gates = rec.get("gates", []) if isinstance(rec, dict) else getattr(rec, "gates", [])
+    out = []
+    for g in gates:
+        g = g if isinstance(g, dict) else getattr(g, "as_dict", lambda: {})()
+        if g.get("status") == "fail":
+            out.append(f"{g.get('name')}[{g.get('reference')}]" if g.get("reference") else str(g.get("name")))
+    return out
 
 
 class _Base:
@@ -166,7 +169,8 @@ class RichDisplay(_Base):
             self.bar.update(self.task, completed=self.done)
             rec = info.get("result")
             status = _status_of(rec)
-            colour = {"pass": "green", "fail": "red", "error": "magenta"}.get(status.lower(), "yellow")
+            colour = {"pass": "green", "fail": "red", "error": "magenta",
+                      "not supported": "cyan"}.get(status.lower(), "yellow")
             failed = _failed_gates(rec)
             extra = ("  fails: " + ", ".join(failed)) if failed else ""
             self.console.print(f"[{colour}]{status:<10}[/] {key} {info.get('seconds', 0.0):6.1f} s{extra}")

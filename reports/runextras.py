@@ -46,7 +46,7 @@ def _check(a) -> None:
 
 @contextlib.contextmanager
 def running(a, n_scenes: int):
-    """``(executor, on_event)`` for a suite run of ``n_scenes`` scenes, per the command line ``a``."""
+    """The executor for a suite run of ``n_scenes`` scenes, per the command line ``a``, with its display."""
     from .executors import make_executor
     from .progress import make_display
 
@@ -58,8 +58,9 @@ def running(a, n_scenes: int):
             print(f"raycheck: dask: {note}", file=sys.stderr)
         where = ex.describe() if ex.name != "inline" else ""
         display = make_display(n_scenes, where=where, quiet=bool(_opt(a, "quiet")))
+        ex.on_event = display
         try:
-            yield ex, display
+            yield ex
         finally:
             if display is not None:
                 display.close()
@@ -67,12 +68,13 @@ def running(a, n_scenes: int):
         ex.close()
 
 
-def before_outputs(results: dict, paths, a) -> None:
-    """Compare with ``--baseline`` (marking regressions) and append to ``--history``."""
+def before_outputs(result, paths, a) -> dict:
+    """The results record of ``result`` (a SuiteResult), compared with ``--baseline`` and appended to ``--history``."""
+    results = result.as_dict()
     if _opt(a, "baseline"):
         base = B.load(a.baseline)
         comp = B.compare(results, base, B.scene_hashes(paths), factor=_opt(a, "regression_factor"))
-        B.mark_regressions(results, comp, fail=bool(_opt(a, "fail_on_regression")))
+        results = B.apply_regressions(result, comp, fail=bool(_opt(a, "fail_on_regression")))
         for note in comp.provenance:
             print(f"baseline: provenance differs: {note}")
         for note in comp.not_compared:
@@ -89,6 +91,7 @@ def before_outputs(results: dict, paths, a) -> None:
 
         run = append(a.history, results)
         results.setdefault("history", {})["run_id"] = run
+    return results
 
 
 def after_outputs(results: dict, paths, a) -> None:
@@ -164,8 +167,8 @@ def bless_cli(a) -> int:
     else:
         paths = discover(a.paths, filter=a.filter)
         options = SuiteOptions(tracer_cmd=a.tracer, no_cache=a.no_cache, quiet=True)
-        with running(a, len(paths)) as (ex, on_event):
-            results = run_suite(paths, options, executor=ex, on_event=on_event)
+        with running(a, len(paths)) as ex:
+            results = run_suite(paths, options, executor=ex).as_dict()
         print_summary(results)
         hashes = B.scene_hashes(paths)
     new, changes = B.bless(base, results, hashes, filter=a.filter, force=a.force)

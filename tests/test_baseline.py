@@ -51,13 +51,13 @@ H0 = {"a": "1" * 64, "b": "2" * 64}
 
 
 def test_a_metric_regresses_past_the_factor_and_the_floor_only():
-    floor = B.FLOORS["shading"]["povray"]
+    floor = B.floor_for("shading", "povray")
     base = B.make_baseline(_results({"a": {"shading[povray]": 4 * floor, "positions[povray]": 1e-14},
                                      "b": {"shading[povray]": 0.0, "hits[povray]": 0.0}}), H0)
     # x2.5 of a value above the floor regresses; x1.5 does not; 1e-14 -> 5e-14 is under its floor;
     # from 0 to half the floor is noise, from 0 to three floors is not.
     run = _results({"a": {"shading[povray]": 10 * floor, "positions[povray]": 5e-14},
-                    "b": {"shading[povray]": 3 * floor, "hits[povray]": 0.5 * B.FLOORS["hits"]["povray"]}})
+                    "b": {"shading[povray]": 3 * floor, "hits[povray]": 0.5 * B.floor_for("hits", "povray")}})
     comp = B.compare(run, base, H0)
     assert sorted((r.scene, r.key) for r in comp.regressions) == [("a", "shading[povray]"), ("b", "shading[povray]")]
     assert comp.compared == 4
@@ -82,17 +82,28 @@ def test_mismatched_provenance_is_reported_not_compared():
     assert len(comp.regressions) == 2 and any("raycheck 0.1.0" in p for p in comp.provenance)
 
 
+def _model(value):
+    """A pipeline SuiteResult of one passing scene 'a' whose shading[povray] gate has ``value``."""
+    from raycheck.reports.gates import GateResult
+    from raycheck.reports.pipeline.model import SceneResult, SuiteResult
+    from raycheck.reports.pipeline.verdict import decide
+
+    gate = GateResult("shading", "povray", "pass", "fraction of pixels over the tolerance", value, 1e-3)
+    return SuiteResult(scenes=[decide(SceneResult(name="a", file="a.yaml", gates=[gate]))])
+
+
 def test_marked_regressions_fail_the_run_in_every_output():
-    base = B.make_baseline(_results({"a": {"shading[povray]": 0.0}}), H0)
-    run = _results({"a": {"shading[povray]": 5e-4}})
-    comp = B.compare(run, base, H0)
-    B.mark_regressions(run, comp, fail=False)
-    assert run["summary"]["exit_status"] == 0 and run["scenes"][0]["regressions"][0]["key"] == "shading[povray]"
-    B.mark_regressions(run, comp, fail=True)
-    assert run["summary"]["exit_status"] == 1 and run["scenes"][0]["status"] == "fail"
-    failures = [c for c in junit_xml(run).getroot().iter("testcase") if c.find("failure") is not None]
-    assert [c.get("name") for c in failures] == ["a::regression:shading[povray]"]
-    assert "regression:shading" in markdown_summary(run)
+    base = B.make_baseline(_model(0.0).as_dict(), H0)
+    run = _model(5e-4)
+    comp = B.compare(run.as_dict(), base, H0)
+    rec = B.apply_regressions(run, comp, fail=False)
+    assert rec["summary"]["exit_status"] == 0 and rec["scenes"][0]["regressions"][0]["key"] == "shading[povray]"
+    rec = B.apply_regressions(run, comp, fail=True)
+    assert rec["summary"]["exit_status"] == 1 and rec["scenes"][0]["verdict"] == "FAIL"
+    assert any("regression:shading[povray]" in r for r in rec["scenes"][0]["reasons"])
+    failures = [c for c in junit_xml(rec).getroot().iter("testcase") if c.find("failure") is not None]
+    assert [c.get("name") for c in failures] == ["regression:shading[povray]"]
+    assert "regression:shading" in markdown_summary(rec)
 
 
 def test_bless_accepts_only_the_named_scenes_and_refuses_failures():
@@ -186,12 +197,12 @@ def test_a_planted_regression_under_the_thresholds_fails_only_against_the_baseli
     assert status == 1
     term = capsys.readouterr().out
     assert "REGRESSION 09_shadow: shading[povray] regressed" in term
-    assert "FAIL 09_shadow: regression:shading[povray]" in term
+    assert "FAIL 09_shadow: regression:shading[povray]" in term, term
     rec = json.loads((out / "r.json").read_text())
     assert [r["key"] for r in rec["baseline"]["regressions"]] == ["shading[povray]"]
     assert rec["scenes"][0]["regressions"][0]["scene"] == "09_shadow"
     junit = [c.get("name") for c in ET.parse(out / "j.xml").getroot().iter("testcase") if c.find("failure") is not None]
-    assert junit == ["09_shadow::regression:shading[povray]"]
+    assert junit == ["regression:shading[povray]"]
     assert "regression:shading" in (out / "report" / "index.html").read_text()
 
     # Without --fail-on-regression the regression is reported and the run passes.

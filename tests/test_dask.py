@@ -197,6 +197,6 @@ def test_a_scene_whose_worker_dies_twice_is_error_and_the_run_goes_on(tmp_path, 
     rec = json.loads((tmp_path / "r.json").read_text())
     by = {s["name"]: s for s in rec["scenes"]}
     assert by["04_cube"]["status"] == "error", cluster.logs()
-    assert "died" in by["04_cube"]["gates"][0]["why"]
+    assert "died" in by["04_cube"]["error"]
     assert all(by[n]["status"] != "error" for n in ("02_sphere", "05_cylinder"))
     assert status == (1 if any(s["status"] == "fail" for s in rec["scenes"]) else 3)

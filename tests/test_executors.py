@@ -136,7 +136,7 @@ def test_a_killed_pool_worker_costs_one_retry_then_the_scene_is_error(tmp_path, 
     # 02_sphere lost its worker once and ran again; 04_cube lost it twice and is ERROR.
     assert got == {"02_sphere": ref["02_sphere"], "04_cube": "error"}, err
     assert re.search(r"retry 02_sphere: its worker process died", err)
-    assert "died twice" in json.loads((tmp_path / "k.json").read_text())["scenes"][1]["gates"][0]["why"]
+    assert "died twice" in json.loads((tmp_path / "k.json").read_text())["scenes"][1]["error"]
     assert status == (1 if "fail" in got.values() else 3)
 
 
