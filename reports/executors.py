@@ -190,13 +190,18 @@ _WORKER_QUEUE = None
 
 
 def _pool_init(threads: int, events, parent: int):
-    """Pool worker start-up: die with the parent, bounded threads, an event queue."""
+    """Pool worker start-up: bounded threads, die with the parent, an event queue."""
     global _WORKER_QUEUE
-    _set_pdeathsig()
+    for var in THREAD_VARS:  # before numpy / numba / OpenMP are loaded, which read them once
+        os.environ[var] = str(threads)
+    try:
+        from raycheck.tracer.procs import worker_initializer
+    except ImportError:  # without tracer.procs: the parent-death signal by hand
+        _set_pdeathsig()
+    else:
+        worker_initializer()  # parent-death signal; SIGINT left to the parent
     if os.getppid() != parent:  # the parent died before the signal was armed
         os._exit(1)
-    for var in THREAD_VARS:
-        os.environ[var] = str(threads)
     _WORKER_QUEUE = events
 
 
