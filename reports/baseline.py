@@ -52,7 +52,8 @@ DEFAULT_FACTOR = 2.0
 # against POV-Ray, which works in double precision: far above float64 rounding
 # (~1e-14) and far under the gates. Against Mitsuba, which works in float32: a
 # tenth of the gate. For a gate judged with ">=" (the CSG gate's IoU when it
-# fails) the metric compared is the shortfall 1 - value.
+# fails) the metric compared is the shortfall 1 - value, with the floor of
+# "<gate>_shortfall".
 FLOORS: dict[str, dict[str, float]] = {
     "hits": {"*": 1e-4},
     "objects": {"*": 1e-4},
@@ -62,6 +63,7 @@ FLOORS: dict[str, dict[str, float]] = {
     "shadows": {"*": 1e-4},
     "shadows_on_off": {"*": 1e-4},
     "csg": {"*": 0.5},  # pixels of Hausdorff distance
+    "csg_shortfall": {"*": 1e-3},  # 1 - IoU, when the CSG gate is judged on the IoU
     "csg_tlists": {"*": 1e-12},
     "shading": {"*": 1e-4},
 }
@@ -237,7 +239,7 @@ def compare(results: dict, baseline: dict, hashes: dict[str, str], *, factor: fl
             if not (math.isfinite(a) and math.isfinite(b)):
                 continue
             out.compared += 1
-            fl = floor_for(gate, ref, floors)
+            fl = floor_for(gate + ("_shortfall" if new["op"] == ">=" else ""), ref, floors)
             if b > factor * a and b > fl:
                 out.regressions.append(Regression(name, gate, ref, a, b, factor, fl))
             elif a > factor * b and a > fl:

@@ -214,3 +214,19 @@ def test_a_planted_regression_under_the_thresholds_fails_only_against_the_baseli
     assert "blessed 09_shadow: shading[povray] 0 ->" in capsys.readouterr().out
     assert main(["suite", str(scene), "-q", "--tracer", planted, "--baseline", str(base),
                  "--fail-on-regression"]) == 0
+
+
+def test_a_higher_is_better_gate_compares_its_shortfall():
+    def run(iou):
+        r = _results({"a": {"csg[povray]": iou}})
+        r["scenes"][0]["gates"][0]["op"] = ">="
+        return r
+
+    base = B.make_baseline(run(0.99), H0)
+    # IoU 0.99 -> 0.97 triples the shortfall (0.01 -> 0.03): a regression; 0.99 -> 0.985 is not.
+    assert [r.key for r in B.compare(run(0.97), base, H0).regressions] == ["csg[povray]"]
+    assert B.compare(run(0.985), base, H0).regressions == []
+    # The same gate judged on another metric (Hausdorff, <=) is not compared with the IoU.
+    other = _results({"a": {"csg[povray]": 0.5}})
+    comp = B.compare(other, base, H0)
+    assert comp.regressions == [] and "another metric" in comp.not_compared[0]
