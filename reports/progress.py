@@ -76,8 +76,14 @@ class _Base:
         self.done = 0
         self.running: dict[str, dict] = {}  # key -> {"stage", "since", "worker"}
         self.t0 = time.time()
+        self.lock = threading.Lock()  # a live display redraws from its own thread
 
     def __call__(self, kind: str, key: str, info: dict) -> None:
+        with self.lock:
+            info = self._note(kind, key, info)
+        self.show(kind, key, info)
+
+    def _note(self, kind: str, key: str, info: dict) -> dict:
         now = time.time()
         if kind == "start":
             self.running[key] = {"stage": "started", "since": now, "worker": info.get("worker", "")}
@@ -89,7 +95,7 @@ class _Base:
             entry = self.running.pop(key, None)
             self.done += 1
             info = dict(info, seconds=now - entry["since"] if entry else 0.0)
-        self.show(kind, key, info)
+        return info
 
     def show(self, kind, key, info):
         raise NotImplementedError
@@ -147,7 +153,8 @@ class RichDisplay(_Base):
         self.bar = Progress(TextColumn("[bold]suite"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                             TextColumn("{task.description}"), console=self.console)
         self.task = self.bar.add_task(where, total=total)
-        self.live = Live(self._render(), console=self.console, refresh_per_second=4, transient=True)
+        # get_renderable: every refresh redraws, so the time in each stage keeps counting.
+        self.live = Live(console=self.console, refresh_per_second=4, transient=True, get_renderable=self._render)
         self.live.start()
 
     def _render(self):
@@ -160,7 +167,9 @@ class RichDisplay(_Base):
         t.add_column("for", justify="right")
         t.add_column("worker", style="dim")
         now = time.time()
-        for key, e in sorted(self.running.items(), key=lambda kv: kv[1]["since"]):
+        with self.lock:
+            running = sorted(((k, dict(e)) for k, e in self.running.items()), key=lambda kv: kv[1]["since"])
+        for key, e in running:
             t.add_row(key, e.get("stage", ""), f"{now - e.get('stage_since', e['since']):.1f} s", e.get("worker", ""))
         return Group(t, self.bar)
 
@@ -176,10 +185,9 @@ class RichDisplay(_Base):
             self.console.print(f"[{colour}]{status:<10}[/] {key} {info.get('seconds', 0.0):6.1f} s{extra}")
         elif kind == "retry":
             self.console.print(f"[yellow]retry[/] {key}: {info.get('why', '')}")
-        self.live.update(self._render())
+        self.live.refresh()
 
     def close(self):
-        self.live.update(self._render())
         self.live.stop()
 
 
