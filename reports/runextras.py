@@ -35,7 +35,7 @@ def _opt(a, name, default=None):
 def _check(a) -> None:
     if _opt(a, "fail_on_regression") and not _opt(a, "baseline"):
         raise UsageError("--fail-on-regression needs --baseline FILE (make one with --save-baseline FILE)")
-    if _opt(a, "baseline"):
+    if _opt(a, "baseline") and hasattr(a, "fail_on_regression"):  # suite (bless may create its baseline)
         B.load(a.baseline)  # a missing or malformed baseline stops the run before it starts (exit 2)
     f = _opt(a, "regression_factor")
     if f is not None and not f > 1.0:

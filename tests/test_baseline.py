@@ -10,6 +10,7 @@ the terminal, the JSON, the JUnit and the report.
 from __future__ import annotations
 
 import json
+import re
 import sqlite3
 import sys
 import textwrap
@@ -179,7 +180,9 @@ def test_a_planted_regression_under_the_thresholds_fails_only_against_the_baseli
     planted = f"{sys.executable} {tmp_path / 'speckle.py'} {{scene}} {{out}}"
     base = tmp_path / "base.json"
 
-    assert main(["suite", str(scene), "-q", "--tracer", honest, "--save-baseline", str(base)]) == 0
+    hist = tmp_path / "history"
+    assert main(["suite", str(scene), "-q", "--tracer", honest, "--save-baseline", str(base),
+                 "--history", str(hist)]) == 0
     assert json.loads(base.read_text())["scenes"]["09_shadow"]["provenance"]["povray"]
     capsys.readouterr()
 
@@ -193,7 +196,8 @@ def test_a_planted_regression_under_the_thresholds_fails_only_against_the_baseli
     capsys.readouterr()
     out = tmp_path / "out"
     status = main(["suite", str(scene), "-q", "--tracer", planted, "--baseline", str(base), "--fail-on-regression",
-                   "--json", str(out / "r.json"), "--junit", str(out / "j.xml"), "--report", str(out / "report")])
+                   "--json", str(out / "r.json"), "--junit", str(out / "j.xml"), "--report", str(out / "report"),
+                   "--history", str(hist)])
     assert status == 1
     term = capsys.readouterr().out
     assert "REGRESSION 09_shadow: shading[povray] regressed" in term
@@ -203,7 +207,12 @@ def test_a_planted_regression_under_the_thresholds_fails_only_against_the_baseli
     assert rec["scenes"][0]["regressions"][0]["scene"] == "09_shadow"
     junit = [c.get("name") for c in ET.parse(out / "j.xml").getroot().iter("testcase") if c.find("failure") is not None]
     assert junit == ["regression:shading[povray]"]
-    assert "regression:shading" in (out / "report" / "index.html").read_text()
+    page = (out / "report" / "index.html").read_text()
+    assert "regression:shading" in page
+    # The report's history section: the honest run and this one, a sparkline per key metric.
+    assert page.count('<section id="history">') == 1 and "09_shadow shading[povray]: 0, 0.000622" in page
+    assert main(["history", str(hist), "-k", "09_shadow"]) == 0
+    assert re.search(r"09_shadow +shading\[povray\] +0 0\.000622", capsys.readouterr().out)
 
     # Without --fail-on-regression the regression is reported and the run passes.
     assert main(["suite", str(scene), "-q", "--tracer", planted, "--baseline", str(base)]) == 0
@@ -214,6 +223,11 @@ def test_a_planted_regression_under_the_thresholds_fails_only_against_the_baseli
     assert "blessed 09_shadow: shading[povray] 0 ->" in capsys.readouterr().out
     assert main(["suite", str(scene), "-q", "--tracer", planted, "--baseline", str(base),
                  "--fail-on-regression"]) == 0
+    # bless can also run the named scenes itself; a filter that names none is bad usage.
+    fresh = tmp_path / "fresh.json"
+    assert main(["bless", str(scene), "-q", "--baseline", str(fresh), "--tracer", honest]) == 0
+    assert "blessed 09_shadow: added" in capsys.readouterr().out
+    assert main(["bless", str(scene), "-q", "--baseline", str(fresh), "-k", "nothing"]) == 2
 
 
 def test_a_higher_is_better_gate_compares_its_shortfall():
