@@ -68,7 +68,7 @@ def _values(results):
 
 def timed(label, paths, options, executor, reference=None):
     t0 = time.perf_counter()
-    res = run_suite(paths, options, executor=executor)
+    res = run_suite(paths, options, executor=executor).as_dict()
     wall = time.perf_counter() - t0
     same = "" if reference is None else ("  same results" if _values(res) == reference else "  RESULTS DIFFER")
     print(f"{label:<34} {wall:7.1f} s  {len(paths) / wall:6.2f} scenes/s{same}", flush=True)
