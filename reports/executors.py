@@ -390,7 +390,7 @@ class DaskExecutor(Executor):
             # One retry after a worker death, as for the local pool.
             with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
                 self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                            dashboard_address=None, env={v: "1" for v in THREAD_VARS},
+                                            dashboard_address=":0", env={v: "1" for v in THREAD_VARS},
                                             silence_logs=logging.ERROR)
             self.client = Client(self.cluster, timeout=connect_timeout)
         else:
