@@ -172,6 +172,13 @@ class MitsubaExport:
         every path with one diffuse/Phong vertex, i.e. all of our local terms).
     ambient_scale : float
         The same for the ambient pass: reflectance ``ambient_albedo / ambient_scale``.
+    adc_bailout : float
+        ``render.adc_bailout``: a reflected or transmitted ray whose weight
+        (product of the reflect / transmit factors along its path) is below
+        this returns black (POV-Ray's adaptive depth control); for the
+        Whitted integrator. 0 turns it off.
+    max_depth : int
+        ``render.max_depth``: surface interactions along one path.
     direct_light_notes : list of str
         The mismatches that a 1-spp, one-light-at-a-time direct render
         (reference.mitsuba.render_direct) undoes or that a local-shading
@@ -180,13 +187,6 @@ class MitsubaExport:
         True when the ``shading='local'`` export's direct render equals our
         local terms exactly: every mismatch is one of ``direct_light_notes``.
         (Tessellated objects are stated separately, in ``tessellation_error``.)
-    adc_bailout : float
-        ``render.adc_bailout``: a reflected or transmitted ray whose weight
-        (product of the reflect / transmit factors along its path) is below
-        this returns black (POV-Ray's adaptive depth control); for the
-        Whitted integrator. 0 turns it off.
-    max_depth : int
-        ``render.max_depth``: surface interactions along one path.
     """
 
     scene_dict: dict
@@ -202,9 +202,9 @@ class MitsubaExport:
     shading: str = "full"
     radiance_scale: float = 1.0
     ambient_scale: float = 1.0
-    direct_light_notes: list[str] = field(default_factory=list)
     adc_bailout: float = 1 / 255
     max_depth: int = 5
+    direct_light_notes: list[str] = field(default_factory=list)
 
     @property
     def direct_light_blockers(self) -> list[str]:

@@ -70,12 +70,17 @@ def cmd_render(a) -> int:
 
     scene = load_scene(a.scene)
     out = Path(a.output)
-    if out.suffix.lower() not in (".exr", ".png"):
-        raise UsageError(f"{out}: -o must end in .exr or .png")
+    if out.suffix.lower() not in (".exr", ".png", ".npyd"):
+        raise UsageError(f"{out}: -o must end in .exr, .png or .npyd (a folder of .npy files)")
     stats = RenderStats()
-    aovs = a.aov if a.aov is not None else ("all" if out.suffix.lower() == ".exr" else None)
+    aovs = a.aov if a.aov is not None else ("all" if out.suffix.lower() in (".exr", ".npyd") else None)
     frame = render(scene, samples=a.samples, aovs=aovs, stats=stats, progress=not a.quiet)
-    write_image(out, frame, metadata={"scene": a.scene, "samples": stats.samples})
+    if out.suffix.lower() == ".npyd":
+        from raycheck.tracer.imageio import write_npyd
+
+        write_npyd(out, frame)
+    else:
+        write_image(out, frame, metadata={"scene": a.scene, "samples": stats.samples})
     report = None
     if a.extents_report:
         from raycheck.tracer.render import extent_report
@@ -174,6 +179,11 @@ def cmd_plan(a) -> int:
 def cmd_schema(a) -> int:
     from raycheck.tracer.spec import json_schema, markdown_reference
 
+    if getattr(a, "canonical", False):
+        from raycheck.exporters.canonical import canonical_schema
+
+        print(json.dumps(canonical_schema(), indent=2))
+        return 0
     if a.markdown:
         print(markdown_reference())
     else:
@@ -185,6 +195,11 @@ def cmd_export(a) -> int:
     from raycheck.tracer import load_scene
 
     scene = load_scene(a.scene)
+    if a.to == "json":
+        from raycheck.exporters.canonical import to_json
+
+        _write_text(a.output, to_json(scene) + "\n")
+        return 0
     if a.to == "povray":
         from raycheck.exporters.povray import to_sdl
 
@@ -324,11 +339,13 @@ def _parser() -> argparse.ArgumentParser:
 
     sc = sub.add_parser("schema", help="print the scene-file JSON Schema")
     sc.add_argument("--markdown", action="store_true", help="print the format reference page instead")
+    sc.add_argument("--canonical", action="store_true",
+                    help="print the JSON Schema of the canonical JSON scene (raycheck export --to json)")
     sc.set_defaults(func=cmd_schema)
 
-    ex = sub.add_parser("export", help="write a scene as POV-Ray SDL or Mitsuba 3 XML")
+    ex = sub.add_parser("export", help="write a scene as POV-Ray SDL, Mitsuba 3 XML or canonical JSON")
     ex.add_argument("scene")
-    ex.add_argument("--to", choices=("povray", "mitsuba"), required=True)
+    ex.add_argument("--to", choices=("povray", "mitsuba", "json"), required=True)
     ex.add_argument("-o", "--output", required=True)
     ex.set_defaults(func=cmd_export)
 
