@@ -375,7 +375,7 @@ class DaskExecutor(Executor):
 
     name = "dask"
 
-    def __init__(self, spec: str, *, connect_timeout: float = 30.0):
+    def __init__(self, spec: str, *, connect_timeout: float = 15.0):
         try:
             import dask
             from distributed import Client, LocalCluster
