@@ -153,12 +153,15 @@ def run_suite_cli(a) -> int:
     options = _options(a)
     caps = _capabilities(a)
     _clear_images(options)
-    result = run_suite(paths, options, jobs=max(1, a.jobs), caps=caps,
-                       progress=None if a.quiet else _print_progress)
-    results = result.as_dict()
+    from . import runextras
+
+    with runextras.running(a, len(paths)) as executor:  # -j / --dask, and the progress display
+        result = run_suite(paths, options, executor=executor, caps=caps)
+    results = runextras.before_outputs(result, paths, a)  # as_dict(), after --baseline / --history
     print_summary(results)
     _finish_outputs(results, a)
-    return result.exit_status
+    runextras.after_outputs(results, paths, a)  # --save-baseline, the report's history section
+    return results["summary"]["exit_status"]
 
 
 def run_compare_cli(a) -> int:

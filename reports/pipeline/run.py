@@ -27,6 +27,7 @@ from .outputs import save_images
 from .plan import make_scene_plan, probe_references
 from .references import query_references, reference_module
 from .verdict import decide
+from ..progress import stage
 
 __all__ = ["run_scene", "run_suite", "load_tasks", "Executor", "SerialExecutor", "ProcessPoolExecutor",
            "display_path"]
@@ -74,6 +75,7 @@ def run_scene(task: SceneTask) -> SceneResult:
         # Stage 3, render ours.
         from .ours import render_ours
 
+        stage("rendering")
         ours = render_ours(scene, path, task)
         res.timings["ours"] = ours.seconds
         if task.options.tracer_cmd and task.tracer is None:
@@ -86,11 +88,13 @@ def run_scene(task: SceneTask) -> SceneResult:
             res.left_out.append({"what": "precision class", "why": f"judged as a {plan.precision} tracer"
                                  + (" (declared)" if getattr(task.caps, "declared", False) else " (default)")})
         # Stage 4, references.
+        stage("references")
         refs = query_references(scene, plan, ours, task)
         res.references = {k: v.info for k, v in refs.items()}
         for k, v in refs.items():
             res.timings[k] = v.info.get("seconds", 0.0)
         # Stage 5, compare.
+        stage("gates")
         out = compare(scene, plan, ours, refs, caps=task.caps, file=res.file)
         res.gates, res.metrics, res.outlier = out.gates, out.metrics, out.outlier
         res.left_out += out.left_out
@@ -100,6 +104,7 @@ def run_scene(task: SceneTask) -> SceneResult:
             from .evt import error_vs_time
 
             t0 = time.perf_counter()
+            stage("error vs time")
             res.error_vs_time = error_vs_time(scene, plan, no_cache=task.options.no_cache)
             res.timings["error_vs_time"] = time.perf_counter() - t0
         failed = [g.key for g in res.gates if g.status == "fail"]
