@@ -9,6 +9,7 @@ runs through ``raycheck suite --tracer`` against POV-Ray and Mitsuba.
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -27,6 +28,7 @@ CLIENT = Path(__file__).resolve().parent / "clients" / "c"
 # Scenes the client's declared subset covers, run through the whole suite in CI
 # (a few small ones: the direct comparison below covers every supported scene).
 SUITE_SCENES = ["02_sphere", "04_cube", "09_shadow", "13_mirror"]
+NOT_SUPPORTED_SCENES = ["05_cylinder", "21_csg_half_sphere"]
 
 
 @pytest.fixture(scope="module")
@@ -78,16 +80,36 @@ def test_client_matches_raycheck_on_every_supported_scene(rc_tracer, tmp_path):
 
 
 def test_client_passes_the_suite(rc_tracer, tmp_path):
+    """Through the contract's own path: {scene_json} in, .npyd out, --capabilities auto.
+
+    The supported scenes must PASS and the others be NOT SUPPORTED (exit 0). The whole
+    default suite takes minutes; CI runs a few of each (the slow test below runs all).
+    """
     require_reference("povray")
     require_reference("mitsuba")
-    # TODO(lead): with the pipeline's NOT SUPPORTED verdict and --capabilities auto, run the whole default
-    # suite: raycheck suite --tracer "rc_tracer {scene_json} -o {out}" --capabilities auto (exit 0 expected).
-    tracer = f"{sys.executable} {CLIENT / 'exr_shim.py'} {rc_tracer} {{scene}} {{out}}"
-    r = subprocess.run([sys.executable, "-m", "raycheck", "suite", *(str(BUILTIN_SUITE / f"{s}.yaml")
-                                                                     for s in SUITE_SCENES),
-                        "--tracer", tracer, "-q"], capture_output=True, text=True, timeout=900)
+    out = tmp_path / "r.json"
+    scenes = [str(BUILTIN_SUITE / f"{s}.yaml") for s in SUITE_SCENES + NOT_SUPPORTED_SCENES]
+    r = subprocess.run([sys.executable, "-m", "raycheck", "suite", *scenes, "--tracer",
+                        f"{rc_tracer} {{scene_json}} -o {{out}}", "--capabilities", "auto", "--json", str(out), "-q"],
+                       capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert f"{len(SUITE_SCENES)} passed" in r.stdout
+    verdicts = {s["name"]: s["verdict"] for s in json.loads(out.read_text())["scenes"]}
+    assert verdicts == {**{s: "PASS" for s in SUITE_SCENES}, **{s: "NOT SUPPORTED" for s in NOT_SUPPORTED_SCENES}}
+
+
+@pytest.mark.slow
+def test_client_passes_the_whole_default_suite(rc_tracer, tmp_path):
+    require_reference("povray")
+    require_reference("mitsuba")
+    out = tmp_path / "r.json"
+    # --allow-incomplete: 01_calibration and 03_ellipsoid_seed have gates under the minimum pixel count
+    # for raycheck's own tracer too (reported to the lead); FAIL still exits 1.
+    r = subprocess.run([sys.executable, "-m", "raycheck", "suite", "--tracer", f"{rc_tracer} {{scene_json}} -o {{out}}",
+                        "--capabilities", "auto", "--allow-incomplete", "--json", str(out), "-q"],
+                       capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, r.stdout + r.stderr
+    summary = json.loads(out.read_text())["summary"]
+    assert summary["failed"] == 0 and summary["errors"] == 0 and summary["passed"] >= 8
 
 
 @pytest.mark.parametrize("reflect, bailout", [(0.1, 1 / 255), (0.1, 0.0), (0.9, 1 / 255)])

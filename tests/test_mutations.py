@@ -29,8 +29,6 @@ MUTANT = HERE / "mutants" / "mutant_tracer.py"
 SHOWCASE = "26_showcase"
 
 NEW_SCENES = "needs the new suite scenes of issue 9 (faults helper: 28_... onward)"
-Z_GATE = "needs the Z gate against the references' distance (pipeline helper)"
-AOV_FAIL = "needs a missing or misnamed lit.K to FAIL instead of dropping the shadow gates (pipeline helper)"
 FALLOFF = ("needs a falloff scene gated against POV-Ray (fade_power 2) and Mitsuba's direct render for "
            "external tracers (faults + pipeline helpers)")
 
@@ -46,12 +44,12 @@ CASES: dict[str, tuple[list[str], str | None]] = {
     "falloff_ignored": (["23_inverse_square"], FALLOFF),
     "ior_inverted": (["14_glass_sphere", "15_glass_tir"], None),
     "tir_ignored": (["15_glass_tir", "14_glass_sphere"], NEW_SCENES),
-    "lit_from_1": (["09_shadow", "10_two_lights"], AOV_FAIL),
-    "z_unnormalised": (["02_sphere", "09_shadow"], Z_GATE),
+    "lit_from_1": (["09_shadow", "10_two_lights"], None),
+    "z_unnormalised": (["02_sphere", "09_shadow"], None),
     "rows_flipped": (["02_sphere", "04_cube"], None),
     "ambient_missing": (["02_sphere", "09_shadow"], None),
 }
-FAST = ("pixel_corners", "csg_difference_normals", "shadow_acne", "ior_inverted")
+FAST = ("pixel_corners", "csg_difference_normals", "ior_inverted", "lit_from_1", "z_unnormalised")
 
 
 def _new_scenes() -> list[str]:
