@@ -28,7 +28,25 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["RULES", "likely_causes", "project_to_pixels"]
+__all__ = ["RULES", "likely_causes", "project_to_pixels", "reference_frame"]
+
+
+def reference_frame(ref) -> dict | None:
+    """A reference as one frame: a dict passes through; an object with ``frame`` (the oracle's
+    Z, P, N, id), ``shaded`` ((rows, cols, 3) render) and ``occluded`` ((rows, cols, L) bool
+    shadow verdicts from our hit points), like the pipeline's RefData, is merged into one dict
+    with R, G, B and lit.K = 1 - occluded.
+    """
+    if ref is None or isinstance(ref, dict):
+        return ref
+    frame = dict(getattr(ref, "frame", None) or {})
+    shaded = getattr(ref, "shaded", None)
+    if shaded is not None and np.ndim(shaded) == 3:
+        frame.update({c: np.asarray(shaded)[..., i] for i, c in enumerate("RGB")})
+    occ = getattr(ref, "occluded", None)
+    if occ is not None and np.ndim(occ) == 3:
+        frame.update({f"lit.{k}": 1.0 - np.asarray(occ)[..., k].astype(float) for k in range(np.shape(occ)[2])})
+    return frame or None
 
 
 def _vec(frame: dict, g: str) -> np.ndarray | None:
@@ -340,12 +358,14 @@ def likely_causes(scene, ours: dict, refs: dict, failed: list[str]) -> list[str]
     ours : dict of (rows, cols) arrays
         Our (or the external tracer's) frame.
     refs : dict
-        ``"povray"`` / ``"mitsuba"`` frames (any subset of the channels).
+        ``"povray"`` / ``"mitsuba"`` frames (any subset of the channels), or objects with
+        ``frame``, ``shaded`` and ``occluded`` (see :func:`reference_frame`).
     failed : list of str
         Failed gate keys, e.g. ``"positions[povray]"``.
     """
     if not failed:
         return []
+    refs = {k: f for k, f in ((k, reference_frame(v)) for k, v in (refs or {}).items()) if f is not None}
     out = []
     for rule in RULES.values():
         try:

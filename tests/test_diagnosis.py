@@ -156,3 +156,19 @@ def test_every_rule_has_a_test():
     tested = {"camera", "z_unnormalised", "normals_inverse", "feelers_past_light", "grazing_offset",
               "ambient_missing", "float32", "depth_background"}
     assert set(RULES) == tested
+
+
+def test_reference_objects_are_merged_into_frames(tmp_path):
+    # The pipeline keeps a reference's oracle frame, shaded render and shadow verdicts apart.
+    from types import SimpleNamespace
+
+    p = _small(tmp_path, "09_shadow")
+    scene = load_scene(p)
+    honest = render(scene, aovs="all")
+    geo = {k: honest[k] for k in honest if k[0] in "ZPNi"}
+    ref = SimpleNamespace(frame=geo, shaded=np.stack([honest[c] for c in "RGB"], -1),
+                          occluded=(honest["lit.0"] < 0.5)[..., None])
+    bug = _mutant("ambient_missing", p, tmp_path)
+    assert any(c.startswith("ambient term missing") for c in likely_causes(scene, bug, {"povray": ref},
+                                                                            ["shading[povray]"]))
+    assert likely_causes(scene, honest, {"povray": ref}, ["shading[povray]"]) == []
