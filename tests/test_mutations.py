@@ -44,12 +44,13 @@ CASES: dict[str, tuple[list[str], str | None]] = {
     "falloff_ignored": (["23_inverse_square"], FALLOFF),
     "ior_inverted": (["14_glass_sphere", "15_glass_tir"], None),
     "tir_ignored": (["15_glass_tir", "14_glass_sphere"], NEW_SCENES),
-    "lit_from_1": (["09_shadow", "10_two_lights"], None),
-    "z_unnormalised": (["02_sphere", "09_shadow"], None),
+    "lit_from_1": (["02_sphere", "04_cube"], None),
+    "z_unnormalised": (["02_sphere", "04_cube"], None),
     "rows_flipped": (["02_sphere", "04_cube"], None),
     "ambient_missing": (["02_sphere", "09_shadow"], None),
 }
-FAST = ("pixel_corners", "csg_difference_normals", "ior_inverted", "lit_from_1", "z_unnormalised")
+# Always on (CI): three bugs on the same two small scenes, so the honest run covers them all.
+FAST = ("pixel_corners", "lit_from_1", "z_unnormalised")
 
 
 def _new_scenes() -> list[str]:

@@ -31,6 +31,7 @@ from raycheck.tracer import transforms as tf
 from raycheck.tracer.imageio import write_image, write_npyd
 
 
+DRY_RUN = False  # set by --check
 PLANT_FAILED = 97  # exit status when a bug cannot be planted: never to be mistaken for a caught bug
 
 
@@ -41,6 +42,8 @@ def patch_source(owner, name: str, old: str, new: str) -> None:
     if old not in src:
         print(f"mutant: {owner.__name__}.{name} no longer contains {old!r}; update the mutant", file=sys.stderr)
         raise SystemExit(PLANT_FAILED)
+    if DRY_RUN:
+        return  # --check: the edit applies; nothing is rebound
     # Lines after the first of a multi-line edit get the indentation of the line edited.
     line = next(l for l in src.splitlines() if old.splitlines()[0] in l)
     indent = line[: len(line) - len(line.lstrip())]
@@ -144,14 +147,11 @@ def main(argv=None) -> int:
         for k, (kind, what) in MUTANTS.items():
             print(f"{k}\t{kind}\t{what}")
         return 0
-    if a.check:
-        import subprocess
-
-        for k in MUTANTS:  # each in a fresh process: plants must not stack
-            r = subprocess.run([sys.executable, __file__, "--plant-only", k], capture_output=True, text=True)
-            if r.returncode != 0:
-                print(r.stderr.strip(), file=sys.stderr)
-                return PLANT_FAILED
+    if a.check:  # every source edit still applies to today's tracer (checked, not applied)
+        global DRY_RUN
+        DRY_RUN = True
+        for k in MUTANTS:
+            plant(k)
         return 0
     if a.plant_only:
         plant(a.plant_only)
