@@ -36,7 +36,7 @@ def tracer_command(bug: str) -> str:
     return f"{sys.executable} {HERE / 'mutant_tracer.py'} {bug} {{scene}} -o {{out}}"
 
 
-def run_bug(bug: str, scenes: list[Path], *, timeout: float = 1200) -> dict:
+def run_bug(bug: str, scenes: list[Path], *, timeout: float = 1800) -> dict:
     """Run one bug (or ``none``) over scene files; returns {exit, scenes: {name: [failed gate keys]}}."""
     if bug != "none":
         plant = subprocess.run([sys.executable, str(HERE / "mutant_tracer.py"), "--plant-only", bug],
@@ -73,14 +73,18 @@ def markdown(results: dict, scenes: list[str]) -> str:
              "`tests/test_mutations.py` asserts this for every bug (xfail, with the reason, where the gate or "
              "scene that catches it is not in the suite yet).", "",
              "Scenes run: " + ", ".join(f"`{s}`" for s in scenes) + ".", "",
-             "| bug | what is planted | exit | non-showcase scenes failing | scenes: failing gates |",
-             "|---|---|---|---|---|"]
+             "Exit 3 on the honest row: `01_calibration` and `03_ellipsoid_seed` have gates that compare fewer "
+             "pixels than their minimum, which makes them INCOMPLETE for raycheck's own tracer as well.", "",
+             "| bug | what is planted | exit | verdicts | non-showcase scenes failing | scenes: failing gates |",
+             "|---|---|---|---|---|---|"]
     for bug, r in results.items():
         what = "honest wrapper (no bug)" if bug == "none" else MUTANTS[bug][1]
         detail = "; ".join(f"`{s}`: " + ", ".join(g for g in gates) for s, gates in r["scenes"].items()) or "—"
         if r.get("error"):
             detail = f"error: {r['error']}"
-        lines.append(f"| `{bug}` | {what} | {r['exit']} | {len(catchers(r))} | {detail} |")
+        v = (r.get("summary") or {}).get("verdicts") or {}
+        verdicts = ", ".join(f"{k} {n}" for k, n in v.items() if n) or "—"
+        lines.append(f"| `{bug}` | {what} | {r['exit']} | {verdicts} | {len(catchers(r))} | {detail} |")
     return "\n".join(lines) + "\n"
 
 
@@ -90,7 +94,13 @@ def main() -> int:
     ap.add_argument("--bugs", default="none," + ",".join(MUTANTS))
     ap.add_argument("-o", "--output", default=str(HERE.parent.parent / "docs" / "mutation-matrix.md"))
     ap.add_argument("--json")
+    ap.add_argument("--from-json", help="re-render the table from a --json file instead of running")
     a = ap.parse_args()
+    if a.from_json:
+        results = json.loads(Path(a.from_json).read_text())
+        names = [s for s in a.scenes.split(",") if s]
+        Path(a.output).write_text(markdown(results, names))
+        return 0
     names = [s for s in a.scenes.split(",") if s]
     paths = [BUILTIN_SUITE / f"{s}.yaml" for s in names]
     results = {}
