@@ -418,3 +418,32 @@ def _read_output(out: Path, scene_path, shown: str, err: str, argv) -> dict:
         raise TracerFailed(f"{scene_path}: `{shown}` wrote an image with no channels", stderr=err, argv=argv,
                            returncode=0)
     return frame
+
+
+# ---- the contract page's tolerance table ------------------------------------------------------
+
+
+def tolerance_table_markdown() -> str:
+    """The gates an external tracer meets, per precision class (docs/tracer-contract.md section 7).
+
+    Generated from the gate registry (reports.gates) so that the contract page cannot drift from it.
+    """
+    from raycheck.reports import gates as G
+
+    def cell(g, ref, cls):
+        if ref not in g.thresholds:
+            return "—"
+        v = g.float32.get(ref, g.thresholds[ref]) if cls == "float32" else g.thresholds[ref]
+        return f"{v:g}"
+
+    lines = ["| gate | POV-Ray, float64 | POV-Ray, float32 | Mitsuba, float64 | Mitsuba, float32 | reads | "
+             "min. pixels |", "|---|---|---|---|---|---|---|"]
+    for g in G.REGISTRY.values():
+        lines.append(f"| `{g.name}` | {cell(g, 'povray', 'float64')} | {cell(g, 'povray', 'float32')} | "
+                     f"{cell(g, 'mitsuba', 'float64')} | {cell(g, 'mitsuba', 'float32')} | "
+                     f"{', '.join(g.aovs) or '—'} | {g.min_pixels} |")
+    tol = G.DEFAULTS["shading"]
+    lines += ["", f"`shading`'s per-pixel tolerance: {tol['povray'] * 65535:g} steps in 65535 per channel against "
+                  f"POV-Ray, {tol['mitsuba']:g} relative against Mitsuba; the threshold above is the fraction of "
+                  "interior pixels allowed over it."]
+    return "\n".join(lines)

@@ -85,16 +85,14 @@ def test_tir_weight_is_one():
     assert "**weight 1**" in DOC
 
 
-def test_tolerance_table_is_the_gates_defaults():
-    d = gates.DEFAULTS
-    assert d["positions"]["povray"] == 1e-9 and "| positions | 1e-9 × scene size" in DOC
-    assert d["positions"]["mitsuba"] == 1e-5 and "1e-5 × Z/\\|cos\\|" in DOC
-    assert d["normals"] == {"povray": 1e-6, "mitsuba": 2e-3} and "| normals | 1e-6 rad | 2e-3 rad" in DOC
-    assert d["shadows"] == {"povray": 1e-3, "mitsuba": 5e-3} and "| 1e-3 | 5e-3 |" in DOC
-    assert d["hits"] == {"povray": 0.0, "mitsuba": 2e-3} and "| 0 | 2e-3 of the pixels |" in DOC
-    assert d["csg"] == {"povray": 1.0, "mitsuba": 1.5} and gates.CSG_MIN_IOU == {"povray": 0.99, "mitsuba": 0.97}
-    assert d["shading"]["povray"] == 2.0 / 65535.0 and d["shading_outliers"]["povray"] == 1e-3
-    assert "2/65535 per channel, ≤ 0.1 %" in DOC
+def test_tolerance_table_is_the_gate_registrys():
+    from raycheck.reports.contract import tolerance_table_markdown
+
+    block = re.search(r"<!-- tolerances:begin.*?-->\n(.*?)\n<!-- tolerances:end -->", DOC, re.S)
+    assert block, "the tolerance block is missing from docs/tracer-contract.md"
+    assert block.group(1) == tolerance_table_markdown()
+    # And the table reads the real thresholds: POV-Ray's float64 position gate is 1e-9 of the scene size.
+    assert gates.DEFAULTS["positions"]["povray"] == 1e-9 and "| `positions` | 1e-09 |" in block.group(1)
 
 
 def test_c_client_offset_is_as_documented():
