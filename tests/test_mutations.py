@@ -49,6 +49,11 @@ CASES: dict[str, tuple[list[str], str | None]] = {
     "rows_flipped": (["02_sphere", "04_cube"], None),
     "ambient_missing": (["02_sphere", "09_shadow"], None),
 }
+# The likely cause the suite must print for the bug (reports.diagnosis through the pipeline), where the
+# references' frames carry what the rule reads (geometry: yes; shaded colours and shadow verdicts: not yet).
+EXPECTED_CAUSE = {"pixel_corners": "pixel centres or half-pixel shift", "z_unnormalised": "Z along the unnormalised ray",
+                  "camera_fov_vertical": "field of view or W/H convention", "rows_flipped": "row order or handedness"}
+
 # Always on (CI): three bugs on the same two small scenes, so the honest run covers them all.
 FAST = ("pixel_corners", "lit_from_1", "z_unnormalised")
 
@@ -57,8 +62,11 @@ def _new_scenes() -> list[str]:
     return sorted(p.stem for p in BUILTIN_SUITE.glob("*.yaml") if p.stem[:2].isdigit() and int(p.stem[:2]) >= 28)
 
 
-def run_suite_with(bug: str, scenes: list[str], tmp_path: Path) -> tuple[int, dict]:
-    """Exit status and {scene: [failed gate keys]} of the suite with the mutant as --tracer."""
+def run_suite_with(bug: str, scenes: list[str], tmp_path: Path, causes: dict | None = None) -> tuple[int, dict]:
+    """Exit status and {scene: [failed gate keys]} of the suite with the mutant as --tracer.
+
+    ``causes``, if given, is filled with {scene: [likely causes]}.
+    """
     plant = subprocess.run([sys.executable, str(MUTANT), "--plant-only", bug], capture_output=True, text=True) \
         if bug != "none" else None
     assert plant is None or plant.returncode == 0, f"{bug} no longer plants: {plant.stderr}"
@@ -70,6 +78,8 @@ def run_suite_with(bug: str, scenes: list[str], tmp_path: Path) -> tuple[int, di
     res = json.loads(out.read_text())
     fails = {sc["name"]: [f"{g['name']}[{g['reference']}]" for g in sc["gates"] if g["status"] == "fail"]
              for sc in res["scenes"] if sc["status"] == "fail"}
+    if causes is not None:
+        causes.update({sc["name"]: sc.get("likely_causes") or [] for sc in res["scenes"]})
     return r.returncode, fails
 
 
@@ -93,10 +103,14 @@ def _params():
 def test_planted_bug_is_caught_by_two_non_showcase_scenes(references, tmp_path, bug, scenes, reason):
     if reason:
         scenes = scenes + [s for s in _new_scenes() if s not in scenes]
-    rc, fails = run_suite_with(bug, scenes, tmp_path)
+    causes: dict = {}
+    rc, fails = run_suite_with(bug, scenes, tmp_path, causes)
     catching = [s for s in fails if s != SHOWCASE]
     assert rc == 1, f"{bug}: the suite exited {rc}; failing: {fails}"
     assert len(catching) >= 2, f"{bug}: caught only by {fails}"
+    if bug in EXPECTED_CAUSE:
+        named = [s for s in catching if any(c.startswith(EXPECTED_CAUSE[bug]) for c in causes.get(s, []))]
+        assert named, f"{bug}: no failing scene names the likely cause {EXPECTED_CAUSE[bug]!r}: {causes}"
 
 
 def test_honest_wrapper_passes(references, tmp_path):
