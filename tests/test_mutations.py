@@ -2,10 +2,9 @@
 
 Each case runs ``raycheck suite --tracer "python tests/mutants/mutant_tracer.py BUG {scene} -o {out}"``
 on a few small scenes and requires exit status 1 with at least two scenes other than the showcase
-failing; the honest wrapper (``none``) must pass the same scenes. Bugs that today's suite cannot
-catch are xfail with the reason (the scene or gate that will catch them is another helper's part of
-issue 9) -- the check itself is never weakened, and scenes numbered 28 and up (the new suite
-scenes) are added to those cases automatically. docs/mutation-matrix.md is the full bug x scenes
+failing; the honest wrapper (``none``) must pass the same scenes. A bug that the suite cannot
+catch yet is marked xfail with the reason (never by weakening the check); an xfail case also runs
+every scene numbered 28 and up. Today every case is expected to pass. docs/mutation-matrix.md is the full bug x scenes
 table (tests/mutants/matrix.py).
 
 A fast subset always runs; the whole matrix is marked slow.
@@ -28,9 +27,6 @@ HERE = Path(__file__).resolve().parent
 MUTANT = HERE / "mutants" / "mutant_tracer.py"
 SHOWCASE = "26_showcase"
 
-NEW_SCENES = "needs the new suite scenes of issue 9 (faults helper: 28_... onward)"
-FALLOFF = ("needs a falloff scene gated against POV-Ray (fade_power 2) and Mitsuba's direct render for "
-           "external tracers (faults + pipeline helpers)")
 
 # bug -> (scenes, xfail reason or None). Scenes are small ones that the matrix shows catching the bug.
 CASES: dict[str, tuple[list[str], str | None]] = {
@@ -40,10 +36,10 @@ CASES: dict[str, tuple[list[str], str | None]] = {
     "csg_difference_normals": (["19_csg_drilled_cube", "21_csg_half_sphere"], None),
     "blinn": (["02_sphere", "09_shadow"], None),
     "shadow_acne": (["09_shadow", "10_two_lights"], None),
-    "feelers_past_light": (["09_shadow", "10_two_lights"], NEW_SCENES),
-    "falloff_ignored": (["23_inverse_square"], FALLOFF),
-    "ior_inverted": (["14_glass_sphere", "15_glass_tir"], None),
-    "tir_ignored": (["15_glass_tir", "14_glass_sphere"], NEW_SCENES),
+    "feelers_past_light": (["28_occluder_beyond_light", "29_occluder_beyond_light_filtered"], None),
+    "falloff_ignored": (["30_falloff_near_light", "31_falloff_two_lights"], None),
+    "ior_inverted": (["32_refraction_lens", "33_tir_prism"], None),
+    "tir_ignored": (["15_glass_tir", "33_tir_prism"], None),
     "lit_from_1": (["02_sphere", "04_cube"], None),
     "z_unnormalised": (["02_sphere", "04_cube"], None),
     "rows_flipped": (["02_sphere", "04_cube"], None),

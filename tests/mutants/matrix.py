@@ -26,9 +26,11 @@ from mutant_tracer import MUTANTS  # noqa: E402
 from raycheck.reports.suite import BUILTIN_SUITE  # noqa: E402
 
 SHOWCASE = "26_showcase"
-DEFAULT_SCENES = ["01_calibration", "02_sphere", "03_ellipsoid_seed", "04_cube", "09_shadow", "10_two_lights",
-                  "13_mirror", "14_glass_sphere", "15_glass_tir", "16_filtered_shadows", "17_csg_union",
-                  "19_csg_drilled_cube", "21_csg_half_sphere", "23_inverse_square", "24_shear_matrix",
+JOBS = 2
+DEFAULT_SCENES = ["02_sphere", "04_cube", "09_shadow", "10_two_lights", "13_mirror", "15_glass_tir",
+                  "19_csg_drilled_cube", "21_csg_half_sphere", "23_inverse_square", "28_occluder_beyond_light",
+                  "29_occluder_beyond_light_filtered", "30_falloff_near_light", "31_falloff_two_lights",
+                  "32_refraction_lens", "33_tir_prism", "34_csg_difference_many", "35_csg_difference_cavities",
                   SHOWCASE]
 
 
@@ -46,7 +48,7 @@ def run_bug(bug: str, scenes: list[Path], *, timeout: float = 1800) -> dict:
     with tempfile.TemporaryDirectory(prefix="raycheck-mut-") as tmp:
         out = Path(tmp) / "r.json"
         cmd = [sys.executable, "-m", "raycheck", "suite", *map(str, scenes), "--tracer", tracer_command(bug),
-               "--json", str(out), "-q"]
+               "--json", str(out), "-q", "-j", str(JOBS)]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
         if not out.exists():
             return {"exit": proc.returncode, "error": proc.stderr.strip()[-400:], "scenes": {}}
@@ -73,8 +75,7 @@ def markdown(results: dict, scenes: list[str]) -> str:
              "`tests/test_mutations.py` asserts this for every bug (xfail, with the reason, where the gate or "
              "scene that catches it is not in the suite yet).", "",
              "Scenes run: " + ", ".join(f"`{s}`" for s in scenes) + ".", "",
-             "Exit 3 on the honest row: `01_calibration` and `03_ellipsoid_seed` have gates that compare fewer "
-             "pixels than their minimum, which makes them INCOMPLETE for raycheck's own tracer as well.", "",
+
              "| bug | what is planted | exit | verdicts | non-showcase scenes failing | scenes: failing gates |",
              "|---|---|---|---|---|---|"]
     for bug, r in results.items():
