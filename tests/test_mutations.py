@@ -2,10 +2,9 @@
 
 Each case runs ``raycheck suite --tracer "python tests/mutants/mutant_tracer.py BUG {scene} -o {out}"``
 on a few small scenes and requires exit status 1 with at least two scenes other than the showcase
-failing; the honest wrapper (``none``) must pass the same scenes. Bugs that today's suite cannot
-catch are xfail with the reason (the scene or gate that will catch them is another helper's part of
-issue 9) -- the check itself is never weakened, and scenes numbered 28 and up (the new suite
-scenes) are added to those cases automatically. docs/mutation-matrix.md is the full bug x scenes
+failing; the honest wrapper (``none``) must pass the same scenes. A bug that the suite cannot
+catch yet is marked xfail with the reason (never by weakening the check); an xfail case also runs
+every scene numbered 28 and up. Today every case is expected to pass. docs/mutation-matrix.md is the full bug x scenes
 table (tests/mutants/matrix.py).
 
 A fast subset always runs; the whole matrix is marked slow.
@@ -28,11 +27,6 @@ HERE = Path(__file__).resolve().parent
 MUTANT = HERE / "mutants" / "mutant_tracer.py"
 SHOWCASE = "26_showcase"
 
-NEW_SCENES = "needs the new suite scenes of issue 9 (faults helper: 28_... onward)"
-Z_GATE = "needs the Z gate against the references' distance (pipeline helper)"
-AOV_FAIL = "needs a missing or misnamed lit.K to FAIL instead of dropping the shadow gates (pipeline helper)"
-FALLOFF = ("needs a falloff scene gated against POV-Ray (fade_power 2) and Mitsuba's direct render for "
-           "external tracers (faults + pipeline helpers)")
 
 # bug -> (scenes, xfail reason or None). Scenes are small ones that the matrix shows catching the bug.
 CASES: dict[str, tuple[list[str], str | None]] = {
@@ -42,24 +36,33 @@ CASES: dict[str, tuple[list[str], str | None]] = {
     "csg_difference_normals": (["19_csg_drilled_cube", "21_csg_half_sphere"], None),
     "blinn": (["02_sphere", "09_shadow"], None),
     "shadow_acne": (["09_shadow", "10_two_lights"], None),
-    "feelers_past_light": (["09_shadow", "10_two_lights"], NEW_SCENES),
-    "falloff_ignored": (["23_inverse_square"], FALLOFF),
-    "ior_inverted": (["14_glass_sphere", "15_glass_tir"], None),
-    "tir_ignored": (["15_glass_tir", "14_glass_sphere"], NEW_SCENES),
-    "lit_from_1": (["09_shadow", "10_two_lights"], AOV_FAIL),
-    "z_unnormalised": (["02_sphere", "09_shadow"], Z_GATE),
+    "feelers_past_light": (["28_occluder_beyond_light", "29_occluder_beyond_light_filtered"], None),
+    "falloff_ignored": (["30_falloff_near_light", "31_falloff_two_lights"], None),
+    "ior_inverted": (["32_refraction_lens", "33_tir_prism"], None),
+    "tir_ignored": (["15_glass_tir", "33_tir_prism"], None),
+    "lit_from_1": (["02_sphere", "04_cube"], None),
+    "z_unnormalised": (["02_sphere", "04_cube"], None),
     "rows_flipped": (["02_sphere", "04_cube"], None),
     "ambient_missing": (["02_sphere", "09_shadow"], None),
 }
-FAST = ("pixel_corners", "csg_difference_normals", "shadow_acne", "ior_inverted")
+# The likely cause the suite must print for the bug (reports.diagnosis through the pipeline), where the
+# references' frames carry what the rule reads (geometry: yes; shaded colours and shadow verdicts: not yet).
+EXPECTED_CAUSE = {"pixel_corners": "pixel centres or half-pixel shift", "z_unnormalised": "Z along the unnormalised ray",
+                  "camera_fov_vertical": "field of view or W/H convention", "rows_flipped": "row order or handedness"}
+
+# Always on (CI): three bugs on the same two small scenes, so the honest run covers them all.
+FAST = ("pixel_corners", "lit_from_1", "z_unnormalised")
 
 
 def _new_scenes() -> list[str]:
     return sorted(p.stem for p in BUILTIN_SUITE.glob("*.yaml") if p.stem[:2].isdigit() and int(p.stem[:2]) >= 28)
 
 
-def run_suite_with(bug: str, scenes: list[str], tmp_path: Path) -> tuple[int, dict]:
-    """Exit status and {scene: [failed gate keys]} of the suite with the mutant as --tracer."""
+def run_suite_with(bug: str, scenes: list[str], tmp_path: Path, causes: dict | None = None) -> tuple[int, dict]:
+    """Exit status and {scene: [failed gate keys]} of the suite with the mutant as --tracer.
+
+    ``causes``, if given, is filled with {scene: [likely causes]}.
+    """
     plant = subprocess.run([sys.executable, str(MUTANT), "--plant-only", bug], capture_output=True, text=True) \
         if bug != "none" else None
     assert plant is None or plant.returncode == 0, f"{bug} no longer plants: {plant.stderr}"
@@ -71,6 +74,8 @@ def run_suite_with(bug: str, scenes: list[str], tmp_path: Path) -> tuple[int, di
     res = json.loads(out.read_text())
     fails = {sc["name"]: [f"{g['name']}[{g['reference']}]" for g in sc["gates"] if g["status"] == "fail"]
              for sc in res["scenes"] if sc["status"] == "fail"}
+    if causes is not None:
+        causes.update({sc["name"]: sc.get("likely_causes") or [] for sc in res["scenes"]})
     return r.returncode, fails
 
 
@@ -94,10 +99,14 @@ def _params():
 def test_planted_bug_is_caught_by_two_non_showcase_scenes(references, tmp_path, bug, scenes, reason):
     if reason:
         scenes = scenes + [s for s in _new_scenes() if s not in scenes]
-    rc, fails = run_suite_with(bug, scenes, tmp_path)
+    causes: dict = {}
+    rc, fails = run_suite_with(bug, scenes, tmp_path, causes)
     catching = [s for s in fails if s != SHOWCASE]
     assert rc == 1, f"{bug}: the suite exited {rc}; failing: {fails}"
     assert len(catching) >= 2, f"{bug}: caught only by {fails}"
+    if bug in EXPECTED_CAUSE:
+        named = [s for s in catching if any(c.startswith(EXPECTED_CAUSE[bug]) for c in causes.get(s, []))]
+        assert named, f"{bug}: no failing scene names the likely cause {EXPECTED_CAUSE[bug]!r}: {causes}"
 
 
 def test_honest_wrapper_passes(references, tmp_path):

@@ -26,9 +26,11 @@ from mutant_tracer import MUTANTS  # noqa: E402
 from raycheck.reports.suite import BUILTIN_SUITE  # noqa: E402
 
 SHOWCASE = "26_showcase"
-DEFAULT_SCENES = ["01_calibration", "02_sphere", "03_ellipsoid_seed", "04_cube", "09_shadow", "10_two_lights",
-                  "13_mirror", "14_glass_sphere", "15_glass_tir", "16_filtered_shadows", "17_csg_union",
-                  "19_csg_drilled_cube", "21_csg_half_sphere", "23_inverse_square", "24_shear_matrix",
+JOBS = 2
+DEFAULT_SCENES = ["02_sphere", "04_cube", "09_shadow", "10_two_lights", "13_mirror", "15_glass_tir",
+                  "19_csg_drilled_cube", "21_csg_half_sphere", "23_inverse_square", "28_occluder_beyond_light",
+                  "29_occluder_beyond_light_filtered", "30_falloff_near_light", "31_falloff_two_lights",
+                  "32_refraction_lens", "33_tir_prism", "34_csg_difference_many", "35_csg_difference_cavities",
                   SHOWCASE]
 
 
@@ -36,7 +38,7 @@ def tracer_command(bug: str) -> str:
     return f"{sys.executable} {HERE / 'mutant_tracer.py'} {bug} {{scene}} -o {{out}}"
 
 
-def run_bug(bug: str, scenes: list[Path], *, timeout: float = 1200) -> dict:
+def run_bug(bug: str, scenes: list[Path], *, timeout: float = 1800) -> dict:
     """Run one bug (or ``none``) over scene files; returns {exit, scenes: {name: [failed gate keys]}}."""
     if bug != "none":
         plant = subprocess.run([sys.executable, str(HERE / "mutant_tracer.py"), "--plant-only", bug],
@@ -46,7 +48,7 @@ def run_bug(bug: str, scenes: list[Path], *, timeout: float = 1200) -> dict:
     with tempfile.TemporaryDirectory(prefix="raycheck-mut-") as tmp:
         out = Path(tmp) / "r.json"
         cmd = [sys.executable, "-m", "raycheck", "suite", *map(str, scenes), "--tracer", tracer_command(bug),
-               "--json", str(out), "-q"]
+               "--json", str(out), "-q", "-j", str(JOBS)]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
         if not out.exists():
             return {"exit": proc.returncode, "error": proc.stderr.strip()[-400:], "scenes": {}}
@@ -73,14 +75,17 @@ def markdown(results: dict, scenes: list[str]) -> str:
              "`tests/test_mutations.py` asserts this for every bug (xfail, with the reason, where the gate or "
              "scene that catches it is not in the suite yet).", "",
              "Scenes run: " + ", ".join(f"`{s}`" for s in scenes) + ".", "",
-             "| bug | what is planted | exit | non-showcase scenes failing | scenes: failing gates |",
-             "|---|---|---|---|---|"]
+
+             "| bug | what is planted | exit | verdicts | non-showcase scenes failing | scenes: failing gates |",
+             "|---|---|---|---|---|---|"]
     for bug, r in results.items():
         what = "honest wrapper (no bug)" if bug == "none" else MUTANTS[bug][1]
         detail = "; ".join(f"`{s}`: " + ", ".join(g for g in gates) for s, gates in r["scenes"].items()) or "—"
         if r.get("error"):
             detail = f"error: {r['error']}"
-        lines.append(f"| `{bug}` | {what} | {r['exit']} | {len(catchers(r))} | {detail} |")
+        v = (r.get("summary") or {}).get("verdicts") or {}
+        verdicts = ", ".join(f"{k} {n}" for k, n in v.items() if n) or "—"
+        lines.append(f"| `{bug}` | {what} | {r['exit']} | {verdicts} | {len(catchers(r))} | {detail} |")
     return "\n".join(lines) + "\n"
 
 
@@ -90,7 +95,13 @@ def main() -> int:
     ap.add_argument("--bugs", default="none," + ",".join(MUTANTS))
     ap.add_argument("-o", "--output", default=str(HERE.parent.parent / "docs" / "mutation-matrix.md"))
     ap.add_argument("--json")
+    ap.add_argument("--from-json", help="re-render the table from a --json file instead of running")
     a = ap.parse_args()
+    if a.from_json:
+        results = json.loads(Path(a.from_json).read_text())
+        names = [s for s in a.scenes.split(",") if s]
+        Path(a.output).write_text(markdown(results, names))
+        return 0
     names = [s for s in a.scenes.split(",") if s]
     paths = [BUILTIN_SUITE / f"{s}.yaml" for s in names]
     results = {}
