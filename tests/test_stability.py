@@ -11,7 +11,7 @@ import json
 import pytest
 
 from raycheck.reference.stability import CASES, run_case
-from raycheck.reference.stability.planted import naive_sphere_roots
+from raycheck.reference.stability.planted import float32_inverse, naive_sphere_roots, strict_edges
 
 KNOWN_FAILURES: dict = {}  # (case, precision) -> reason; empty since the cone's apex is solved in float64
 
@@ -39,6 +39,22 @@ def test_stable_discriminant_is_what_passes_s01(monkeypatch):
     monkeypatch.setattr(shapes.Sphere, "_roots", naive_sphere_roots)
     r = run_case("S01", precision="float32", fast=True)
     assert r.passed is False and r.wrong_outside_band > 0, r.line()
+
+
+def test_condition_scaled_criteria_still_catch_leaks_and_bad_inverses(monkeypatch):
+    # S08, S13 and S14 allow each ray an error that grows with its incidence condition number
+    # 1/|cos|; steep rays keep the catalogue's tolerances, so the classic defects still fail.
+    from raycheck.tracer import engine, shapes
+
+    with monkeypatch.context() as m:
+        m.setattr(shapes, "_edge_ok", strict_edges)  # shared edges belong to no triangle: leaks
+        for precision in ("float64", "float32"):
+            r = run_case("S08", precision=precision, fast=True)
+            assert r.passed is False and r.wrong_outside_band > 0, r.line()
+    with monkeypatch.context() as m:
+        m.setattr(engine.tf, "inverse", float32_inverse)  # object-space rays good to 1e-7 only
+        r = run_case("S14", precision="float64", fast=True)
+        assert r.passed is False, r.line()
 
 
 def test_stability_cli_exit_status(tmp_path, capsys, monkeypatch):

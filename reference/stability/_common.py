@@ -269,6 +269,20 @@ def _angle(a, b):
     return np.arctan2(s, c)
 
 
+def _incidence_condition(directions, normals):
+    """Condition number of a crossing's t: ``1 / |cos|`` of the ray with the surface normal, at least 1.
+
+    directions, normals : (n, 3). A perturbation of the surface by ``delta`` along
+    its normal moves the crossing by ``delta / |cos|`` along the ray, so near a
+    graze no t can be more accurate than ``eps |p| / |cos|``. inf where the cosine
+    is 0 or the normal undefined (an apex).
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = np.abs(np.sum(_unit(directions) * _unit(normals), axis=-1))
+        k = np.where(np.isfinite(c) & (c > 0), 1.0 / c, np.inf)
+    return np.maximum(k, 1.0)
+
+
 def _result(case: Case, ci: CaseInput, configs: list, *, error_label: str, message: str = "") -> CaseResult:
     passed = all(c["passed"] for c in configs)
     failing = [c["label"] for c in configs if not c["passed"]]
@@ -294,8 +308,13 @@ def _oracle(cfg: Config, node, o, d, *, t_min=0.0, scene_nodes=None):
     return ex
 
 
-def _hit_config(cfg: Config, tr: dict, *, t_tol: float, t_mask=None, band=None, extra=None) -> dict:
-    """Generic hit/miss + t check of one configuration."""
+def _hit_config(cfg: Config, tr: dict, *, t_tol: float, t_mask=None, band=None, extra=None, cond=None) -> dict:
+    """Generic hit/miss + t check of one configuration.
+
+    ``cond`` (n,) >= 1, optional: the condition number of each ray's t (see
+    :func:`_incidence_condition`); the relative t error of a ray is then judged
+    against ``t_tol * cond`` and ``worst_error`` reports ``max(error / cond)``.
+    """
     ex = cfg.exact
     band = cfg.band if band is None else band
     hit_t = np.asarray(tr["hit"], bool)
@@ -304,13 +323,18 @@ def _hit_config(cfg: Config, tr: dict, *, t_tol: float, t_mask=None, band=None, 
     wrong = (hit_t != hit_x) & (np.abs(margin) > band)
     both = hit_t & hit_x
     mask = both if t_mask is None else both & t_mask
-    err = _rel_err(tr["t"], ex["t"])[mask]
+    raw = _rel_err(tr["t"], ex["t"])[mask]
+    err = raw if cond is None else raw / np.asarray(cond, float)[mask]
     worst = _max(err)
     nonfinite = _nonfinite_hits(tr)
     out = {"label": cfg.label, "n": int(len(hit_x)), "band": band, "wrong": int(wrong.sum()),
            "worst_wrong_margin": _max(np.abs(margin[wrong])), "worst_error": worst, "t_tol": t_tol,
            "nonfinite": nonfinite, "tracer_s": float(tr.get("_s", 0.0)),
            "hits_oracle": int(hit_x.sum()), "hits_tracer": int(hit_t.sum())}
+    if cond is not None:
+        k = np.asarray(cond, float)[mask]
+        out.update(worst_raw_error=_max(raw), worst_condition=_max(k),
+                   rays_over_t_tol_unscaled=int(np.count_nonzero(raw > t_tol)))
     out["passed"] = out["wrong"] == 0 and worst <= t_tol and nonfinite == 0
     if extra:
         out.update(extra)

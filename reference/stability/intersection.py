@@ -14,8 +14,8 @@ from raycheck.tracer.transforms import translate as _T
 from .. import exact as X
 from ._common import (
     EPS, _DT, CaseInput, Config, NotAvailable, _case, _R, _Rgen, _unit, _rand_unit, _node, _scene, _round_rays,
-    _nonfinite_hits, _rel_err, _max, _result, _oracle, _oracle_config, _hit_config, _run_intersect,
-    _trace_intersect, _per_config, _trace_tl, _tlist_problems, _tlist_scale,
+    _nonfinite_hits, _rel_err, _max, _result, _oracle, _oracle_config, _hit_config, _incidence_condition,
+    _run_intersect, _trace_intersect, _per_config, _trace_tl, _tlist_problems, _tlist_scale,
 )
 
 
@@ -316,6 +316,25 @@ def _gen_s13(rng, *, n, precision):
     return CaseInput("S13", precision, n, configs)
 
 
+def _cone_condition(o, d, crossings):
+    """Per ray (n,): the largest incidence condition number over its crossings with the s = 0 cone.
+
+    The side x^2 + y^2 = (1 - z)^2 has the gradient (x, y, 1 - z) (0 at the apex: inf there), the base
+    z = 0 the normal (0, 0, -1). o, d (n, 3); crossings: n arrays of t. 1 where there are none.
+    """
+    out = np.ones(len(o))
+    for i, ts in enumerate(crossings):
+        ts = np.asarray(ts, float)
+        ts = ts[np.isfinite(ts)]
+        if not len(ts):
+            continue
+        p = o[i] + ts[:, None] * d[i]
+        base = np.abs(p[:, 2]) <= 1e-9 * (1 + np.abs(p).max(1))
+        n = np.where(base[:, None], [0.0, 0.0, -1.0], np.c_[p[:, 0], p[:, 1], 1.0 - p[:, 2]])
+        out[i] = float(np.max(_incidence_condition(np.broadcast_to(d[i], n.shape), n)))
+    return out
+
+
 def _check_s13(ci, tr):
     out = []
     eps = EPS[ci.precision]
@@ -327,11 +346,18 @@ def _check_s13(ci, tr):
         n_nan += int(np.count_nonzero(~np.all(np.isfinite(np.asarray(r["N"], float)[hit]), axis=1)))
         dn = np.linalg.norm(c.directions, axis=1)
         sc = _tlist_scale(c.exact["intervals"], dn)
-        # apex contacts may be reported as zero-length pairs (consistent); slivers inside the band may differ
-        bad, zero, differ = _tlist_problems(r["tlists"], c.exact["intervals"], eps, tol=c.band * sc + 1e3 * eps * sc,
-                                            short=c.band * sc + 1e3 * eps * sc)
+        # apex contacts may be reported as zero-length pairs (consistent); slivers inside the band may differ.
+        # A ray that leaves the side nearly along it (next to the apex) has an exit t good only to
+        # eps |p| / |cos|: the rounding allowance grows with that incidence condition number.
+        cond = _cone_condition(c.origins, c.directions, c.exact["crossings"])
+        tol = c.band * sc + 1e3 * eps * sc * cond
+        bad, zero, differ = _tlist_problems(r["tlists"], c.exact["intervals"], eps, tol=tol, short=tol)
+        _, _, differ_unscaled = _tlist_problems(r["tlists"], c.exact["intervals"], eps,
+                                                tol=c.band * sc + 1e3 * eps * sc, short=c.band * sc + 1e3 * eps * sc)
+        excused = differ_unscaled & ~differ
         res.update(nan_t_or_n=n_nan, malformed_tlists=int(bad.sum()), zero_length_pieces_info=int(zero.sum()),
-                   tlists_differ_from_oracle=int(differ.sum()))
+                   tlists_differ_from_oracle=int(differ.sum()), excused_by_condition_info=int(excused.sum()),
+                   least_condition_excused_info=float(np.min(cond[excused])) if excused.any() else 0.0)
         res["wrong"] = int(res["wrong"] + bad.sum() + differ.sum())
         res["passed"] = res["wrong"] == 0 and res["nonfinite"] == 0 and n_nan == 0
         out.append(res)
@@ -351,6 +377,7 @@ CASES: dict = {c.id: c for c in [
           "No NaN; caps still found; a 1e-12 tilt gives results continuous with tilt 0.",
           _gen_s12, _trace_intersect, _check_s12, n_full=10_000, n_fast=400),
     _case("S13", "Cone s = 0: generator-parallel and apex rays",
-          "No NaN in t or n; apex rays give consistent entry/exit pairs.", _gen_s13, _trace_tl, _check_s13,
+          "No NaN in t or n; apex rays give consistent entry/exit pairs (t-lists match the oracle's within the "
+          "band plus rounding scaled by the incidence condition number 1/|cos|).", _gen_s13, _trace_tl, _check_s13,
           n_full=10_000, n_fast=400),
 ]}

@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from ._common import (
-    EPS, CaseInput, Config, _case, _rand_unit, _node, _scene, _round_rays, _nonfinite_hits, _rel_err, _max,
+    EPS, CaseInput, Config, _case, _unit, _rand_unit, _node, _scene, _round_rays, _nonfinite_hits, _rel_err, _max,
     _result, _oracle, _oracle_config, _run_intersect, _per_config, _trace_tl, _tlist_problems, _tlist_scale,
 )
 
@@ -94,27 +94,67 @@ def _gen_s08(rng, *, n, precision):
     return CaseInput("S08", precision, n, [cfg])
 
 
+def _mesh_condition(V, F, o, d, *, slack=1e-6):
+    """Per ray (n,): the incidence condition number of its crossings with a mesh.
+
+    The largest ``1 / |cos|`` of the ray with the faces its line meets; a
+    crossing at an edge or a vertex counts every face within ``slack`` (in
+    barycentric coordinates) of it, so both faces of a silhouette edge count.
+    1 where the line meets no face. V (m, 3), F (k, 3), o, d (n, 3).
+    """
+    v0, e1, e2 = V[F[:, 0]], V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]
+    nf = _unit(np.cross(e1, e2))
+    out = np.ones(len(o))
+    for a in range(0, len(o), 2048):
+        oo, dd = o[a:a + 2048], d[a:a + 2048]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            pv = np.cross(dd[:, None, :], e2[None])
+            det = np.einsum("rfk,fk->rf", pv, e1)
+            tv = oo[:, None, :] - v0[None]
+            u = np.einsum("rfk,rfk->rf", tv, pv) / det
+            qv = np.cross(tv, e1[None])
+            v = np.einsum("rk,rfk->rf", dd, qv) / det
+            near = (u >= -slack) & (v >= -slack) & (u + v <= 1 + slack)
+            cos = np.abs(_unit(dd) @ nf.T)
+            k = np.where(near & (cos > 0), 1.0 / cos, np.where(near, np.inf, 1.0))
+        out[a:a + 2048] = np.max(k, axis=1)
+    return out
+
+
 def _check_s08(ci, tr):
     c = ci.configs[0]
     r = tr[c.label]
     eps = EPS[ci.precision]
     hit = np.asarray(r["hit"], bool)
-    # a leak: the oracle's ray enters the closed mesh by more than a graze (64 eps of the scale)
-    tau = 64 * eps * c.data["scale"]
+    # Rays aimed at edges and vertices cross faces at every angle; where one of those faces is
+    # nearly parallel to the ray, its crossing's t is only good to eps |p| / |cos| (the
+    # incidence condition number), so the allowances below grow with it (1 for steep rays).
+    node = c.scene.objects[0]
+    cond = _mesh_condition(node.params["vertices"], node.params["faces"], c.origins, c.directions)
+    # a leak: the oracle's ray enters the closed mesh by more than a graze (64 eps of the scale, times cond)
+    tau = 64 * eps * c.data["scale"] * cond
     leak = c.exact["hit"] & ~hit & (c.data["chord"] > tau)
     dn = np.linalg.norm(c.directions, axis=1)
     sc = _tlist_scale(c.exact["intervals"], dn)
-    bad, zero, differ = _tlist_problems(r["tlists"], c.exact["intervals"], eps, tol=1e3 * eps * sc,
-                                        short=1e3 * eps * sc)
+    bad, zero, differ = _tlist_problems(r["tlists"], c.exact["intervals"], eps, tol=1e3 * eps * sc * cond,
+                                        short=1e3 * eps * sc * cond)
+    _, _, differ_unscaled = _tlist_problems(r["tlists"], c.exact["intervals"], eps, tol=1e3 * eps * sc,
+                                            short=1e3 * eps * sc)
+    leak_unscaled = c.exact["hit"] & ~hit & (c.data["chord"] > 64 * eps * c.data["scale"])
     m = hit & c.exact["hit"]
     err = _max(_rel_err(np.asarray(r["t"])[m], c.exact["t"][m]))
     nonf = _nonfinite_hits(r)
+    excused = (leak_unscaled | differ_unscaled) & ~(leak | differ)
     res = {"label": c.label, "n": len(hit), "leaks": int(leak.sum()), "malformed_tlists": int(bad.sum()),
            "zero_length_pieces": int(zero.sum()), "tlists_differ_from_oracle": int(differ.sum()),
            "wrong": int(leak.sum() + bad.sum() + zero.sum() + differ.sum()), "worst_error": err,
-           "nonfinite": nonf, "tracer_s": r["_s"]}
+           "nonfinite": nonf, "tracer_s": r["_s"],
+           "excused_by_condition_info": int(excused.sum()),
+           "worst_condition_excused_info": _max(cond[excused]),
+           "least_condition_excused_info": float(np.min(cond[excused])) if excused.any() else 0.0}
     res["passed"] = res["wrong"] == 0 and nonf == 0
     return _result(CASES["S08"], ci, [res], error_label="rel t error (info: grazes allowed)")
+
 
 # ---------------------------------------------------------------------------
 # S09 -- degenerate triangles
@@ -229,7 +269,8 @@ def _check_s09(ci, tr):
 
 CASES: dict = {c.id: c for c in [
     _case("S08", "Closed jittered triangle mesh, rays at shared edges and vertices",
-          "0 leaks; multi-hits at equal t merged (t-lists match the oracle's, no zero-length pieces).",
+          "0 leaks; multi-hits at equal t merged (t-lists match the oracle's, no zero-length pieces); the "
+          "graze and t allowances scale with each ray's incidence condition number 1/|cos| (1 for steep rays).",
           _gen_s08, _trace_tl, _check_s08, n_full=20_000, n_fast=400),
     _case("S09", "Degenerate triangles",
           "No non-finite output; degenerate triangles (and rays in a triangle's plane) never hit; hit set "

@@ -11,7 +11,7 @@ import contextlib
 
 import numpy as np
 
-__all__ = ["naive_sphere_roots", "no_offset", "patched"]
+__all__ = ["float32_inverse", "naive_sphere_roots", "no_offset", "patched", "strict_edges"]
 
 
 @contextlib.contextmanager
@@ -41,3 +41,15 @@ def naive_sphere_roots(self, o, d):
 def no_offset(p, t, d, err=None):
     """``tracer.offsets.offset_distance`` returning 0: spawned rays start on the surface. p (n, 3)."""
     return np.zeros(len(p), p.dtype)
+
+
+def strict_edges(e, ex, ey):
+    """``tracer.shapes._edge_ok`` without the top-left rule: a point exactly on an edge is outside."""
+    return e > 0
+
+
+def float32_inverse(m):
+    """``tracer.transforms.inverse`` rounded to float32: about 1e-7 of error in every object-space ray."""
+    from raycheck.tracer import transforms
+
+    return transforms.inverse(m).astype(np.float32).astype(float)

@@ -11,7 +11,7 @@ from raycheck.tracer.transforms import scale as _S, translate as _T
 from .. import exact as X
 from ._common import (
     EPS, CaseInput, Config, _case, _Rgen, _unit, _rand_unit, _node, _scene, _round_rays, _nonfinite_hits, _max,
-    _angle, _result, _oracle_config, _hit_config, _run_intersect, _per_config, _same,
+    _angle, _result, _oracle_config, _hit_config, _incidence_condition, _run_intersect, _per_config, _same,
 )
 from .scale import _TOR, _torus_grazing
 
@@ -78,13 +78,18 @@ def _check_s14(ci, tr):
                         "nonfinite": 0, "worst_error": 0.0, "passed": False})
             continue
         mask = np.asarray(c.margin) > 1e-2
-        res = _hit_config(c, r, t_tol=1e-12, t_mask=mask)
+        # The 1e-12 holds for rays that cross the surface steeply; a world ray that grazes the
+        # thin ellipsoid has a t no float64 answer can give to 1e-12 (one ulp of the surface
+        # moves it by ulp / |cos|), so each ray's error is judged against 1e-12 times its
+        # incidence condition number (1 for steep rays).
+        res = _hit_config(c, r, t_tol=1e-12, t_mask=mask, cond=_incidence_condition(c.directions, c.exact["N"]))
         both = mask & np.asarray(r["hit"], bool) & c.exact["hit"]
         ang = _angle(np.asarray(r["N"], float)[both], c.exact["N"][both]) if both.any() else np.zeros(0)
         res["normal_error_rad"] = _max(ang)
         res["passed"] = res["passed"] and res["normal_error_rad"] <= 1e-6
         out.append(res)
-    return _result(CASES["S14"], ci, out, error_label="rel t error (margin > 1e-2)")
+    return _result(CASES["S14"], ci, out, error_label="rel t error / incidence condition (margin > 1e-2)")
+
 
 # ---------------------------------------------------------------------------
 # S20 -- bounding extents
@@ -190,7 +195,8 @@ def _check_s20(ci, tr):
 
 CASES: dict = {c.id: c for c in [
     _case("S14", "Near-singular transform R1 diag(1, 1, s) R2",
-          "f64: relative t error <= 1e-12 for s >= 1e-12 (margin > 1e-2); normal error <= 1e-6 rad. f32 with "
+          "f64: relative t error <= 1e-12 times the ray's incidence condition number 1/|cos| (1 for steep "
+          "rays) for s >= 1e-12 (margin > 1e-2); normal error <= 1e-6 rad. f32 with "
           "s = 1e-20: a clear error instead of NaN.", _gen_s14, _trace_s14, _check_s14,
           n_full=10_000, n_fast=300),
     _case("S20", "Bounding extents of transformed quadrics and the torus",
