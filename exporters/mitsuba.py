@@ -88,6 +88,7 @@ of Mitsuba's vertex storage (about 6e-8 relative) is not included.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -387,6 +388,17 @@ _CUBE_F = np.array([
 ])
 
 
+@functools.lru_cache(maxsize=64)
+def _cached_tess(key: tuple) -> _Tess:
+    # Object-space tessellations depend only on the shape's parameters and the target: a union of
+    # many equal spheres tessellates once. The arrays are shared, so callers never write to them.
+    kind, *args = key
+    t = {"sphere": _sphere_tess, "tapered_cylinder": _frustum_tess, "torus": _torus_tess}[kind](*args)
+    for x in (t.vertices, t.faces):
+        x.flags.writeable = False
+    return t
+
+
 def tessellate_primitive(node: Node, *, delta: float, max_triangles: int = DEFAULT_MAX_TRIANGLES,
                          halfspace_box: float | None = None) -> _Tess:
     """Object-space mesh of a primitive leaf with target sag ``delta`` (object units).
@@ -396,12 +408,13 @@ def tessellate_primitive(node: Node, *, delta: float, max_triangles: int = DEFAU
     """
     shape = node.shape
     if shape == "sphere":
-        return _sphere_tess(delta, max_triangles)
+        return _cached_tess(("sphere", float(delta), int(max_triangles)))
     if shape == "tapered_cylinder":
-        return _frustum_tess(float(node.params["s"]), bool(node.params.get("open", False)), delta, max_triangles)
+        return _cached_tess(("tapered_cylinder", float(node.params["s"]), bool(node.params.get("open", False)),
+                             float(delta), int(max_triangles)))
     if shape == "torus":
-        return _torus_tess(float(node.params["major_radius"]), float(node.params["minor_radius"]), delta,
-                           max_triangles)
+        return _cached_tess(("torus", float(node.params["major_radius"]), float(node.params["minor_radius"]),
+                             float(delta), int(max_triangles)))
     if shape == "cube":
         return _Tess(_CUBE_V.copy(), _orient_closed(_CUBE_V, _CUBE_F.copy()), 0.0, 0.0)
     if shape == "plane":
@@ -831,6 +844,10 @@ class _Ctx:
         if obj.is_csg:
             self.export_csg(i, obj, base)
             return
+        self.exp.tessellation_error[i] = self.export_leaf(i, obj, base)
+
+    def export_leaf(self, i: int, obj: Node, base: str) -> float:
+        """One primitive under shape key ``base`` (tiles and caps get suffixes); returns its error bound."""
         m = np.asarray(obj.world_from_object, float)
         a = _lin(m)
         det = np.linalg.det(a)
@@ -840,10 +857,8 @@ class _Ctx:
             c = math.sqrt(np.trace(a.T @ a) / 3.0)
             self.add(base, {"type": "sphere", "center": [float(x) for x in m[:3, 3]], "radius": c,
                             "bsdf": self.material(obj, base)}, i)
-            self.exp.tessellation_error[i] = 0.0
         elif shape == "cube":
             self.add(base, {"type": "cube", "to_world": _mat_list(m @ flip), "bsdf": self.material(obj, base)}, i)
-            self.exp.tessellation_error[i] = 0.0
         elif shape == "tapered_cylinder" and float(obj.params["s"]) == 1.0 and _keeps_circular(a):
             bsdf = self.material(obj, base)
             self.add(base, {"type": "cylinder", "to_world": _mat_list(m @ flip), "bsdf": bsdf}, i)
@@ -853,7 +868,6 @@ class _Ctx:
                 for key, tw in ((f"{base}_base", base_disk), (f"{base}_cap", cap)):
                     self.add(key, {"type": "disk", "to_world": _mat_list(tw), "bsdf": dict(bsdf)}, i)
                     self.exp.ambient_albedo[key] = self.exp.ambient_albedo[base]
-            self.exp.tessellation_error[i] = 0.0
         elif shape == "plane":
             eye = np.asarray(self.scene.camera.eye, float)
             tiles = _plane_tiles(m, eye, self.plane_h0, PLANE_RINGS)
@@ -862,7 +876,6 @@ class _Ctx:
                 key = base if j == 0 else f"{base}_tile{j:03d}"
                 self.add(key, {"type": "rectangle", "to_world": _mat_list(tw), "bsdf": dict(bsdf)}, i)
                 self.exp.ambient_albedo[key] = self.exp.ambient_albedo[base]
-            self.exp.tessellation_error[i] = 0.0
             missed = _plane_misses(self.scene, m, self.half, self.far)
             if missed:
                 self.exp.mismatches.append(
@@ -875,13 +888,13 @@ class _Ctx:
             if det < 0:
                 f = f[:, ::-1]
             self.add_mesh(base, MeshData(v, f.astype(np.uint32), None), obj, i)
-            self.exp.tessellation_error[i] = 0.0
         else:
             t = tessellate_primitive(obj, delta=self.delta_for(obj), max_triangles=self.max_tri)
             v = _points(m, t.vertices)
             f = t.faces[:, ::-1] if det < 0 else t.faces
             self.add_mesh(base, _leaf_submesh(obj, v, f, smooth=True), obj, i)
-            self.exp.tessellation_error[i] = _sigma_max(a) * t.bound
+            return _sigma_max(a) * t.bound
+        return 0.0
 
     def add_mesh(self, key: str, mesh: MeshData, leaf: Node, index: int) -> None:
         self.exp.meshes[key] = mesh
@@ -892,27 +905,93 @@ class _Ctx:
     # -- CSG --------------------------------------------------------------------
 
     def export_csg(self, i: int, obj: Node, base: str) -> None:
+        from raycheck.tracer.spec import LIMITS
+
+        # Stage 1: a union's operands (nested unions flattened) fall into groups whose bounding
+        # boxes overlap; disjoint groups need no boolean: each is exported on its own (a lone
+        # primitive keeps its analytic Mitsuba shape), only groups of several go through manifold3d.
+        groups = _overlap_groups(_union_operands(obj)) if obj.shape == "union" else [[obj]]
+        if not _bounded(obj):
+            self.exp.mismatches.append(
+                f"{self.where(obj)}: CSG with an unbounded half-space (plane) is clipped to a box around the "
+                "scene's bounded geometry; the box's faces are visible where the true solid extends to infinity")
+        lone = [g[0] for g in groups if len(g) == 1 and not g[0].is_csg]
+        booleans = [g for g in groups if not (len(g) == 1 and not g[0].is_csg)]
+        # Stage 2: tessellate by the error bound. A group's bound is the largest of its leaves', so
+        # no leaf of it is tessellated finer than that in world units (fewer triangles, same bound).
+        targets = [max(_sigma_max(_lin(leaf.world_from_object)) * self.delta_for(leaf)
+                       for op in g for leaf in op.leaves()) for g in booleans]
+        # Stage 3: bound the booleans' memory (about 0.7 kB per input triangle, all groups of the
+        # object together) before they run: past the limit the tessellation is coarsened to fit (the
+        # larger bound is recorded, and the gates follow it); what cannot fit is a clear error.
+        limit = int(LIMITS["mitsuba_csg_triangles"])
+        scale, tess, count = 1.0, {}, 0
+        for _ in range(6):
+            tess = {id(leaf): self.tessellate(leaf, scale, target)
+                    for g, target in zip(booleans, targets) for op in g for leaf in op.leaves()}
+            count = sum(len(t.faces) for t in tess.values())
+            if count <= limit:
+                break
+            scale *= 1.1 * count / limit
+        else:
+            raise ReferenceFailed(
+                f"{self.scene.source}: {self.where(obj)}: the Mitsuba export of this CSG object needs {count:,} "
+                f"triangles of mesh booleans, more than LIMITS['mitsuba_csg_triangles'] = {limit:,} even at a "
+                "coarser tessellation; split it into disjoint parts or simplify its meshes")
+        if scale > 1.0:
+            self.exp.mismatches.append(
+                f"{self.where(obj)}: tessellated {scale:.3g} times coarser than the default tolerance to keep its "
+                f"mesh booleans within LIMITS['mitsuba_csg_triangles'] = {limit:,} triangles (error bound recorded)")
+        bound, empty = 0.0, True
+        for leaf in lone:
+            bound = max(bound, self.export_leaf(i, leaf, f"{base}_{leaf.leaf_index:04d}"))
+            empty = False
+        for group in booleans:
+            b, had = self.export_boolean(i, obj, group, base, tess)
+            bound, empty = max(bound, b), empty and not had
+        if empty:
+            self.exp.mismatches.append(f"{self.where(obj)}: the CSG result is empty; nothing exported")
+        self.exp.tessellation_error[i] = bound
+
+    def tessellate(self, leaf: Node, scale: float, target: float) -> _Tess:
+        """A CSG leaf's object-space mesh: sag ``scale`` times the larger of its own target and ``target`` (world)."""
+        m = np.asarray(leaf.world_from_object, float)
+        a = _lin(m)
+        box = None
+        if leaf.shape == "plane":
+            # Half-space y < 0 clipped to a box that contains every bounded leaf.
+            a_inv = np.linalg.inv(a)
+            q = a_inv @ (self.centre - m[:3, 3])
+            box = 2.0 * (float(np.max(np.abs(q))) + _sigma_max(a_inv) * self.radius) + 1.0
+        delta = scale * max(self.delta_for(leaf), target / _sigma_max(a))
+        return tessellate_primitive(leaf, delta=delta, max_triangles=self.max_tri, halfspace_box=box)
+
+    def export_boolean(self, i: int, obj: Node, operands: list[Node], base: str, tess: dict) -> tuple[float, bool]:
+        """The union of ``operands`` (CSG subtrees of ``obj``) through manifold3d: (error bound, non-empty).
+
+        ``tess`` maps ``id(leaf)`` to the leaf's tessellation (object space).
+        """
         import manifold3d as mf
 
         origin: dict[int, Node] = {}
         leaf_bounds: dict[int, tuple[float, float]] = {}
 
+        def boolean(op: str, parts: list):
+            if len(parts) == 1:
+                return parts[0]
+            if op == "union":
+                return mf.Manifold.batch_boolean(parts, mf.OpType.Add)
+            if op == "intersection":
+                return mf.Manifold.batch_boolean(parts, mf.OpType.Intersect)
+            rest = parts[1] if len(parts) == 2 else mf.Manifold.batch_boolean(parts[1:], mf.OpType.Add)
+            return parts[0] - rest
+
         def build(node: Node):
             if node.is_csg:
-                parts = [build(c) for c in node.children]
-                out = parts[0]
-                for p in parts[1:]:
-                    out = out + p if node.shape == "union" else (out ^ p if node.shape == "intersection" else out - p)
-                return out
+                return boolean(node.shape, [build(c) for c in node.children])
             m = np.asarray(node.world_from_object, float)
             a = _lin(m)
-            box = None
-            if node.shape == "plane":
-                # Half-space y < 0 clipped to a box that contains every bounded leaf.
-                a_inv = np.linalg.inv(a)
-                q = a_inv @ (self.centre - m[:3, 3])
-                box = 2.0 * (float(np.max(np.abs(q))) + _sigma_max(a_inv) * self.radius) + 1.0
-            t = tessellate_primitive(node, delta=self.delta_for(node), max_triangles=self.max_tri, halfspace_box=box)
+            t = tess.pop(id(node))
             v = _points(m, t.vertices)
             f = t.faces[:, ::-1] if np.linalg.det(a) < 0 else t.faces
             mesh = mf.Mesh64(vert_properties=np.ascontiguousarray(v, np.float64),
@@ -927,20 +1006,15 @@ class _Ctx:
             leaf_bounds[man.original_id()] = (smax * t.bound, min(math.pi / 2, cond * t.normal_dev))
             return man
 
-        result = build(obj)
-        if not _bounded(obj):
-            self.exp.mismatches.append(
-                f"{self.where(obj)}: CSG with an unbounded half-space (plane) is clipped to a box around the "
-                "scene's bounded geometry; the box's faces are visible where the true solid extends to infinity")
+        result = boolean("union", [build(op) for op in operands])
         mesh = result.to_mesh64()
         verts = np.asarray(mesh.vert_properties, float)[:, :3]
         tris = np.asarray(mesh.tri_verts, np.int64)
         run_index = np.asarray(mesh.run_index, np.int64) // 3  # offsets into tri_verts, 3 per triangle
         run_ids = np.asarray(mesh.run_original_id, np.int64)
+        del result, mesh
         if len(tris) == 0:
-            self.exp.mismatches.append(f"{self.where(obj)}: the CSG result is empty; nothing exported")
-            self.exp.tessellation_error[i] = 0.0
-            return
+            return 0.0, False
         tri_origin = np.empty(len(tris), np.int64)
         for r in range(len(run_ids)):
             tri_origin[run_index[r]:run_index[r + 1]] = run_ids[r]
@@ -953,8 +1027,7 @@ class _Ctx:
                 ndev = max(ndev, leaf_bounds[oid][1])
         if bound > 0.0:
             bound *= _seam_factor(verts, tris, tri_origin, ndev)
-        self.exp.tessellation_error[i] = bound
-        for j, oid in enumerate(used):
+        for oid in used:
             leaf = origin.get(oid)
             if leaf is None:
                 raise ReferenceFailed(f"{self.scene.source}: {obj.path}: manifold3d returned triangles of an "
@@ -963,6 +1036,59 @@ class _Ctx:
             smooth = leaf.shape in ("sphere", "torus", "tapered_cylinder")
             key = f"{base}_{leaf.leaf_index:04d}"
             self.add_mesh(key, _leaf_submesh(leaf, verts, tris[sel], smooth), leaf, i)
+        return bound, True
+
+
+def _union_operands(node: Node) -> list[Node]:
+    """The operands of a union with nested unions flattened (their children are already in world space)."""
+    if node.is_csg and node.shape == "union":
+        return [x for c in node.children for x in _union_operands(c)]
+    return [node]
+
+
+def _node_box(node: Node) -> tuple[np.ndarray, np.ndarray] | None:
+    """A world box that contains the solid, or None when it is unbounded."""
+    if not node.is_csg:
+        return _leaf_box(node)
+    boxes = [_node_box(c) for c in node.children]
+    if node.shape == "union":
+        if any(b is None for b in boxes):
+            return None
+        return np.min([b[0] for b in boxes], 0), np.max([b[1] for b in boxes], 0)
+    if node.shape == "intersection":
+        boxes = [b for b in boxes if b is not None]
+        if not boxes:
+            return None
+        return np.max([b[0] for b in boxes], 0), np.min([b[1] for b in boxes], 0)
+    return boxes[0]
+
+
+def _overlap_groups(operands: list[Node]) -> list[list[Node]]:
+    """Operands in groups, connected by overlapping (or touching) bounding boxes; unbounded ones join all.
+
+    Two operands in different groups are disjoint solids, so the union's surface is the union of
+    their surfaces. Boxes are padded by 1e-9 of their size so that touching faces count as overlap.
+    """
+    boxes = [_node_box(n) for n in operands]
+    parent = list(range(len(operands)))
+
+    def find(k):
+        while parent[k] != k:
+            parent[k] = parent[parent[k]]
+            k = parent[k]
+        return k
+
+    pad = [None if b is None else 1e-9 * (1.0 + float(np.max(np.abs(np.concatenate(b))))) for b in boxes]
+    for x in range(len(operands)):
+        for y in range(x + 1, len(operands)):
+            bx, by = boxes[x], boxes[y]
+            if bx is None or by is None or bool(np.all(bx[0] - pad[x] <= by[1] + pad[y])
+                                                and np.all(by[0] - pad[y] <= bx[1] + pad[x])):
+                parent[find(x)] = find(y)
+    groups: dict[int, list[Node]] = {}
+    for k, n in enumerate(operands):
+        groups.setdefault(find(k), []).append(n)
+    return list(groups.values())
 
 
 def _seam_factor(verts: np.ndarray, tris: np.ndarray, tri_origin: np.ndarray, ndev: float) -> float:

@@ -367,3 +367,68 @@ def test15_clip_distances_follow_the_scene_not_its_position():
     assert near < 1e-3 and exp.camera["scale"] < 20
     assert any("float32" in m and "coordinates" in m for m in exp.mismatches)
     assert not any("coordinates" in m for m in mx.to_dict(make_scene([{"shape": "sphere"}])).mismatches)
+
+
+# ---- Large CSG unions: disjoint operands, the boolean budget -----------------------
+
+
+def _union(children, material="m"):
+    return [{"name": "u", "shape": "union", "material": material, "children": children}]
+
+
+def _ball(x, z=0.0, r=0.4):
+    return {"shape": "sphere", "transform": [{"scale": r}, {"translate": [x, 0, z]}]}
+
+
+def test16_disjoint_union_operands_need_no_boolean(monkeypatch):
+    import sys
+
+    # manifold3d is not even importable: a union of disjoint solids must not need it.
+    monkeypatch.setitem(sys.modules, "manifold3d", None)
+    kids = [_ball(x) for x in (-2.0, -1.0, 0.0, 1.0)] + [
+        {"shape": "cube", "transform": [{"scale": 0.3}, {"translate": [2.2, 0, 0]}]}]
+    scene = make_scene(_union(kids))
+    exp = mx.to_dict(scene)
+    shapes = {k: v for k, v in exp.scene_dict.items() if k.startswith("obj")}
+    assert sorted(v["type"] for v in shapes.values()) == ["cube"] + ["sphere"] * 4
+    assert set(exp.shape_ids[k] for k in shapes) == {0}
+    assert exp.tessellation_error == {0: 0.0}  # analytic: exact, where the boolean mesh had a sag
+    for leaf in scene.objects[0].leaves()[:4]:
+        v = shapes[f"obj0000_{leaf.leaf_index:04d}"]
+        np.testing.assert_allclose(v["center"], leaf.world_from_object[:3, 3])
+        assert v["radius"] == pytest.approx(0.4)
+
+
+def test17_only_overlapping_operands_go_through_booleans():
+    # Two overlapping balls and one far away: one boolean group (two submeshes) and one analytic sphere.
+    scene = make_scene(_union([_ball(0.0), _ball(0.5), _ball(3.0)]))
+    exp = mx.to_dict(scene)
+    types = {k: v["type"] for k, v in exp.scene_dict.items() if k.startswith("obj")}
+    assert types == {"obj0000_0000": "ply", "obj0000_0001": "ply", "obj0000_0002": "sphere"}
+    # The merged mesh has no vertex inside the other ball (the boolean ran).
+    for key, other in (("obj0000_0000", 0.5), ("obj0000_0001", 0.0)):
+        v = exp.meshes[key].vertices
+        assert np.all(np.linalg.norm(v - [other, 0, 0], axis=1) >= 0.4 - 1e-3)
+    assert 0 < exp.tessellation_error[0] < 1e-3
+
+
+def test18_boolean_budget_coarsens_then_refuses(monkeypatch):
+    from raycheck.tracer import spec
+    from raycheck.tracer.errors import ReferenceFailed
+
+    scene = make_scene(_union([_ball(0.0), _ball(0.5)]))
+    fine = mx.to_dict(scene)
+    monkeypatch.setitem(spec.LIMITS, "mitsuba_csg_triangles", 4000)
+    coarse = mx.to_dict(scene)
+    assert any("LIMITS['mitsuba_csg_triangles']" in m for m in coarse.mismatches)
+    assert coarse.tessellation_error[0] > fine.tessellation_error[0]  # the larger bound is recorded
+    assert sum(len(m.faces) for m in coarse.meshes.values()) <= 4000
+    # Fixed meshes cannot be coarsened: a clear error naming the limit.
+    v = [[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1], [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]]
+    f = [[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4], [2, 3, 7], [2, 7, 6], [1, 2, 6],
+         [1, 6, 5], [0, 4, 7], [0, 7, 3]]
+    monkeypatch.setitem(spec.LIMITS, "mitsuba_csg_triangles", 20)
+    boxes = make_scene(_union([{"shape": "mesh", "vertices": v, "faces": f},
+                               {"shape": "mesh", "vertices": v, "faces": f, "transform": [{"translate": [1, 0, 0]}]}]))
+    with pytest.raises(ReferenceFailed, match=r"24 triangles of mesh booleans, more than LIMITS"):
+        mx.to_dict(boxes)

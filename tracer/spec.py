@@ -42,6 +42,11 @@ LIMITS = {
     "condition_number": 1e12,
 }
 
+# The Mitsuba export's mesh booleans (exporters.mitsuba): input triangles per group of
+# overlapping CSG operands (about 0.7 kB of manifold3d memory each); past it the export
+# tessellates more coarsely (and records the larger error bound).
+LIMITS["mitsuba_csg_triangles"] = 1_000_000
+
 
 class _Ctx:
     """Where we are while validating: the file, for error messages."""
