@@ -348,7 +348,279 @@ def op_selftest(job: dict, jobdir: Path, arrays: dict) -> tuple[dict, dict]:
     return {"lo": np.array(lo, np.float64).ravel(), "hi": np.array(hi, np.float64).ravel()}, {}
 
 
-OPS = {"aov": op_aov, "direct": op_direct, "oracle": op_oracle, "shadow": op_shadow, "selftest": op_selftest}
+# ---- The Whitted light tree ----------------------------------------------------------
+#
+# A deterministic Whitted integrator over Mitsuba's own geometry: every ray of the tree is
+# intersected by ``scene.ray_intersect`` and every shadow feeler by ``ray_test`` (or, for
+# filtered shadows, by successive intersections), camera rays come from the exported sensor
+# at pixel centres, and the shading is our model (ambient, Phong per light, reflection,
+# refraction with TIR, adaptive depth control) evaluated in float64 from a side table of
+# materials per shape. The tree is followed as a wavefront: each generation of rays is one
+# batch, so the llvm variant compiles a handful of kernels whatever the depth.
+
+NL_MIN = 1e-10  # a light is skipped where N.L < 1e-10 (as our tracer and POV-Ray)
+MAX_SHADOW_CROSSINGS = 64
+MAX_CONTINUATIONS = 64
+_MATERIAL_FIELDS = ("ambient", "diffuse", "specular", "shininess", "reflect", "transmit", "ior")
+
+
+class _Geometry:
+    """Batched ``ray_intersect`` / ``ray_test`` in either variant, numpy in and out (float64)."""
+
+    def __init__(self, scene, variant: str, lut: dict, keys: list):
+        self.scene = scene
+        self.scalar = variant.startswith("scalar")
+        self.lut = lut
+        self.key_pos = {k: i for i, k in enumerate(keys)}
+        self.trace_s = 0.0
+
+    def intersect(self, o: np.ndarray, d: np.ndarray, maxt: np.ndarray | None = None) -> dict:
+        """Nearest hits: ``t`` (inf on a miss), ``p``, ``n`` (geometric), ``ns`` (shading), ``shape`` (-1 on a miss)."""
+        import drjit as dr
+        import mitsuba as mi
+
+        n = len(o)
+        out = {"t": np.full(n, np.inf), "p": np.zeros((n, 3)), "n": np.zeros((n, 3)), "ns": np.zeros((n, 3)),
+               "shape": np.full(n, -1, np.int64)}
+        if n == 0:
+            return out
+        t0 = time.perf_counter()
+        if self.scalar:
+            for i in range(n):
+                ray = mi.Ray3f(mi.Point3f(*o[i].tolist()), mi.Vector3f(*d[i].tolist()))
+                if maxt is not None:
+                    ray.maxt = float(maxt[i])
+                si = self.scene.ray_intersect(ray)
+                if si.is_valid():
+                    out["t"][i] = si.t
+                    out["p"][i] = list(si.p)
+                    out["n"][i] = list(si.n)
+                    out["ns"][i] = list(si.sh_frame.n)
+                    out["shape"][i] = self.key_pos[si.shape.id()]
+        else:
+            ray = _rays(mi, dr, o, d)
+            if maxt is not None:
+                ray.maxt = mi.Float(np.ascontiguousarray(maxt, np.float32))
+            si = self.scene.ray_intersect(ray)
+            valid_dr = si.is_valid()
+            reg_dr = dr.reinterpret_array(mi.UInt32, si.shape)
+            dr.eval(si.t, si.p, si.n, si.sh_frame.n, valid_dr, reg_dr)
+            valid = np.array(valid_dr, bool)
+            out["t"] = np.where(valid, np.array(si.t, np.float64), np.inf)
+            out["p"] = np.array(si.p, np.float64).T
+            out["n"] = np.array(si.n, np.float64).T
+            out["ns"] = np.array(si.sh_frame.n, np.float64).T
+            out["shape"] = np.where(valid, _map_ids(np.array(reg_dr, np.int64), self.lut), -1)
+        self.trace_s += time.perf_counter() - t0
+        return out
+
+    def occluded(self, o: np.ndarray, d: np.ndarray, maxt: np.ndarray) -> np.ndarray:
+        import drjit as dr
+        import mitsuba as mi
+
+        if len(o) == 0:
+            return np.zeros(0, bool)
+        t0 = time.perf_counter()
+        if self.scalar:
+            res = np.zeros(len(o), bool)
+            for i in range(len(o)):
+                ray = mi.Ray3f(mi.Point3f(*o[i].tolist()), mi.Vector3f(*d[i].tolist()))
+                ray.maxt = float(maxt[i])
+                res[i] = bool(self.scene.ray_test(ray))
+        else:
+            ray = _rays(mi, dr, o, d)
+            ray.maxt = mi.Float(np.ascontiguousarray(maxt, np.float32))
+            hit = self.scene.ray_test(ray)
+            dr.eval(hit)
+            res = np.array(hit, bool)
+        self.trace_s += time.perf_counter() - t0
+        return res
+
+
+def _camera_rays(scene, variant: str) -> tuple[np.ndarray, np.ndarray]:
+    """The exported sensor's rays through pixel centres, row-major from the top row: (o, d), (rows*cols, 3)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    sensor = scene.sensors()[0]
+    nc, nr = (int(x) for x in sensor.film().size())
+    rows, cols = np.mgrid[0:nr, 0:nc]
+    u = ((cols.ravel() + 0.5) / nc).astype(np.float64)
+    v = ((rows.ravel() + 0.5) / nr).astype(np.float64)
+    if variant.startswith("scalar"):
+        o = np.zeros((len(u), 3))
+        d = np.zeros((len(u), 3))
+        for i in range(len(u)):
+            ray, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(float(u[i]), float(v[i])), mi.Point2f(0.5, 0.5))
+            o[i] = list(ray.o)
+            d[i] = list(ray.d)
+        return o, d
+    ray, _ = sensor.sample_ray(mi.Float(0.0), mi.Float(0.5), mi.Point2f(mi.Float(u.astype(np.float32)),
+                                                                        mi.Float(v.astype(np.float32))),
+                               mi.Point2f(0.5, 0.5))
+    dr.eval(ray.o, ray.d)
+    return np.array(ray.o, np.float64).T, np.array(ray.d, np.float64).T
+
+
+def _offset(p: np.ndarray, n: np.ndarray, d: np.ndarray, rel: float) -> np.ndarray:
+    """Origins of rays leaving ``p`` along ``d``: ``rel (1 + max|p|)`` along the normal, on ``d``'s side."""
+    side = np.where(np.einsum("ij,ij->i", n, d) >= 0, 1.0, -1.0)
+    return p + n * (side * rel * (1.0 + np.max(np.abs(p), axis=1)))[:, None]
+
+
+def op_whitted(job: dict, jobdir: Path, arrays: dict) -> tuple[dict, dict]:
+    """RGB of the Whitted light tree at pixel centres, (rows, cols, 3) float64."""
+    o_ = job["options"]
+    t0 = time.perf_counter()
+    scene = load_scene(_without_emitters(job["scene"], None), jobdir)
+    load_s = time.perf_counter() - t0
+    keys, lut = shape_table(scene, job["variant"])
+    geo = _Geometry(scene, job["variant"], lut, keys)
+    # The side table: one row per shape in scene.shapes() order, the last row for a miss.
+    mats = o_["materials"]
+    missing = [k for k in keys if k not in mats]
+    if missing:
+        raise RuntimeError(f"no material recorded for shape keys {missing[:5]}")
+    colour = np.array([mats[k]["color"] for k in keys] + [[0.0, 0.0, 0.0]], np.float64)
+    table = {f: np.array([float(mats[k][f]) for k in keys] + [0.0], np.float64) for f in _MATERIAL_FIELDS}
+    lights = [(np.asarray(l["position"], float), np.asarray(l["color"], float), l["falloff"] == "inverse_square")
+              for l in o_["lights"]]
+    ambient = np.asarray(o_["ambient_light"], float)
+    background = np.asarray(o_["background"], float)
+    max_depth = int(o_["max_depth"])
+    bailout = float(o_["adc_bailout"])
+    rel = float(o_["offset"])
+    filtered = bool(o_["transparent_shadows"])
+    sensor_film = scene.sensors()[0].film().size()
+    nc, nr = int(sensor_film[0]), int(sensor_film[1])
+    img = np.zeros((nr * nc, 3))
+    o, d = _camera_rays(scene, job["variant"])
+    d = d / np.linalg.norm(d, axis=1)[:, None]
+    # One generation: rays with their pixel, multiplier (the product of kr / kt factors that
+    # scales what they bring back), adaptive-depth weight, depth and ior-1 continuation count.
+    gen = {"o": o, "d": d, "pix": np.arange(len(o)), "mult": np.ones(len(o)), "w": np.ones(len(o)),
+           "depth": np.ones(len(o), np.int64), "cont": np.zeros(len(o), np.int64)}
+    generations, rays = 0, 0
+    t1 = time.perf_counter()
+    while len(gen["o"]):
+        generations += 1
+        rays += len(gen["o"])
+        nxt = {k: [] for k in gen}
+        h = geo.intersect(gen["o"], gen["d"])
+        hit = h["shape"] >= 0
+        np.add.at(img, gen["pix"][~hit], gen["mult"][~hit, None] * background)
+        sel = np.nonzero(hit)[0]
+        if len(sel) == 0:
+            break
+        D = gen["d"][sel]
+        p = h["p"][sel]
+        ng = h["n"][sel]
+        ns = h["ns"][sel]
+        row = h["shape"][sel]
+        C = colour[row]
+        ka, kd, ks, shin, kr, kt, ior = (table[f][row] for f in _MATERIAL_FIELDS)
+        alpha = 1.0 - kt
+        cos_out = np.einsum("ij,ij->i", ns, D)
+        N = np.where((cos_out > 0)[:, None], -ns, ns)  # facing the ray
+        I = (alpha * ka)[:, None] * C * ambient
+        Dn = D - 2.0 * np.einsum("ij,ij->i", D, N)[:, None] * N
+        for q, lc, inv_sq in lights:
+            L = q - p
+            dist = np.linalg.norm(L, axis=1)
+            Lh = L / np.maximum(dist, 1e-300)[:, None]
+            nl = np.einsum("ij,ij->i", N, Lh)
+            facing = nl >= NL_MIN
+            s = facing.astype(float)
+            j = np.nonzero(facing & ((kd > 0) | (ks > 0)))[0]
+            if len(j):
+                s[j] = _feeler(geo, _offset(p[j], ng[j], Lh[j], rel), q, table["transmit"], filtered, rel)
+            lcs = lc[None, :] * s[:, None]
+            if inv_sq:
+                lcs = lcs / (dist * dist)[:, None]
+            I += np.where(facing, kd * nl, 0.0)[:, None] * alpha[:, None] * C * lcs
+            c = np.einsum("ij,ij->i", Dn, Lh)
+            spec = np.zeros(len(sel))
+            hl = np.nonzero(facing & (c > 0) & (ks > 0))[0]
+            with np.errstate(over="ignore", under="ignore"):
+                spec[hl] = ks[hl] * np.power(c[hl], shin[hl])
+            I += spec[:, None] * lcs
+        np.add.at(img, gen["pix"][sel], gen["mult"][sel, None] * I)
+        # Children: refraction (continuation at ior 1, TIR), then reflection, as our tracer.
+        w, m, dep, cont, pix = gen["w"][sel], gen["mult"][sel], gen["depth"][sel], gen["cont"][sel], gen["pix"][sel]
+
+        def spawn(j, dirs, mult, weight, depth, conts):
+            keep = (weight >= bailout) & (depth <= max_depth)
+            j = j[keep]
+            if len(j) == 0:
+                return
+            nxt["o"].append(_offset(p[j], ng[j], dirs[keep], rel))
+            nxt["d"].append(dirs[keep])
+            nxt["pix"].append(pix[j])
+            nxt["mult"].append(mult[keep])
+            nxt["w"].append(weight[keep])
+            nxt["depth"].append(depth[keep])
+            nxt["cont"].append(conts[keep])
+
+        tir = np.zeros(len(sel), bool)
+        tr = np.nonzero((kt > 0) & (kt > bailout))[0]
+        if len(tr):
+            entering = cos_out[tr] < 0
+            eta = np.where(entering, 1.0 / ior[tr], ior[tr])
+            straight = ior[tr] == 1.0
+            Dt, Nt = D[tr], N[tr]
+            cc = -np.einsum("ij,ij->i", Dt, Nt)
+            k = 1.0 + eta * eta * (cc * cc - 1.0)
+            tir_here = (k < 0) & ~straight
+            tir[tr] = tir_here
+            T = eta[:, None] * Dt + (eta * cc - np.sqrt(np.maximum(k, 0.0)))[:, None] * Nt
+            T = T / np.linalg.norm(T, axis=1)[:, None]
+            T = np.where(straight[:, None], Dt, T)
+            go = ~tir_here & ~(straight & (cont[tr] >= MAX_CONTINUATIONS))
+            a = go & straight
+            spawn(tr[a], T[a], m[tr[a]] * kt[tr[a]], w[tr[a]] * kt[tr[a]], dep[tr[a]], cont[tr[a]] + 1)
+            b = go & ~straight
+            spawn(tr[b], T[b], m[tr[b]] * kt[tr[b]], w[tr[b]] * kt[tr[b]], dep[tr[b]] + 1, cont[tr[b]])
+            jt = tr[tir_here]
+            spawn(jt, Dn[jt], m[jt], w[jt] * kt[jt], dep[jt] + 1, cont[jt])  # TIR: added unfiltered
+        jr = np.nonzero((kr > 0) & ~tir)[0]
+        spawn(jr, Dn[jr], m[jr] * kr[jr], w[jr] * kr[jr], dep[jr] + 1, cont[jr])
+        gen = {k: (np.concatenate(v) if v else np.zeros((0, 3) if k in ("o", "d") else 0,
+                                                       np.int64 if k in ("pix", "depth", "cont") else float))
+               for k, v in nxt.items()}
+    walk_s = time.perf_counter() - t1
+    return ({"rgb": img.reshape(nr, nc, 3)},
+            {"load_s": load_s, "trace_s": geo.trace_s, "render_s": walk_s, "generations": generations,
+             "rays": rays, "shape_keys": keys})
+
+
+def _feeler(geo: _Geometry, o: np.ndarray, q: np.ndarray, transmit: np.ndarray, filtered: bool,
+            rel: float) -> np.ndarray:
+    """Light (n,) in [0, 1] reaching the light at ``q`` from origins ``o``: binary, or filtered by transmit."""
+    seg = q[None, :] - o
+    maxt = np.full(len(o), 1.0 - 1e-6)  # the unnormalised direction: t = 1 at the light
+    if not filtered:
+        return np.where(geo.occluded(o, seg, maxt), 0.0, 1.0)
+    s = np.ones(len(o))
+    active = np.arange(len(o))
+    oo, dd = o, seg
+    for _ in range(MAX_SHADOW_CROSSINGS):
+        if len(active) == 0:
+            break
+        h = geo.intersect(oo, dd, np.full(len(oo), 1.0 - 1e-6))
+        hit = h["shape"] >= 0
+        k = np.where(hit, transmit[np.where(hit, h["shape"], -1)], 1.0)
+        s[active[hit]] *= k[hit]
+        go = hit & (k > 0)
+        if not go.any():
+            break
+        active = active[go]
+        oo = _offset(h["p"][go], h["n"][go], dd[go], rel)
+        dd = q[None, :] - oo
+    return s
+
+
+OPS = {"aov": op_aov, "direct": op_direct, "oracle": op_oracle, "shadow": op_shadow, "selftest": op_selftest,
+       "whitted": op_whitted}
 
 
 def main(argv: list[str]) -> int:
