@@ -188,6 +188,13 @@ class MitsubaExport:
         True when the ``shading='local'`` export's direct render equals our
         local terms exactly: every mismatch is one of ``direct_light_notes``.
         (Tessellated objects are stated separately, in ``tessellation_error``.)
+    shape_materials : dict of str to dict
+        Per shape key, our material of the leaf it comes from (``color``,
+        ``ambient``, ``diffuse``, ``specular``, ``shininess``, ``reflect``,
+        ``transmit``, ``ior``, and ``leaf``, its leaf index): CSG leaves with
+        their own materials keep them. The Whitted reference reads its
+        materials from here, not from the exported BSDFs (which are blends
+        divided by K).
     """
 
     scene_dict: dict
@@ -206,6 +213,7 @@ class MitsubaExport:
     adc_bailout: float = 1 / 255
     max_depth: int = 5
     direct_light_notes: list[str] = field(default_factory=list)
+    shape_materials: dict[str, dict] = field(default_factory=dict)
 
     @property
     def direct_light_blockers(self) -> list[str]:
@@ -535,6 +543,13 @@ def _local_bsdf(mat: Material, factor: float) -> dict:
     return {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": _rgb(rho)}}
 
 
+def _material_record(mat: Material, leaf: Node) -> dict:
+    """Our material of one shape key, as plain data (the Whitted reference's side table)."""
+    return {"color": [float(c) for c in mat.color], "ambient": float(mat.ambient), "diffuse": float(mat.diffuse),
+            "specular": float(mat.specular), "shininess": float(mat.shininess), "reflect": float(mat.reflect),
+            "transmit": float(mat.transmit), "ior": float(mat.ior), "leaf": int(leaf.leaf_index)}
+
+
 def _has_local(mat: Material) -> bool:
     return mat.specular > 0.0 or max(_rho(mat)) > 0.0
 
@@ -859,11 +874,15 @@ class _Ctx:
     def add(self, key: str, entry: dict, index: int) -> None:
         self.sd[key] = entry
         self.exp.shape_ids[key] = index
+        if "bsdf" in entry:  # tiles and caps share the material of the leaf exported just before them
+            self.exp.shape_materials[key] = self._last_material
+
 
     def material(self, leaf: Node, key: str) -> dict:
         mat = leaf.material
         assert mat is not None
         self.exp.ambient_albedo[key] = _ambient(mat)
+        self._last_material = _material_record(mat, leaf)
         return _bsdf(mat, self.exp.shading, self.where(leaf), self.exp.mismatches, self.exp.radiance_scale,
                      self.exp.direct_light_notes)
 

@@ -54,6 +54,7 @@ __all__ = [
     "export",
     "render_aov",
     "render_direct",
+    "render_whitted",
     "ray_oracle",
     "shadow_oracle",
     "INSTALL_HINT",
@@ -481,6 +482,65 @@ def render_direct(scene: Scene, *, spp: int = 1, timeout: float = DEFAULT_TIMEOU
                            wall_time=float(res["wall_s"]), trace_time=float(res["render_s"]),
                            load_time=float(res["load_s"]), light_times=[float(x) for x in np.atleast_1d(res["light_s"])],
                            mismatches=mismatches, notes=notes, cache_hit=hit)
+
+
+WHITTED_OFFSET = 1e-6  # secondary-ray offset, times (1 + max|p|), along the geometric normal
+
+
+def render_whitted(scene: Scene, *, timeout: float = DEFAULT_TIMEOUT, variant: str | None = None,
+                   no_cache: bool = False, offset: float = WHITTED_OFFSET) -> ReferenceRender:
+    """Mitsuba's geometry under our Whitted light tree: a second reference for mirrors and glass.
+
+    Every ray of the tree (camera rays from the exported sensor at pixel
+    centres, reflected, refracted, totally internally reflected and ior-1
+    continuation rays, shadow feelers) is traced by Mitsuba's ``ray_intersect``
+    / ``ray_test``; the shading is our model, evaluated in float64 in the
+    worker from ``MitsubaExport.shape_materials`` (one material per shape key,
+    CSG leaves included) and the scene's lights, ambient light and background:
+    ambient, Phong per light (N.L < 1e-10 skipped), ``reflect`` and
+    ``transmit`` children, TIR added unfiltered, black past ``max_depth``,
+    ``render.adc_bailout`` (default 1/255: a branch whose weight falls below it
+    ends) and binary or filtered (``transparent_shadows``) feelers. Secondary
+    rays start ``offset (1 + max|p|)`` along the geometric normal on the side
+    they leave (Mitsuba's own spawn offset, 8.9e-5 (1 + max|p|), moves glass
+    images by about 2e-3).
+
+    Returns
+    -------
+    ReferenceRender
+        ``frame`` ``R``, ``G``, ``B`` (float64, (rows, cols)); ``notes`` give
+        the rays traced and the generations of the tree.
+    """
+    exp, variant = _resolve(scene, variant, shading="local")
+    rs = scene.render
+    options = {"materials": exp.shape_materials,
+               "lights": [{"position": [float(x) for x in l.position], "color": [float(c) for c in l.color],
+                           "falloff": l.falloff} for l in scene.lights],
+               "ambient_light": [float(x) for x in rs.ambient_light], "background": [float(x) for x in rs.background],
+               "max_depth": int(rs.max_depth), "adc_bailout": float(getattr(rs, "adc_bailout", 1 / 255)),
+               "transparent_shadows": bool(rs.transparent_shadows), "offset": float(offset)}
+    key = cache.cache_key(renderer="mitsuba", op="whitted", scene=_canonical(exp),
+                          options=json.dumps(options, sort_keys=True), version=version(), variant=variant)
+
+    def compute():
+        out, meta, wall = _run_worker("whitted", exp, variant, timeout=timeout, options=options)
+        out["wall_s"] = np.float64(wall)
+        out["render_s"] = np.float64(meta["render_s"])
+        out["trace_s"] = np.float64(meta["trace_s"])
+        out["load_s"] = np.float64(meta["load_s"])
+        out["rays"] = np.int64(meta["rays"])
+        out["generations"] = np.int64(meta["generations"])
+        return out
+
+    res, hit = cache.cached(key, compute, no_cache=no_cache)
+    rgb = res["rgb"].astype(np.float64)
+    frame = {"R": rgb[..., 0], "G": rgb[..., 1], "B": rgb[..., 2]}
+    mismatches = [m for m in exp.mismatches if m.startswith("coordinates:") or "tessellat" in m]
+    return ReferenceRender(frame=frame, variant=variant, version=version(), spp=1,
+                           wall_time=float(res["wall_s"]), trace_time=float(res["trace_s"]),
+                           load_time=float(res["load_s"]), mismatches=mismatches,
+                           notes=[f"{int(res['rays'])} rays in {int(res['generations'])} generations of the tree"],
+                           cache_hit=hit, renderer="mitsuba-whitted")
 
 
 # ---- Oracles ---------------------------------------------------------------------
