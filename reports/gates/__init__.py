@@ -16,17 +16,17 @@ from raycheck.tracer.errors import SceneError
 from .base import PRECISIONS, STATUSES, Gate, GateInputs, GateResult, gate_message, judge, threshold
 from .csg import CSG, CSG_MIN_IOU, CSG_TLISTS
 from .geometry import DEPTH, HITS, NORMALS, OBJECTS, POSITIONS, Comparison, compare_frames, worst_pixels
-from .shading import SHADING, SHADING_TOLERANCE, shading_errors
+from .shading import SHADING, SHADING_TOLERANCE, SHADING_WHITTED, shading_errors
 from .shadows import SHADOWS, SHADOWS_ON_OFF
 
 __all__ = ["REGISTRY", "REFERENCE_NAMES", "Gate", "GateInputs", "GateResult", "Comparison", "compare_frames",
            "gate_message", "judge", "threshold", "missing_aovs", "validate_suite_block", "gates_markdown",
            "STATUSES", "PRECISIONS", "CSG_MIN_IOU", "SHADING_TOLERANCE", "shading_errors", "worst_pixels",
            "HITS", "OBJECTS", "POSITIONS", "DEPTH", "NORMALS", "SHADOWS", "SHADOWS_ON_OFF", "CSG", "CSG_TLISTS",
-           "SHADING", "DEFAULTS"]
+           "SHADING", "SHADING_WHITTED", "DEFAULTS"]
 
 REGISTRY: dict[str, Gate] = {g.name: g for g in (HITS, OBJECTS, POSITIONS, DEPTH, NORMALS, SHADOWS, SHADOWS_ON_OFF,
-                                                 CSG, CSG_TLISTS, SHADING)}
+                                                 CSG, CSG_TLISTS, SHADING, SHADING_WHITTED)}
 REFERENCE_NAMES = ("povray", "mitsuba")
 # Names a scene's suite.gates block may use beyond the gates: tolerances that are not a gate's threshold.
 _EXTRA_KEYS = {"shading_outliers": SHADING.thresholds}

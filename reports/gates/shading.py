@@ -9,7 +9,7 @@ from raycheck.reference import metrics
 from .base import Gate, GateInputs, GateResult, threshold
 from .geometry import worst_pixels
 
-__all__ = ["SHADING", "SHADING_TOLERANCE", "shading_errors"]
+__all__ = ["SHADING", "SHADING_WHITTED", "SHADING_TOLERANCE", "shading_errors"]
 
 # Per-pixel tolerance (override: suite.gates.shading); the gate's threshold is the fraction of pixels
 # allowed over it (override: suite.gates.shading_outliers).
@@ -63,3 +63,33 @@ SHADING = _Shading(
     "per channel of the linear colour (half-float steps where POV-Ray's value exceeds 1); Mitsuba, 1e-4 relative "
     "on direct-light shading. At most 0.1% may (shading_outliers): secondary rays and shadow feelers that graze a "
     "silhouette legitimately land on different sides of it.")
+
+
+class _WhittedShading(Gate):
+    """The full light tree against Mitsuba's Whitted render (reference.mitsuba.render_whitted).
+
+    ``extra``: ``ours_rgb``, ``ref_rgb`` (rows, cols, 3) and ``region`` (rows, cols) bool. The per-pixel
+    tolerance is absolute per channel (SHADING_TOLERANCE['mitsuba_whitted'], override: suite.gates
+    shading: {mitsuba_whitted: ...}); the threshold is the fraction of pixels allowed over it.
+    """
+
+    def evaluate(self, inp: GateInputs) -> GateResult:
+        ours_rgb, ref_rgb, region = inp.extra["ours_rgb"], inp.extra["ref_rgb"], inp.extra["region"]
+        tol = threshold(inp.scene, "shading", "mitsuba_whitted", SHADING_TOLERANCE)
+        err = np.abs(np.asarray(ours_rgb, float) - np.asarray(ref_rgb, float)).max(-1)
+        units = err / tol
+        over = region & (units > 1.0)
+        n = int(region.sum())
+        details = {"max_abs": float(err[region].max()) if n else 0.0, "pixels_over": int(over.sum()),
+                   "interior_pixels": n, "tolerance": tol}
+        thr = self.threshold(inp.scene, inp.reference)
+        return self.result(inp, f"interior pixels more than {tol:.3g} off in a channel (fraction)",
+                           over.sum() / max(n, 1), pixels=n, details=details, worst_pixels=worst_pixels(units, over),
+                           allowance=f"{thr:.3g} of pixels may exceed the per-pixel tolerance (grazing secondary rays)")
+
+
+SHADING_WHITTED = _WhittedShading(
+    "shading_whitted", ("mitsuba",), ("R", "G", "B", "id"), 10, {"mitsuba": 1e-3},
+    "Scenes with mirrors or glass and exact (untessellated) Mitsuba geometry: the tracer's image against the Whitted "
+    "light tree traced through Mitsuba's geometry (reference.mitsuba.render_whitted); the fraction of interior "
+    "pixels more than 1e-4 off (absolute, per channel), at most 0.1%.")

@@ -106,6 +106,8 @@ def _extra(name, data: RefData, comp, ours, out: CompareOutput):
     elif name == "shading":
         region = comp.interior & comp.same
         ex.update(ours_rgb=data.shaded_ours, ref_rgb=data.shaded, region=region)
+    elif name == "shading_whitted":
+        ex.update(ours_rgb=stack_rgb(ours.frame), ref_rgb=data.whitted, region=comp.interior & comp.same)
     return ex
 
 

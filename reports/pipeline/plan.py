@@ -144,6 +144,7 @@ def _plan_shading(scene, plan: ScenePlan, rp: RefPlan) -> None:
     exp = mitsuba.export(scene)
     rp.export_notes = list(exp.mismatches)
     rp.tessellation_error = dict(exp.tessellation_error)
+    _plan_whitted(scene, plan, rp, exp)
     local = mitsuba.export(scene, shading="local")
     reasons = []
     exact = getattr(local, "direct_light_exact", None)
@@ -161,3 +162,16 @@ def _plan_shading(scene, plan: ScenePlan, rp: RefPlan) -> None:
         return
     rp.gates.append("shading")
     rp.shading = "full" if plan.external else "local"
+
+
+def _plan_whitted(scene, plan: ScenePlan, rp: RefPlan, exp) -> None:
+    """Mirrors and glass: gate the whole light tree against Mitsuba's Whitted render where its geometry is exact."""
+    leaves = [l.material for l in scene.leaves() if l.material is not None]
+    if not any(m.reflect > 0 or m.transmit > 0 for m in leaves):
+        return
+    if any(e > 0 for e in exp.tessellation_error.values()):
+        plan.left_out.append({"what": "mitsuba shading_whitted gate",
+                              "why": "some objects are tessellated for Mitsuba (their shading normals and "
+                                     "silhouettes differ)"})
+        return
+    rp.gates.append("shading_whitted")

@@ -54,6 +54,7 @@ class RefData:
     allowed: np.ndarray | None = None               # extra allowed position error, world units
     exact: np.ndarray | None = None                 # pixels whose object the reference represents exactly
     exceeds_one: bool = False
+    whitted: np.ndarray | None = None               # Mitsuba's Whitted render (shading_whitted), linear RGB
 
 
 def _hit_points(ours: dict):
@@ -170,6 +171,11 @@ def _mitsuba(scene, plan: ScenePlan, ours: OursOutput, task, data: RefData):
     if "shadows" in rp.gates:
         data.occluded = _occluded(scene, ours.frame,
                                   lambda p, n: mitsuba.shadow_oracle(scene, p, normals=n, no_cache=no_cache), t)
+    if "shading_whitted" in rp.gates:
+        t0 = time.perf_counter()
+        w = mitsuba.render_whitted(scene, no_cache=no_cache)
+        t.update(whitted_wall_s=time.perf_counter() - t0, whitted_trace_s=w.trace_time)
+        data.whitted = stack_rgb(w.frame)
     # The direct-light render: gated where the plan says it is exact, and shown whenever Mitsuba rendered.
     t0 = time.perf_counter()
     try:
