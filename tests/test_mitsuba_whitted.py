@@ -74,3 +74,14 @@ def test_export_records_a_material_per_shape_key():
         assert by_leaf[leaf.leaf_index]["color"] == list(leaf.material.color)
     assert {tuple(m["color"]) for m in by_leaf.values()} == {(0.9, 0.2, 0.15), (0.2, 0.35, 0.9)}
     assert set(exp.shape_materials) == set(exp.shape_ids)  # every shape key, plane tiles included
+
+
+def test_whitted_honours_adc_bailout(mitsuba):
+    # render.adc_bailout 0.9 ends the mirror's reflected branches (weight 0.85): both drop them alike.
+    scene = load_scene(SUITE / "13_mirror.yaml")
+    cut = dataclasses.replace(scene, render=dataclasses.replace(scene.render, adc_bailout=0.9))
+    ref_cut = mitsuba.render_whitted(cut)
+    assert _max_abs(cut, ref_cut) <= 1e-4
+    ref = mitsuba.render_whitted(scene)
+    assert max(float(np.max(np.abs(ref.frame[c] - ref_cut.frame[c]))) for c in "RGB") > 1e-2
+    assert int(ref_cut.notes[0].split()[0]) == int(np.prod(scene.camera.resolution))  # no secondary rays
