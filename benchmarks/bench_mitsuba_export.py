@@ -70,7 +70,9 @@ def _child(name: str) -> None:
     except Exception as e:  # a clear error past the limits is a result too
         out.update(ok=False, error=f"{type(e).__name__}: {e}")
     out["seconds"] = time.perf_counter() - t0
-    out["peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    out["peak_rss_bytes"] = ru.ru_maxrss * 1024
+    out["cpu_s"] = ru.ru_utime + ru.ru_stime  # less sensitive than wall time to a busy machine
     print(json.dumps(out))
 
 
@@ -95,7 +97,7 @@ def main(argv=None) -> int:
         rows[-1]["wall_s"] = time.perf_counter() - t0
         r = rows[-1]
         if r.get("ok"):
-            print(f"{name:22s} {r['seconds']:7.2f} s  peak {r['peak_rss_bytes'] / 2**30:5.2f} GiB  "
+            print(f"{name:22s} {r['seconds']:7.2f} s (cpu {r['cpu_s']:.1f} s)  peak {r['peak_rss_bytes'] / 2**30:5.2f} GiB  "
                   f"{r['triangles']:>9,d} triangles  PLY {r['ply_bytes'] / 1e6:7.1f} MB  "
                   f"{r['analytic_shapes']} analytic  bound {r['tessellation_error']:.3g}")
         else:
