@@ -35,7 +35,8 @@ def scene_doc(name: str) -> dict:
     elif name == "union100_overlapping":
         for i in range(100):
             a = 2 * math.pi * i / 100
-            kids.append({"shape": "sphere", "transform": [{"scale": 0.5}, {"translate": [6 * math.cos(a), 0.3 * math.sin(7 * a), 6 * math.sin(a)]}]})
+            centre = [6 * math.cos(a), 0.3 * math.sin(7 * a), 6 * math.sin(a)]
+            kids.append({"shape": "sphere", "transform": [{"scale": 0.5}, {"translate": centre}]})
     elif name == "union100_mixed":
         for c in range(10):
             for j in range(10):
@@ -97,7 +98,8 @@ def main(argv=None) -> int:
         rows[-1]["wall_s"] = time.perf_counter() - t0
         r = rows[-1]
         if r.get("ok"):
-            print(f"{name:22s} {r['seconds']:7.2f} s (cpu {r['cpu_s']:.1f} s)  peak {r['peak_rss_bytes'] / 2**30:5.2f} GiB  "
+            print(f"{name:22s} {r['seconds']:7.2f} s (cpu {r['cpu_s']:.1f} s)  "
+                  f"peak {r['peak_rss_bytes'] / 2**30:5.2f} GiB  "
                   f"{r['triangles']:>9,d} triangles  PLY {r['ply_bytes'] / 1e6:7.1f} MB  "
                   f"{r['analytic_shapes']} analytic  bound {r['tessellation_error']:.3g}")
         else:

@@ -1002,7 +1002,7 @@ class _Ctx:
             bound = max(bound, self.export_leaf(i, leaf, f"{base}_{leaf.leaf_index:04d}"))
             empty = False
         for group in booleans:
-            b, had = self.export_boolean(i, obj, group, base, tess)
+            b, had = self.export_boolean(i, obj, group, base=base, tess=tess)
             bound, empty = max(bound, b), empty and not had
         if empty:
             self.exp.mismatches.append(f"{self.where(obj)}: the CSG result is empty; nothing exported")
@@ -1021,7 +1021,8 @@ class _Ctx:
         delta = scale * max(self.delta_for(leaf), target / _sigma_max(a))
         return tessellate_primitive(leaf, delta=delta, max_triangles=self.max_tri, halfspace_box=box)
 
-    def export_boolean(self, i: int, obj: Node, operands: list[Node], base: str, tess: dict) -> tuple[float, bool]:
+    def export_boolean(self, i: int, obj: Node, operands: list[Node], *, base: str,
+                       tess: dict) -> tuple[float, bool]:
         """The union of ``operands`` (CSG subtrees of ``obj``) through manifold3d: (error bound, non-empty).
 
         ``tess`` maps ``id(leaf)`` to the leaf's tessellation (object space).

@@ -533,7 +533,8 @@ def op_whitted(job: dict, jobdir: Path, arrays: dict) -> tuple[dict, dict]:
             s = facing.astype(float)
             j = np.nonzero(facing & ((kd > 0) | (ks > 0)))[0]
             if len(j):
-                s[j] = _feeler(geo, _offset(p[j], ng[j], Lh[j], rel), q, table["transmit"], filtered, rel)
+                s[j] = _feeler(geo, _offset(p[j], ng[j], Lh[j], rel), q, table["transmit"], filtered=filtered,
+                                 rel=rel)
             lcs = lc[None, :] * s[:, None]
             if inv_sq:
                 lcs = lcs / (dist * dist)[:, None]
@@ -548,7 +549,7 @@ def op_whitted(job: dict, jobdir: Path, arrays: dict) -> tuple[dict, dict]:
         # Children: refraction (continuation at ior 1, TIR), then reflection, as our tracer.
         w, m, dep, cont, pix = gen["w"][sel], gen["mult"][sel], gen["depth"][sel], gen["cont"][sel], gen["pix"][sel]
 
-        def spawn(j, dirs, mult, weight, depth, conts):
+        def spawn(j, dirs, *, mult, weight, depth, conts):
             keep = (weight >= bailout) & (depth <= max_depth)
             j = j[keep]
             if len(j) == 0:
@@ -577,13 +578,15 @@ def op_whitted(job: dict, jobdir: Path, arrays: dict) -> tuple[dict, dict]:
             T = np.where(straight[:, None], Dt, T)
             go = ~tir_here & ~(straight & (cont[tr] >= MAX_CONTINUATIONS))
             a = go & straight
-            spawn(tr[a], T[a], m[tr[a]] * kt[tr[a]], w[tr[a]] * kt[tr[a]], dep[tr[a]], cont[tr[a]] + 1)
+            spawn(tr[a], T[a], mult=m[tr[a]] * kt[tr[a]], weight=w[tr[a]] * kt[tr[a]], depth=dep[tr[a]],
+                  conts=cont[tr[a]] + 1)
             b = go & ~straight
-            spawn(tr[b], T[b], m[tr[b]] * kt[tr[b]], w[tr[b]] * kt[tr[b]], dep[tr[b]] + 1, cont[tr[b]])
+            spawn(tr[b], T[b], mult=m[tr[b]] * kt[tr[b]], weight=w[tr[b]] * kt[tr[b]], depth=dep[tr[b]] + 1,
+                  conts=cont[tr[b]])
             jt = tr[tir_here]
-            spawn(jt, Dn[jt], m[jt], w[jt] * kt[jt], dep[jt] + 1, cont[jt])  # TIR: added unfiltered
+            spawn(jt, Dn[jt], mult=m[jt], weight=w[jt] * kt[jt], depth=dep[jt] + 1, conts=cont[jt])  # TIR: unfiltered
         jr = np.nonzero((kr > 0) & ~tir)[0]
-        spawn(jr, Dn[jr], m[jr] * kr[jr], w[jr] * kr[jr], dep[jr] + 1, cont[jr])
+        spawn(jr, Dn[jr], mult=m[jr] * kr[jr], weight=w[jr] * kr[jr], depth=dep[jr] + 1, conts=cont[jr])
         gen = {k: (np.concatenate(v) if v else np.zeros((0, 3) if k in ("o", "d") else 0,
                                                        np.int64 if k in ("pix", "depth", "cont") else float))
                for k, v in nxt.items()}
@@ -593,7 +596,7 @@ def op_whitted(job: dict, jobdir: Path, arrays: dict) -> tuple[dict, dict]:
              "rays": rays, "shape_keys": keys})
 
 
-def _feeler(geo: _Geometry, o: np.ndarray, q: np.ndarray, transmit: np.ndarray, filtered: bool,
+def _feeler(geo: _Geometry, o: np.ndarray, q: np.ndarray, transmit: np.ndarray, *, filtered: bool,
             rel: float) -> np.ndarray:
     """Light (n,) in [0, 1] reaching the light at ``q`` from origins ``o``: binary, or filtered by transmit."""
     seg = q[None, :] - o
