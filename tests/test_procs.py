@@ -224,7 +224,8 @@ def test_no_descendant_or_folder_survives_a_signal(tmp_path, sig, expected, pool
 # ---- real commands: POV-Ray, Mitsuba, a render ----------------------------------------
 
 
-@pytest.mark.parametrize("sig,expected", [(signal.SIGKILL, -9), (signal.SIGTERM, 143)], ids=["kill-9", "sigterm"])
+@pytest.mark.parametrize("sig,expected", [(signal.SIGKILL, -9), (signal.SIGTERM, 143), (signal.SIGINT, 130)],
+                         ids=["kill-9", "sigterm", "sigint"])
 def test_killed_povray_reference_leaves_nothing(tmp_path, sig, expected):
     require_reference("povray")
     scene = heavy_scene(tmp_path, resolution=(800, 600))
@@ -245,7 +246,8 @@ def test_killed_mitsuba_reference_leaves_nothing(tmp_path, sig, expected):
     assert rc == expected
 
 
-@pytest.mark.parametrize("sig,expected", [(signal.SIGKILL, -9), (signal.SIGTERM, 143)], ids=["kill-9", "sigterm"])
+@pytest.mark.parametrize("sig,expected", [(signal.SIGKILL, -9), (signal.SIGTERM, 143), (signal.SIGINT, 130)],
+                         ids=["kill-9", "sigterm", "sigint"])
 def test_killed_render_leaves_nothing(tmp_path, sig, expected):
     scene = heavy_scene(tmp_path, resolution=(640, 480))
     proc = start_cli(["render", str(scene), "-q", "-o", str(tmp_path / "out.exr")], tmp_path,
