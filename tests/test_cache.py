@@ -179,13 +179,13 @@ def _fill(n: int, size: int = 50_000) -> list[str]:
 
 def test_prune_removes_least_recently_used_first(cdir):
     keys = _fill(10)
-    sizes = {k: (cdir / f"{k}.npz").stat().st_size for k in keys}  # equal to a few bytes of metadata
+    # Entry sizes differ by a few bytes (their metadata), so sum the real ones.
+    sizes = {k: (cdir / f"{k}.npz").stat().st_size for k in keys}
     cache.cached(keys[0], lambda: pytest.fail("should be a hit"))  # a hit makes entry 0 the most recent
-    kept = [keys[0], keys[7], keys[8], keys[9]]
-    n, freed = cache.prune(sum(sizes[k] for k in kept) + 2)
+    n, freed = cache.prune(sizes[keys[0]] + sum(sizes[k] for k in keys[7:]))
     assert n == 6 and freed == sum(sizes[k] for k in keys[1:7])
     left = {p.stem for p in cdir.glob("*.npz")}
-    assert left == set(kept)
+    assert left == {keys[0], keys[7], keys[8], keys[9]}
 
 
 def test_size_cap_from_the_environment(cdir, monkeypatch):
@@ -215,8 +215,8 @@ def test_cache_command(cdir, capsys):
     assert main(["cache", "info", "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["location"] == str(cdir) and info["entries"] == 6 and info["damaged"] == 1
-    size = max((cdir / f"{k}.npz").stat().st_size for k in keys[3:])
-    assert main(["cache", "prune", "--max-size", str(3 * size + 2)]) == 0
+    keep = sum((cdir / f"{k}.npz").stat().st_size for k in keys[3:])  # sizes differ by a few bytes
+    assert main(["cache", "prune", "--max-size", str(keep)]) == 0
     assert "removed 3 files" in capsys.readouterr().out
     assert {p.stem for p in cdir.glob("*.npz")} == set(keys[3:])
     assert main(["cache", "info"]) == 0
