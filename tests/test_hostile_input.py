@@ -266,8 +266,7 @@ def test_duplicate_keys_are_errors(suffix, text, names, tmp_path, capsys):
 
 def test_merge_keys_may_still_be_overridden(tmp_path, capsys):
     p = tmp_path / "s.yaml"
-    p.write_text("base: &b {color: [1, 1, 1], diffuse: 0.5}\n" if False else
-                 "camera: {eye: [0, 0, 5], look_at: [0, 0, 0], fov: 40}\n"
+    p.write_text("camera: {eye: [0, 0, 5], look_at: [0, 0, 0], fov: 40}\n"
                  "materials:\n  a: &a {color: [1, 1, 1], diffuse: 0.5}\n  b: {<<: *a, diffuse: 0.7}\n"
                  "objects: [{shape: sphere, material: b}]\n")
     from raycheck.tracer import load_scene
