@@ -15,6 +15,8 @@ Intersection runs in two phases (as in pbrt):
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -22,11 +24,22 @@ import numpy as np
 
 from . import transforms as tf
 from .csg import TList, combine_all, first_hit
-from .errors import RenderError
+from .bvh import Bvh, build_bvh
+from .errors import RenderError, UsageError
 from .scene import Node, Scene
 from .shapes import Shape, make_shape, slab
 
-__all__ = ["Engine", "Hits", "ObjectStats", "intersect_rays", "object_tlists"]
+__all__ = ["Engine", "Hits", "ObjectStats", "intersect_rays", "object_tlists", "BACKENDS", "default_backend"]
+
+BACKENDS = ("numba", "numpy")
+
+
+def default_backend() -> str:
+    """``$RAYCHECK_BACKEND`` (numba or numpy), else numba."""
+    b = os.environ.get("RAYCHECK_BACKEND") or "numba"
+    if b not in BACKENDS:
+        raise UsageError(f"RAYCHECK_BACKEND={b!r}: pass one of {', '.join(BACKENDS)}")
+    return b
 
 INF = np.inf
 MATERIAL_FIELDS = ("ambient", "diffuse", "specular", "shininess", "reflect", "transmit", "ior")
@@ -122,6 +135,9 @@ class Engine:
         Working precision; defaults to the scene's ``render.precision``.
     extents : bool, optional
         Bounding-box culling; defaults to the scene's ``render.extents``.
+    backend : {'numba', 'numpy'}, optional
+        Compiled kernels (tracer.kernels) or the numpy reference path; defaults
+        to :func:`default_backend`. Both answer every query with the same hits.
 
     Notes
     -----
@@ -130,21 +146,36 @@ class Engine:
     Use :meth:`to_local` / :meth:`to_world` at the boundary.
     """
 
-    def __init__(self, scene: Scene, *, precision: str | None = None, extents: bool | None = None):
+    def __init__(self, scene: Scene, *, precision: str | None = None, extents: bool | None = None,
+                 backend: str | None = None):
         self.scene = scene
+        self.backend = backend or default_backend()
+        if self.backend not in BACKENDS:
+            raise UsageError(f"backend {self.backend!r}: pass one of {', '.join(BACKENDS)}")
+        self._local = threading.local()
+        self._compiled_lock = threading.Lock()
+        self._cs = None
         self.dtype = np.dtype(precision or scene.render.precision)
         self.extents = scene.render.extents if extents is None else extents
         self.shift = np.asarray(scene.camera.eye, float)
         local_from_world = tf.translate(-self.shift)
         self.leaves: list[_Leaf] = []
         self.objects: list[_Object] = []
+        self._leaf_shapes: dict = {}
         for i, node in enumerate(scene.objects):
+            first = len(self.leaves)
             tree = self._compile(node, local_from_world)
             lo, hi = self._bounds(node, local_from_world)
             bounded = bool(np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)))
             ob = _Object(i, node, tree, lo.astype(self.dtype), hi.astype(self.dtype), bounded)
-            ob.leaves = [l for l in self.leaves if l.index in {x.leaf_index for x in node.leaves()}]
+            # The leaves _compile just appended are this object's (one pass: O(leaves), not O(leaves^2)).
+            ob.leaves = self.leaves[first:]
             self.objects.append(ob)
+        if self.leaves:
+            # Object to world lengths, one batched SVD for all leaves.
+            lin = np.array([l.node.world_from_object[:3, :3] for l in self.leaves])
+            for l, s in zip(self.leaves, np.linalg.norm(lin, 2, axis=(1, 2))):
+                l.stretch = float(s)
         self.unbounded = [ob for ob in self.objects if not ob.bounded]
         self.bvh = _build_bvh([ob for ob in self.objects if ob.bounded])
         self._material_table()
@@ -155,7 +186,6 @@ class Engine:
         if node.is_csg:
             return _Csg(node.shape, [self._compile(c, local_from_world) for c in node.children])
         local_from_object = local_from_world @ node.world_from_object
-        inv = tf.inverse(local_from_object)
         if self.dtype == np.float32:
             # In float32 a transform this ill-conditioned leaves no correct digit in
             # object space, and its squares overflow into inf and NaN hits (S14): say so.
@@ -164,15 +194,14 @@ class Engine:
                 raise RenderError(f"{self.scene.source}: {node.path or 'object'}.transform: condition number "
                                   f"{cond:.3g} is beyond float32 (limit {FLOAT32_MAX_CONDITION:g}); "
                                   "render with precision: float64")
-        leaf = _Leaf(node, make_shape(node), tf.inverse(local_from_object), node.leaf_index,
-                     float(np.linalg.norm(node.world_from_object[:3, :3], 2)))
+        leaf = _Leaf(node, make_shape(node), tf.inverse(local_from_object), node.leaf_index, 0.0)
         self.leaves.append(leaf)
+        self._leaf_shapes[id(node)] = leaf.shape
         return leaf
 
     def _bounds(self, node: Node, local_from_world: np.ndarray):
         if not node.is_csg:
-            lo, hi = make_shape(node).bounds() if node.shape != "mesh" else (
-                node.params["vertices"].min(0), node.params["vertices"].max(0))
+            lo, hi = self._leaf_shapes[id(node)].bounds()
             return tf.aabb_of_box(local_from_world @ node.world_from_object, lo, hi)
         boxes = [self._bounds(c, local_from_world) for c in node.children]
         if node.shape == "union":
@@ -217,6 +246,8 @@ class Engine:
             blocker, not necessarily the nearest.
         """
         n = len(o)
+        if n and objects is None and self.backend == "numba":
+            return self._kernel_intersect(o, d, t_min, t_max, any_hit)
         q = _Query(self, o, d, t_min, t_max, any_hit)
         if n == 0:
             return q.result()
@@ -235,16 +266,84 @@ class Engine:
                         q.test(ob, np.arange(n), cull=False)
         return q.result()
 
-    def _visit(self, node: "_BvhNode", q: "_Query", idx: np.ndarray):
-        # Breadth-first over ray subsets: a node passes on only the rays that
-        # meet its box before the nearest hit found so far.
-        if node.object is not None:
-            q.test(node.object, idx, cull=True)
+    def _visit(self, bvh: "_ObjectBvh", q: "_Query", idx: np.ndarray, node: int = 0):
+        # Depth-first over ray subsets: a node passes on only the rays that
+        # meet its box before the nearest hit found so far; at a leaf, each
+        # object's own extent is tested (and counted) by _Query.test.
+        tr = bvh.tree
+        idx = q.cull(idx, tr.lo[node], tr.hi[node])
+        if not len(idx):
             return
-        idx = q.cull(idx, node.lo, node.hi)
-        if len(idx):
-            self._visit(node.left, q, idx)
-            self._visit(node.right, q, idx)
+        first, count = int(tr.first[node]), int(tr.count[node])
+        if count:
+            for j in tr.order[first:first + count]:
+                q.test(bvh.objects[j], idx, cull=True)
+            return
+        self._visit(bvh, q, idx, first)
+        self._visit(bvh, q, idx, first + 1)
+
+    # ---- the numba backend -------------------------------------------------------
+
+    def compiled(self):
+        """The scene's kernel tables (tracer.kernels.CompiledScene), built on first use."""
+        if self._cs is None:
+            with self._compiled_lock:
+                if self._cs is None:
+                    from ._jit import announce_compile
+                    from .kernels import CompiledScene
+
+                    announce_compile("kernels1")
+                    self._cs = CompiledScene(self)
+        return self._cs
+
+    def _kernel_intersect(self, o, d, t_min, t_max, any_hit: bool) -> Hits:
+        from .kernels.trace import trace
+
+        cs = self.compiled()
+        n = len(o)
+        dt = self.dtype
+        o = np.ascontiguousarray(o, dt)
+        d = np.ascontiguousarray(d, dt)
+        tmn = np.ascontiguousarray(np.broadcast_to(np.asarray(t_min, dt), (n,)))
+        tmx = np.ascontiguousarray(np.broadcast_to(np.asarray(t_max, dt), (n,)))
+        t = np.empty(n, dt)
+        obj = np.empty(n, np.int64)
+        leaf = np.empty(n, np.int64)
+        part = np.empty(n, np.int64)
+        sink = getattr(self._local, "sink", None)
+        counts = np.zeros((len(self.objects) if sink is not None else 0, 3), np.int64)
+        trace(o, d, tmn, tmx, any_hit, bool(self.extents), cs.S, cs.O, cs.T, cs.M, cs.K, t, obj, leaf, part,
+              counts)
+        if sink is not None:
+            for i in np.nonzero(counts[:, 0])[0]:
+                st = sink[i]
+                st.rays += int(counts[i, 0])
+                st.extent_hits += int(counts[i, 1])
+                st.primitive_tests += int(counts[i, 2])
+        sign = np.ones(n, np.int8)
+        if not cs.deferred:
+            if any_hit:
+                t = np.where(obj >= 0, 0.0, INF).astype(dt)
+            return Hits(t, obj, leaf, part, sign)
+        # Objects without kernels (CSG, tori): the numpy reference code, for the rays
+        # still open, against the best hits the kernels found.
+        q = _Query(self, o, d, tmn, tmx, any_hit)
+        hit = obj >= 0
+        q.best = np.where(hit, (-INF if any_hit else t), q.best).astype(dt)
+        q.obj, q.leaf, q.part = obj, leaf, part
+        idx = np.nonzero(~hit)[0] if any_hit else np.arange(n)
+        for ob in cs.deferred:
+            if len(idx):
+                q.test(ob, idx, cull=self.extents and ob.bounded)
+        return q.result()
+
+    def stats_sink(self, sink: list | None):
+        """Count extent statistics of this thread's queries into ``sink`` (one ObjectStats per object)."""
+        self._local.sink = sink
+
+    def _stats(self, ob: _Object) -> ObjectStats:
+        sink = getattr(self._local, "sink", None)
+        return ob.stats if sink is None else sink[ob.index]
 
     def _object_hit(self, ob: _Object, o, d, t_min):
         if isinstance(ob.tree, _Leaf) and ob.tree.shape.kind == "plane":
@@ -293,6 +392,16 @@ class Engine:
         hit = hits.leaf >= 0
         if not hit.any():
             return p, n_out, err
+        if self.backend == "numba":
+            from .kernels.surface import surface
+
+            cs = self.compiled()
+            kind, xf, par, mesh_of = cs.S
+            surface(np.ascontiguousarray(o, self.dtype), np.ascontiguousarray(d, self.dtype),
+                    np.ascontiguousarray(hits.t, self.dtype), np.ascontiguousarray(hits.leaf, np.int64),
+                    np.ascontiguousarray(hits.part, np.int64), np.ascontiguousarray(hits.sign, np.int8),
+                    kind, xf, par, cs.stretch, mesh_of, cs.M_fn, cs.M[2], p, n_out, err, cs.K[4])
+            return p, n_out, err
         p[hit] = o[hit] + hits.t[hit, None] * d[hit]
         for li in np.unique(hits.leaf[hit]):
             leaf = self.leaves_by_index[li]
@@ -325,28 +434,21 @@ class Engine:
 
 
 @dataclass
-class _BvhNode:
-    lo: np.ndarray
-    hi: np.ndarray
-    object: "_Object | None" = None
-    left: "_BvhNode | None" = None
-    right: "_BvhNode | None" = None
+class _ObjectBvh:
+    tree: Bvh  # over objects[i]'s extents (tracer.bvh: binned SAH, O(n log n))
+    objects: list
 
 
-def _build_bvh(objs: list) -> _BvhNode | None:
-    """A binary hierarchy of the objects' extents: median split on the widest axis."""
+def _build_bvh(objs: list) -> _ObjectBvh | None:
+    """The numpy path's hierarchy of the objects' extents (node boxes padded by a few ulps of the dtype)."""
     if not objs:
         return None
-    if len(objs) == 1:
-        return _BvhNode(objs[0].lo, objs[0].hi, object=objs[0])
-    lo = np.min([o.lo for o in objs], 0)
-    hi = np.max([o.hi for o in objs], 0)
-    centres = np.array([(o.lo + o.hi) / 2 for o in objs], float)
-    axis = int(np.argmax(centres.max(0) - centres.min(0)))
-    order = np.argsort(centres[:, axis], kind="stable")
-    half = len(objs) // 2
-    return _BvhNode(lo, hi, left=_build_bvh([objs[i] for i in order[:half]]),
-                    right=_build_bvh([objs[i] for i in order[half:]]))
+    from .kernels import _pad
+
+    lo = np.array([o.lo for o in objs], float).reshape(-1, 3)
+    hi = np.array([o.hi for o in objs], float).reshape(-1, 3)
+    lo, hi = _pad(lo, hi, objs[0].lo.dtype)
+    return _ObjectBvh(build_bvh(lo, hi), list(objs))
 
 
 class _Query:
@@ -393,19 +495,20 @@ class _Query:
 
     def cull(self, idx, lo, hi):
         near, far = self.box(idx, lo, hi)
-        keep = (near <= far) & (far > self.t_min[idx]) & (near < self.best[idx])
+        keep = (near <= far) & (far > self.t_min[idx]) & (near <= self.best[idx])
         return idx[keep]
 
     def test(self, ob: _Object, idx: np.ndarray, *, cull: bool):
-        st = ob.stats
+        st = self.eng._stats(ob)
         t0 = time.perf_counter()
         n_in = len(idx)
         if cull and n_in:
             near, far = self.box(idx, ob.lo, ob.hi)
             in_box = (near <= far) & (far > self.t_min[idx])
             st.extent_hits += int(np.count_nonzero(in_box))
-            # Rays whose box entry lies beyond the nearest hit so far cannot do better.
-            idx = idx[in_box & (near < self.best[idx])]
+            # Rays whose box entry lies beyond the nearest hit so far cannot do better
+            # (an entry at it may still tie, and ties go to the lower object index).
+            idx = idx[in_box & (near <= self.best[idx])]
         else:
             st.extent_hits += n_in
         t1 = time.perf_counter()
@@ -416,7 +519,8 @@ class _Query:
         t, leaf, part, sign = self.eng._object_hit(ob, self.o[idx], self.d[idx], self.t_min[idx])
         st.primitive_tests += len(idx)
         st.t_primitive += time.perf_counter() - t1
-        better = t < self.best[idx]
+        # Equal t: the lower object index wins, so no visiting order can show in the image.
+        better = (t < self.best[idx]) | ((t == self.best[idx]) & (ob.index < self.obj[idx]))
         if better.any():
             j = idx[better]
             self.obj[j] = ob.index
@@ -441,7 +545,7 @@ def _as_rays(engine: Engine, origins, directions):
 
 
 def intersect_rays(scene: Scene, origins, directions, *, t_min: float = 0.0, precision: str | None = None,
-                   extents: bool | None = None) -> dict:
+                   extents: bool | None = None, backend: str | None = None) -> dict:
     """Nearest hits of world rays against a scene.
 
     Parameters
@@ -459,7 +563,7 @@ def intersect_rays(scene: Scene, origins, directions, *, t_min: float = 0.0, pre
         top-level object, -1 on a miss; ``leaf`` (n,) int64; ``P`` (n, 3) world
         hit points; ``N`` (n, 3) outward unit normals (0 on a miss).
     """
-    eng = Engine(scene, precision=precision, extents=extents)
+    eng = Engine(scene, precision=precision, extents=extents, backend=backend)
     o, d = _as_rays(eng, origins, directions)
     h = eng.intersect(o, d, t_min=t_min)
     p, n, err = eng.surface(h, o, d)

@@ -1,0 +1,66 @@
+"""numba, configured once: the compile cache under raycheck's cache folder.
+
+The kernels are compiled with ``cache=True``. Their cache lives in
+``<raycheck cache>/numba`` (the same folder rule as reference.cache:
+``$RAYCHECK_CACHE_DIR``, else ``$XDG_CACHE_HOME/raycheck``, else
+``~/.cache/raycheck``), unless ``NUMBA_CACHE_DIR`` is set already. The first
+use in a fresh cache compiles (seconds) and says so in one line on stderr.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+from pathlib import Path
+
+__all__ = ["njit", "numba_cache_dir", "announce_compile", "KERNEL_OPTIONS"]
+
+
+def numba_cache_dir() -> Path:
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return Path(os.environ["NUMBA_CACHE_DIR"])
+    if os.environ.get("RAYCHECK_CACHE_DIR"):
+        base = Path(os.environ["RAYCHECK_CACHE_DIR"])
+    else:
+        root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        base = Path(root) / "raycheck"
+    return base / "numba"
+
+
+# Before numba is imported: it reads NUMBA_CACHE_DIR once.
+os.environ.setdefault("NUMBA_CACHE_DIR", str(numba_cache_dir()))
+
+import numba  # noqa: E402
+
+# Kernels: IEEE semantics (a division by zero is inf, as in numpy), no fast-math
+# (no reassociation, no FMA contraction): the same operations give the same bits.
+KERNEL_OPTIONS = dict(cache=True, nogil=True, error_model="numpy", fastmath=False)
+
+
+def njit(*args, **kw):
+    opts = {**KERNEL_OPTIONS, **kw}
+    return numba.njit(*args, **opts)
+
+
+_announced = threading.Lock()
+_done = [False]
+
+
+def announce_compile(tag: str):
+    """Say once per cache (one stderr line) that the kernels are being compiled."""
+    if _done[0]:
+        return
+    with _announced:
+        if _done[0]:
+            return
+        _done[0] = True
+        marker = numba_cache_dir() / f"raycheck-{tag}-numba{numba.__version__}.ok"
+        if marker.exists():
+            return
+        print(f"raycheck: compiling the numba kernels once (cached in {numba_cache_dir()})", file=sys.stderr)
+        try:
+            marker.parent.mkdir(parents=True, exist_ok=True)
+            marker.touch()
+        except OSError:
+            pass

@@ -1,0 +1,123 @@
+"""The numba backend: a scene compiled into flat tables for the kernels.
+
+:class:`CompiledScene` turns an :class:`~tracer.engine.Engine`'s objects into
+the tables of tracer/kernels/trace.py (see its docstring), builds the
+top-level BVH over the bounded objects the kernels handle and one BVH per
+mesh over its triangles (tracer.bvh, binned SAH). Objects it does not
+compile -- CSG trees and tori -- are listed in ``deferred``: the engine tests
+them with the numpy reference code, for the rays that reach their bounds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..bvh import build_bvh
+from .trace import CUBE, CYLINDER, MESH, PLANE, SPHERE, TORUS
+
+__all__ = ["CompiledScene", "KIND_CODES", "compiled_kinds"]
+
+KIND_CODES = {"sphere": SPHERE, "cube": CUBE, "tapered_cylinder": CYLINDER, "torus": TORUS, "plane": PLANE,
+              "mesh": MESH}
+compiled_kinds = frozenset({"sphere", "cube", "tapered_cylinder", "plane", "mesh"})
+
+
+def _pad(lo, hi, dtype):
+    # Node boxes in float64 around working-dtype boxes: pad by a few ulps of the dtype so
+    # that a box hit in the dtype is never a miss in float64.
+    tol = 64 * float(np.finfo(dtype).eps)
+    mag = np.abs(lo) + np.abs(hi) + 1e-300
+    return lo - tol * mag, hi + tol * mag
+
+
+class CompiledScene:
+    """Flat tables of one engine (built once, read-only, shared by every thread)."""
+
+    def __init__(self, eng):
+        dt = eng.dtype
+        eps = np.finfo(dt).eps
+        self.K = (dt.type(0), dt.type(1), dt.type(np.inf), dt.type(4 * eps), dt == np.float64)
+        leaves = sorted(eng.leaves, key=lambda l: l.index)
+        L = len(leaves)
+        kind = np.zeros(L, np.int64)
+        xf = np.zeros((L, 3, 4), dt)
+        par = np.zeros((L, 3))
+        stretch = np.zeros(L)
+        mesh_of = np.full(L, -1, np.int64)
+        mv, mfn, mtri, mnode = [], [], [], []
+        nlo, nhi, nfirst, ncount, norder = [], [], [], [], []
+        n_tri = n_node = n_ord = 0
+        for j, leaf in enumerate(leaves):
+            assert leaf.index == j
+            sh = leaf.shape
+            kind[j] = KIND_CODES[sh.kind]
+            xf[j] = leaf.object_from_world[:3, :4].astype(dt)
+            stretch[j] = leaf.stretch
+            if sh.kind == "tapered_cylinder":
+                par[j] = (sh.s, 1.0 if sh.open else 0.0, 8 * float(np.finfo(dt).eps))
+            elif sh.kind == "torus":
+                par[j] = (sh.R, sh.r, 0.0)
+            elif sh.kind == "mesh":
+                mesh_of[j] = len(mtri)
+                mtri.append(n_tri)
+                mv.append(np.concatenate([sh.v0, sh.v1, sh.v2], 1).astype(dt))
+                mfn.append(sh.face_normals.astype(dt))
+                live = sh.live
+                tri = np.stack([sh.v0[live], sh.v1[live], sh.v2[live]], 1)
+                bvh = None
+                if len(live):
+                    lo, hi = tri.min(1), tri.max(1)
+                    # Pad the triangles' boxes: a hit found in the dtype must lie inside its box.
+                    tol = 64 * float(np.finfo(dt).eps) * (np.abs(lo) + np.abs(hi)).max(1, keepdims=True)
+                    bvh = build_bvh(lo - tol, hi + tol)
+                if bvh is None:  # no live face: nothing to hit
+                    mnode.append(-1)
+                else:
+                    mnode.append(n_node)
+                    leafnode = bvh.count > 0
+                    nlo.append(bvh.lo)
+                    nhi.append(bvh.hi)
+                    nfirst.append(np.where(leafnode, bvh.first + n_ord, bvh.first + n_node))
+                    ncount.append(bvh.count)
+                    norder.append(live[bvh.order])
+                    n_node += bvh.nodes
+                    n_ord += len(bvh.order)
+                n_tri += len(sh.faces)
+        self.S = (kind, xf, par, mesh_of)
+        self.stretch = stretch
+        cat = lambda xs, shape, t: np.concatenate(xs) if xs else np.zeros(shape, t)  # noqa: E731
+        self.M = (cat(mv, (0, 9), dt), np.array(mnode, np.int64), np.array(mtri, np.int64),
+                  cat(nlo, (0, 3), float), cat(nhi, (0, 3), float), cat(nfirst, (0,), np.int64),
+                  cat(ncount, (0,), np.int64), cat(norder, (0,), np.int64))
+        self.M_fn = cat(mfn, (0, 3), dt)
+        # Top level: the objects the kernels handle; the rest is deferred to numpy.
+        o_leaf, o_index, o_lo, o_hi, unb, bnd = [], [], [], [], [], []
+        self.deferred = []
+        for ob in eng.objects:
+            tree = ob.tree
+            simple = not hasattr(tree, "op") and tree.shape.kind in compiled_kinds
+            if not simple:
+                self.deferred.append(ob)
+                continue
+            u = len(o_leaf)
+            o_leaf.append(tree.index)
+            o_index.append(ob.index)
+            o_lo.append(ob.lo)
+            o_hi.append(ob.hi)
+            (bnd if ob.bounded else unb).append(u)
+        k = len(o_leaf)
+        self.O = (np.array(o_leaf, np.int64), np.array(o_index, np.int64),
+                  np.array(o_lo, dt).reshape(k, 3), np.array(o_hi, dt).reshape(k, 3),
+                  np.array(unb, np.int64), np.array(bnd, np.int64))
+        b = np.array(bnd, np.int64)
+        top = None
+        if len(b):
+            lo, hi = _pad(self.O[2][b].astype(float), self.O[3][b].astype(float), dt)
+            top = build_bvh(lo, hi)
+        if top is None:
+            top_t = (np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1, np.int64), np.zeros(1, np.int64),
+                     np.zeros(0, np.int64))
+        else:
+            top_t = (top.lo, top.hi, top.first, top.count, top.order)
+        self.T = top_t
+        self.top = top
