@@ -17,7 +17,7 @@ from .plan import AOV_GROUPS, Plan, make_plan
 from .scene import Scene
 from .shading import Integrator, PrimaryInfo
 
-__all__ = ["render", "primary_rays", "RenderStats", "CHUNK_RAYS", "extent_report"]
+__all__ = ["render", "primary_rays", "pixel_rays", "RenderStats", "CHUNK_RAYS", "extent_report", "default_threads"]
 
 # Rays traced together. Large enough to amortise numpy's per-call overhead,
 # small enough that 1920x1080 at 4x4 samples stays far below 2 GB.
@@ -34,12 +34,15 @@ class RenderStats:
     pixels: int = 0
     samples: int = 1
     plan: dict = field(default_factory=dict)
+    backend: str = ""
+    threads: int = 1
 
     def as_dict(self) -> dict:
         total = sum(self.rays.values())
         return {"rays": dict(self.rays), "rays_total": total, "seconds": self.seconds,
                 "rays_per_second": total / self.seconds if self.seconds > 0 else 0.0,
-                "pixels": self.pixels, "samples": self.samples, "extents": self.objects, "plan": self.plan}
+                "pixels": self.pixels, "samples": self.samples, "extents": self.objects, "plan": self.plan,
+                "backend": self.backend, "threads": self.threads}
 
 
 def primary_rays(scene: Scene, *, rows: np.ndarray | None = None, samples: int = 1):
@@ -84,9 +87,43 @@ def _parse_aovs(aovs) -> tuple[str, ...]:
     return tuple(dict.fromkeys(out))
 
 
+def pixel_rays(scene: Scene, start: int, stop: int, *, samples: int = 1):
+    """World-space primary rays of the pixels start..stop-1 in row-major order.
+
+    The same rays as :func:`primary_rays` (pixel by pixel, sub-row, sub-column),
+    for a run of pixels that need not be whole rows: tiles are cut by rays.
+
+    Returns
+    -------
+    origins, directions : (m, 3) float64, m = (stop - start) * samples**2
+    """
+    cam = scene.camera
+    nc = cam.resolution[0]
+    pix = np.arange(start, stop)
+    sub = (np.arange(samples) + 0.5) / samples
+    r = (pix // nc)[:, None, None]
+    c = (pix % nc)[:, None, None]
+    x = np.broadcast_to(c + sub[None, None, :], (len(pix), samples, samples))
+    y = np.broadcast_to(r + sub[None, :, None], (len(pix), samples, samples))
+    d = cam.directions(x.ravel().astype(float), y.ravel().astype(float))
+    o = np.broadcast_to(np.asarray(cam.eye, float), d.shape)
+    return o, d
+
+
+def default_threads() -> int:
+    """Render threads: ``$RAYCHECK_THREADS``, else every core of this process."""
+    env = os.environ.get("RAYCHECK_THREADS")
+    if env and env.isdigit() and int(env) > 0:
+        return int(env)
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | None = None,
            precision: str | None = None, extents: bool | None = None, progress: bool = False,
-           stats: RenderStats | None = None) -> dict:
+           stats: RenderStats | None = None, backend: str | None = None, threads: int | None = None) -> dict:
     """Render a scene.
 
     Parameters
@@ -102,6 +139,12 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
         Print progress to stderr.
     stats : RenderStats, optional
         Filled with ray counts, extent statistics and timings.
+    backend : {'numba', 'numpy'}, optional
+        Intersection backend (tracer.engine.default_backend by default).
+    threads : int, optional
+        Tiles traced at once, in threads of this process (default: every core,
+        or ``$RAYCHECK_THREADS``). The image does not depend on it: tiles are
+        cut by a fixed number of rays, whatever the thread count.
 
     Returns
     -------
@@ -117,11 +160,13 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
     k = int(samples or scene.render.samples)
     if not 1 <= k <= 64:
         raise UsageError("samples must be between 1 and 64")
+    n_threads = default_threads() if threads is None else int(threads)
+    if n_threads < 1:
+        raise UsageError("threads must be at least 1")
     plan = plan or make_plan(scene, aovs=aov_groups)
     if aov_groups and plan.aovs != aov_groups:
         plan.aovs = aov_groups
-    eng = Engine(scene, precision=precision, extents=extents)
-    integ = Integrator(eng, plan)
+    eng = Engine(scene, precision=precision, extents=extents, backend=backend)
     nc, nr = scene.camera.resolution
     n_lights = len(scene.lights)
     rgb = np.zeros((nr, nc, 3))
@@ -129,42 +174,44 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
     if aov_groups:
         frame_aov = {"Z": np.full((nr, nc), np.inf), "P": np.zeros((nr, nc, 3)), "N": np.zeros((nr, nc, 3)),
                      "id": np.full((nr, nc), -1, np.int64), "lit": np.zeros((nr, nc, n_lights))}
-    rows_per_chunk = max(1, CHUNK_RAYS // (nc * k * k))
-    chunks = [np.arange(r0, min(nr, r0 + rows_per_chunk)) for r0 in range(0, nr, rows_per_chunk)]
+    flat_rgb = rgb.reshape(-1, 3)
+    flat_aov = {key: arr.reshape((nr * nc,) + arr.shape[2:]) for key, arr in frame_aov.items()}
+    # Tiles of a fixed number of rays (not rows): memory is bounded by the tile,
+    # and the cut does not depend on the thread count.
+    per_tile = max(1, CHUNK_RAYS // (k * k))
+    tiles = [(p0, min(nr * nc, p0 + per_tile)) for p0 in range(0, nr * nc, per_tile)]
     t0 = time.perf_counter()
     progress_state = [t0, 0]
     rays_total: Counter = Counter()
     obj_stats = [ObjectStats() for _ in eng.objects]
 
     def collect(res):
-        rows, col, aov, rays, ostats = res
-        rgb[rows] = col
+        (p0, p1), col, aov, rays, ostats = res
+        flat_rgb[p0:p1] = col
         if aov is not None:
             for key, arr in aov.items():
-                frame_aov[key][rows] = arr
+                flat_aov[key][p0:p1] = arr
         rays_total.update(rays)
-        for acc, s in zip(obj_stats, ostats):
-            acc.add(s)
-        progress_state[1] += len(rows)
+        for acc, st in zip(obj_stats, ostats or ()):
+            acc.add(st)
+        progress_state[1] += (p1 - p0) / nc
         _progress(progress, progress_state, nr, t0)
 
-    job = _ChunkJob(scene, eng, integ, k, aov_groups, n_lights)
-    n_workers = _workers(len(chunks))
+    job = _TileJob(scene, eng, plan, k, aov_groups, n_lights, count=stats is not None)
+    if eng.backend == "numba" and tiles:
+        eng.compiled()  # once, before the threads start (the first call may compile)
+    n_workers = max(1, min(n_threads, len(tiles)))
     if n_workers > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures import ThreadPoolExecutor
 
-        global _JOB
-        _JOB = job  # inherited by the forked workers; nothing is pickled but row numbers
-        try:
-            with ProcessPoolExecutor(n_workers, mp_context=mp.get_context("fork")) as pool:
-                for res in pool.map(_run_chunk, chunks):
-                    collect(res)
-        finally:
-            _JOB = None
+        # Threads, not processes: the kernels release the GIL, numpy does for its
+        # large loops, and a killed render leaves no child behind.
+        with ThreadPoolExecutor(n_workers, thread_name_prefix="raycheck-tile") as pool:
+            for res in pool.map(job.run, tiles):
+                collect(res)
     else:
-        for rows in chunks:
-            collect(job.run(rows))
+        for tile in tiles:
+            collect(job.run(tile))
     elapsed = time.perf_counter() - t0
     frame = {"R": rgb[..., 0], "G": rgb[..., 1], "B": rgb[..., 2]}
     if aov_groups:
@@ -192,23 +239,9 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
         stats.pixels = nc * nr
         stats.samples = k
         stats.plan = plan.as_dict()
+        stats.backend = eng.backend
+        stats.threads = n_workers
     return frame
-
-
-_JOB = None
-
-
-def _run_chunk(rows):
-    return _JOB.run(rows)
-
-
-def _workers(n_chunks: int) -> int:
-    """Processes to render with: RAYCHECK_WORKERS, else the core count (at most 8)."""
-    if n_chunks < 2 or "drjit" in sys.modules:  # never fork a process that holds JIT threads
-        return 1
-    env = os.environ.get("RAYCHECK_WORKERS")
-    n = int(env) if env and env.isdigit() else min(os.cpu_count() or 1, 8)
-    return max(1, min(n, n_chunks))
 
 
 def _progress(enabled, state, nr, t0):
@@ -217,46 +250,55 @@ def _progress(enabled, state, nr, t0):
     now = time.perf_counter()
     tty = sys.stderr.isatty()
     done = state[1] / nr
-    if now - state[0] > (0.5 if tty else 5.0) or (tty and done >= 1):
+    if now - state[0] > (0.5 if tty else 5.0) or (tty and done >= 1 - 1e-9):
         state[0] = now
         lead = "\r" if tty else ""
-        end = "" if (tty and done < 1) else "\n"
-        print(f"{lead}rendering {100 * done:5.1f}%  {now - t0:6.1f} s", end=end, file=sys.stderr, flush=True)
+        end = "" if (tty and done < 1 - 1e-9) else "\n"
+        print(f"{lead}rendering {100 * min(done, 1.0):5.1f}%  {now - t0:6.1f} s", end=end, file=sys.stderr,
+              flush=True)
 
 
-class _ChunkJob:
-    """Renders a band of image rows: colours, AOVs, ray counts and extent statistics."""
+class _TileJob:
+    """Renders a run of pixels: colours, AOVs, ray counts and extent statistics.
 
-    def __init__(self, scene, eng, integ, k, aov_groups, n_lights):
-        self.scene, self.eng, self.integ = scene, eng, integ
+    Thread-safe: each call has its own Integrator (ray counters) and its own
+    extent-statistics sink; the engine is read-only.
+    """
+
+    def __init__(self, scene, eng, plan, k, aov_groups, n_lights, *, count: bool):
+        self.scene, self.eng, self.plan = scene, eng, plan
         self.k, self.aov_groups, self.n_lights = k, aov_groups, n_lights
+        self.count = count
 
-    def run(self, rows):
-        scene, eng, integ, k = self.scene, self.eng, self.integ, self.k
-        nc = scene.camera.resolution[0]
-        integ.rays.clear()
-        for ob in eng.objects:
-            ob.stats = ObjectStats()
-        o, d = primary_rays(scene, rows=rows, samples=k)
-        info = PrimaryInfo(len(o), self.n_lights, eng.dtype) if (self.aov_groups and k == 1) else None
-        col = integ.radiance(eng.to_local(o), d.astype(eng.dtype), 1, primary=info)
-        col = col.reshape(len(rows), nc, k * k, 3).mean(axis=2)
-        aov = None
-        if self.aov_groups:
-            if info is None:
-                # The AOVs belong to the pixel-centre ray, which a k x k grid
-                # with even k does not contain: trace it separately.
-                oc, d = primary_rays(scene, rows=rows, samples=1)
-                info = PrimaryInfo(len(oc), self.n_lights, eng.dtype)
-                integ.radiance(eng.to_local(oc), d.astype(eng.dtype), 1, primary=info, kind="aov")
-            aov = _aovs(len(rows), nc, info, eng, d)
-        return rows, col, aov, dict(integ.rays), [ob.stats for ob in eng.objects]
+    def run(self, tile):
+        scene, eng, k = self.scene, self.eng, self.k
+        p0, p1 = tile
+        integ = Integrator(eng, self.plan)
+        sink = [ObjectStats() for _ in eng.objects] if self.count else None
+        eng.stats_sink(sink)
+        try:
+            o, d = pixel_rays(scene, p0, p1, samples=k)
+            info = PrimaryInfo(len(o), self.n_lights, eng.dtype) if (self.aov_groups and k == 1) else None
+            col = integ.radiance(eng.to_local(o), d.astype(eng.dtype), 1, primary=info)
+            col = col.reshape(p1 - p0, k * k, 3).mean(axis=1)
+            aov = None
+            if self.aov_groups:
+                if info is None:
+                    # The AOVs belong to the pixel-centre ray, which a k x k grid
+                    # with even k does not contain: trace it separately.
+                    oc, d = pixel_rays(scene, p0, p1, samples=1)
+                    info = PrimaryInfo(len(oc), self.n_lights, eng.dtype)
+                    integ.radiance(eng.to_local(oc), d.astype(eng.dtype), 1, primary=info, kind="aov")
+                aov = _aovs(p1 - p0, info, eng, d)
+        finally:
+            eng.stats_sink(None)
+        return tile, col, aov, dict(integ.rays), sink
 
 
-def _aovs(n_rows, nc, info: PrimaryInfo, eng: Engine, d_world) -> dict:
+def _aovs(n_pix, info: PrimaryInfo, eng: Engine, d_world) -> dict:
     h = info.hits
     hit = h.obj >= 0
-    shape = (n_rows, nc)
+    shape = (n_pix,)
     dl = np.sqrt(np.einsum("ij,ij->i", d_world, d_world))
     z = np.where(hit, h.t.astype(float) * dl, np.inf)
     p = np.where(hit[:, None], eng.to_world(info.p.astype(float)), 0.0)
@@ -284,8 +326,10 @@ def extent_report(scene: Scene, *, samples: int | None = None) -> list[dict]:
         (planes) have no extent and report neither speedup.
     """
     with_ext, without = RenderStats(), RenderStats()
-    render(scene.with_render(extents=True), samples=samples, stats=with_ext)
-    render(scene.with_render(extents=False), samples=samples, stats=without)
+    # The model needs T and mT, timed per object: only the numpy reference path
+    # times its box and primitive tests (the compiled kernels count them only).
+    render(scene.with_render(extents=True), samples=samples, stats=with_ext, backend="numpy", threads=1)
+    render(scene.with_render(extents=False), samples=samples, stats=without, backend="numpy", threads=1)
     rows = []
     for a, b in zip(with_ext.objects, without.objects):
         t_e = a["t_extent_s"] + a["t_primitive_s"]
