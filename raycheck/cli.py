@@ -72,7 +72,7 @@ def cmd_render(a) -> int:
         raise UsageError(f"{out}: -o must end in .exr or .png")
     stats = RenderStats()
     aovs = a.aov if a.aov is not None else ("all" if out.suffix.lower() == ".exr" else None)
-    frame = render(scene, samples=a.samples, aovs=aovs, stats=stats, progress=not a.quiet)
+    frame = render(scene, samples=a.samples, aovs=aovs, stats=stats, progress=not a.quiet, **_speed_kwargs(a))
     write_image(out, frame, metadata={"scene": a.scene, "samples": stats.samples})
     report = None
     if a.extents_report:
@@ -238,6 +238,21 @@ def cmd_stability(a) -> int:
     return run_stability_cli(a)
 
 
+# ---- render speed options (backend, threads) -----------------------------------------
+
+
+def _add_speed_options(r):
+    r.add_argument("--backend", choices=("numba", "numpy"),
+                   help="intersection backend: compiled kernels (numba, the default) or the numpy reference")
+    r.add_argument("--threads", type=int, metavar="N", help="render threads (default: every core)")
+
+
+def _speed_kwargs(a) -> dict:
+    if a.threads is not None and a.threads < 1:
+        raise UsageError(f"--threads {a.threads}: pass a thread count of at least 1")
+    return {"backend": a.backend, "threads": a.threads}
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="raycheck", description="A ray tracer checked against POV-Ray and Mitsuba.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -251,6 +266,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--extents-report", action="store_true",
                    help="also render without extents and print the seed's predicted and measured speedups")
     r.add_argument("-q", "--quiet", action="store_true")
+    _add_speed_options(r)
     r.set_defaults(func=cmd_render)
 
     pr = sub.add_parser("probe", help="explain one ray: t-lists, hit and light tree")
