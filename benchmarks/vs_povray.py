@@ -1,0 +1,270 @@
+"""Our tracer beside POV-Ray 3.7 on the same exported scenes, at equal thread counts (issue 11).
+
+    python benchmarks/vs_povray.py [--repeats 3] [--threads 1,2] [--out benchmarks/RESULTS.md] [--quick]
+
+Extends bench_references.py's approach: every POV-Ray run is real (no cache),
+AA off; ours and POV-Ray's runs are interleaved and the minimum of REPEATS is
+kept. Ours is render()'s own render seconds (RenderStats.seconds: tracing and
+shading, after the scene is loaded and the engine built); POV-Ray's is its
+own Trace Time. POV-Ray +WT1 is set against --threads 1, +WT2 against
+--threads 2, and so on, stated in every table.
+
+Sections:
+1. the six suite scenes at 512 wide (their own aspect ratio);
+2. N non-overlapping random spheres over a floor at 256x256, N = 10 .. 10^5,
+   radii ~ 1/sqrt(N), with the growth ratio from 10 to 10^4, and our wall time
+   (YAML load + engine build + render, default threads) at 10^4;
+3. a 10^5-triangle mesh at 512x512;
+4. Mrays/s for primary and shadow rays;
+5. peak RSS of a 1920x1080, 4x4-sample render with every AOV (a fresh process).
+
+The machine is shared: figures are noisy (POV-Ray's Trace Time is wall-clock).
+Speed lives here, never in the tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from raycheck.reports.suite import BUILTIN_SUITE
+from raycheck.tracer import RenderStats, load_scene, render, scene_from_dict
+
+SCENES = ["02_sphere", "09_shadow", "13_mirror", "19_csg_drilled_cube", "26_showcase", "27_many_objects"]
+SPHERE_COUNTS = [10, 100, 1000, 10000, 100000]
+
+
+def machine() -> str:
+    cpu = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    load = os.getloadavg() if hasattr(os, "getloadavg") else ("?",)
+    import numba
+
+    return (f"{platform.node()}: {cpu}, {os.cpu_count()} logical cores, Python {platform.python_version()}, "
+            f"numpy {np.__version__}, numba {numba.__version__}; load average at start "
+            f"{', '.join(f'{x:.1f}' for x in load)} (shared machine: the figures are noisy)")
+
+
+def resized(scene, width: int, height: int | None = None):
+    cam = scene.camera
+    nc, nr = cam.resolution
+    h = height or max(1, round(width * nr / nc))
+    cam = dataclasses.replace(cam, resolution=(width, h))
+    return dataclasses.replace(scene, camera=cam, render=dataclasses.replace(scene.render, samples=1))
+
+
+def sphere_field(n: int, *, res: int = 256, seed: int = 1) -> dict:
+    """N non-overlapping spheres on a jittered grid over a floor; radii ~ 1/sqrt(N)."""
+    rng = np.random.default_rng(seed)
+    g = int(np.ceil(np.sqrt(n)))
+    cell = 8.0 / g
+    r = min(1.5 / np.sqrt(n), 0.45 * cell)
+    idx = rng.permutation(g * g)[:n]
+    x = -4 + (idx % g + 0.5) * cell + rng.uniform(-1, 1, n) * (0.5 * cell - r)
+    z = -4 + (idx // g + 0.5) * cell + rng.uniform(-1, 1, n) * (0.5 * cell - r)
+    objs = [{"name": "floor", "shape": "plane", "material": "floor", "transform": [{"translate": [0, -1, 0]}]}]
+    objs += [{"shape": "sphere", "material": "ball",
+              "transform": [{"scale": round(float(r), 6)}, {"translate": [round(float(x[i]), 6),
+                                                                           round(-1 + float(r), 6),
+                                                                           round(float(z[i]), 6)]}]}
+             for i in range(n)]
+    return {"camera": {"eye": [0, 5, 7], "look_at": [0, -1, 0], "fov": 50, "resolution": [res, res]},
+            "lights": [{"position": [4, 9, 6]}],
+            "materials": {"floor": {"color": [0.8, 0.8, 0.7]},
+                          "ball": {"color": [0.9, 0.3, 0.2], "specular": 0.4, "shininess": 30}},
+            "objects": objs}
+
+
+def mesh_scene(n_tri: int = 100_000, *, res: int = 512) -> dict:
+    """A UV sphere of about n_tri triangles over a floor."""
+    nu = int(np.sqrt(n_tri / 2))
+    nv = max(3, n_tri // (2 * nu))
+    th = np.linspace(0, np.pi, nv + 1)
+    ph = np.linspace(0, 2 * np.pi, nu + 1)[:-1]
+    T, P = np.meshgrid(th, ph, indexing="ij")
+    v = np.stack([np.sin(T) * np.cos(P), np.cos(T), np.sin(T) * np.sin(P)], -1).reshape(-1, 3)
+    faces = []
+    for i in range(nv):
+        for j in range(nu):
+            a, b = i * nu + j, i * nu + (j + 1) % nu
+            c, d = a + nu, b + nu
+            faces += [[a, c, b], [b, c, d]]
+    return {"camera": {"eye": [0, 1.5, 4], "look_at": [0, 0, 0], "fov": 45, "resolution": [res, res]},
+            "lights": [{"position": [4, 7, 5]}],
+            "materials": {"floor": {"color": [0.75, 0.75, 0.7]}, "m": {"color": [0.2, 0.5, 0.9],
+                                                                         "specular": 0.3, "shininess": 20}},
+            "objects": [{"name": "floor", "shape": "plane", "material": "floor",
+                         "transform": [{"translate": [0, -1, 0]}]},
+                        {"name": "mesh", "shape": "mesh", "material": "m", "vertices": v.round(9).tolist(),
+                         "faces": faces}]}
+
+
+def ours(scene, threads: int) -> tuple[float, RenderStats]:
+    st = RenderStats()
+    render(scene, stats=st, threads=threads)
+    return st.seconds, st
+
+
+def pov(scene, threads: int) -> float:
+    from raycheck.reference import povray
+
+    return povray.render(scene, samples=1, no_cache=True, threads=threads).trace_time
+
+
+def side_by_side(scene, threads: int, repeats: int, pov_ok: bool):
+    """Interleaved runs, minimum of each side: (ours s, POV-Ray trace s, our stats of the best run)."""
+    best_o, best_st, best_p = np.inf, None, np.inf
+    for _ in range(repeats):
+        t, st = ours(scene, threads)
+        if t < best_o:
+            best_o, best_st = t, st
+        if pov_ok:
+            best_p = min(best_p, pov(scene, threads))
+    return best_o, (best_p if pov_ok else float("nan")), best_st
+
+
+def mrays(st: RenderStats) -> str:
+    prim = st.rays.get("primary", 0)
+    sh = st.rays.get("shadow", 0)
+    return (f"{prim / st.seconds / 1e6:.2f} primary, {sh / st.seconds / 1e6:.2f} shadow, "
+            f"{sum(st.rays.values()) / st.seconds / 1e6:.2f} all")
+
+
+def wall_from_yaml(d: dict) -> tuple[float, float, float, float]:
+    """(load s, build+render wall s, render s, total) of a scene written as YAML, default threads."""
+    import yaml
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "scene.yaml"
+        dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+        path.write_text(yaml.dump(d, Dumper=dumper, default_flow_style=True))
+        t0 = time.perf_counter()
+        scene = load_scene(path)
+        t1 = time.perf_counter()
+        st = RenderStats()
+        render(scene, stats=st)
+        t2 = time.perf_counter()
+    return t1 - t0, t2 - t1, st.seconds, t2 - t0
+
+
+MEMORY_PROBE = """
+import resource, sys, time
+sys.path.insert(0, {bench!r})
+from vs_povray import sphere_field
+from raycheck.tracer import render, scene_from_dict
+d = sphere_field(10, res=256)
+d["camera"]["resolution"] = [1920, 1080]
+scene = scene_from_dict(d)
+t0 = time.perf_counter()
+frame = render(scene, samples=4, aovs="all")
+print(f"{{time.perf_counter() - t0:.1f}} {{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f}} {{len(frame)}}")
+"""
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--threads", default="1,2", help="comma-separated thread counts (both sides)")
+    ap.add_argument("--out", default=str(Path(__file__).with_name("RESULTS.md")))
+    ap.add_argument("--quick", action="store_true", help="spheres up to 10^4, no mesh, no memory probe")
+    ap.add_argument("--skip", default="", help="comma-separated sections to skip: scenes,spheres,mesh,memory")
+    a = ap.parse_args(argv)
+    from raycheck.reference import povray
+
+    pov_ok, pov_why = povray.available()
+    threads = [int(t) for t in a.threads.split(",")]
+    skip = set(filter(None, a.skip.split(",")))
+    lines = ["# raycheck vs POV-Ray 3.7 (benchmarks/vs_povray.py)", "",
+             f"Machine: {machine()}", "",
+             f"POV-Ray: {pov_why if pov_ok else 'not available: ' + pov_why}. AA off, no cache; runs interleaved, "
+             f"minimum of {a.repeats}. Ours: render() seconds (backend numba) after load and build; POV-Ray: its "
+             "Trace Time. Thread counts are equal on both sides (POV-Ray +WTn vs --threads n).", ""]
+
+    def out(s=""):
+        print(s, flush=True)
+        lines.append(s)
+
+    def table_head(cols):
+        out("| " + " | ".join(cols) + " |")
+        out("|" + "---|" * len(cols))
+
+    for line in lines:
+        print(line)
+    if "scenes" not in skip:
+        out("## Suite scenes at 512 wide")
+        out()
+        table_head(["scene", "size", "threads", "ours s", "POV-Ray trace s", "ours / POV-Ray", "Mrays/s (ours)"])
+        for name in SCENES:
+            scene = resized(load_scene(BUILTIN_SUITE / f"{name}.yaml"), 512)
+            render(resized(scene, 32), threads=1)  # warm: kernels loaded
+            for th in threads:
+                t_o, t_p, st = side_by_side(scene, th, a.repeats, pov_ok)
+                nc, nr = scene.camera.resolution
+                out(f"| {name} | {nc}x{nr} | {th} | {t_o:.3f} | {t_p:.3f} | {t_o / t_p:.2f} | {mrays(st)} |")
+        out()
+    if "spheres" not in skip:
+        counts = [n for n in SPHERE_COUNTS if not (a.quick and n > 10_000)]
+        out("## Random spheres over a floor, 256x256 (growth with N)")
+        out()
+        th = threads[0]
+        table_head(["N", "threads", "ours s", "POV-Ray trace s", "ours / POV-Ray", "Mrays/s (ours)"])
+        res = {}
+        for n in counts:
+            scene = scene_from_dict(sphere_field(n))
+            t_o, t_p, st = side_by_side(scene, th, a.repeats if n <= 10_000 else 1, pov_ok)
+            res[n] = (t_o, t_p)
+            out(f"| {n} | {th} | {t_o:.3f} | {t_p:.3f} | {t_o / t_p:.2f} | {mrays(st)} |")
+        if 10 in res and 10_000 in res:
+            out()
+            out(f"Growth 10 -> 10^4: ours {res[10_000][0] / res[10][0]:.2f}x, POV-Ray "
+                f"{res[10_000][1] / res[10][1]:.2f}x (target: ours <= 3x).")
+        load, rest, rsec, total = wall_from_yaml(sphere_field(10_000))
+        out()
+        out(f"Wall time at 10^4 spheres, default threads, from the YAML file: {total:.2f} s "
+            f"(load {load:.2f} s, build + render {rest:.2f} s of which render {rsec:.2f} s; target < 3 s).")
+        out()
+    if "mesh" not in skip and not a.quick:
+        out("## A 10^5-triangle mesh, 512x512")
+        out()
+        d = mesh_scene()
+        t0 = time.perf_counter()
+        scene = scene_from_dict(d)
+        t_load = time.perf_counter() - t0
+        table_head(["triangles", "threads", "ours s", "POV-Ray trace s", "ours / POV-Ray", "Mrays/s (ours)"])
+        for th in threads:
+            t_o, t_p, st = side_by_side(scene, th, a.repeats, pov_ok)
+            out(f"| {len(d['objects'][1]['faces'])} | {th} | {t_o:.3f} | {t_p:.3f} | {t_o / t_p:.2f} | {mrays(st)} |")
+        out(f"(scene from a dict in {t_load:.2f} s)")
+        out()
+    if "memory" not in skip and not a.quick:
+        out("## Peak memory: 1920x1080, 4x4 samples, every AOV (fresh process, default threads)")
+        out()
+        code = MEMORY_PROBE.format(bench=str(Path(__file__).parent))
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=1800)
+        if r.returncode == 0:
+            secs, rss, _ = r.stdout.split()
+            out(f"Peak RSS {rss} MB (target <= 2048 MB), render {secs} s.")
+        else:
+            out(f"memory probe failed: {r.stderr.strip().splitlines()[-1:]}")
+        out()
+    Path(a.out).write_text("\n".join(lines) + "\n")
+    print(f"wrote {a.out}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
