@@ -195,10 +195,10 @@ def cylinder_hit(ox, oy, oz, dx, dy, dz, tmin, s, is_open, zt, scratch, K):
 
 
 @njit
-def plane_hit(o0, o1, o2, d0, d1, d2, a, tmin, K):
-    """Engine._object_hit's plane path: one row of M^-1 (a: (3, 4) in the working dtype)."""
-    oy = o0 * a[1, 0] + o1 * a[1, 1] + o2 * a[1, 2] + a[1, 3]
-    dy = d0 * a[1, 0] + d1 * a[1, 1] + d2 * a[1, 2]
+def plane_hit(o0, o1, o2, d0, d1, d2, X, l, tmin, K):
+    """Engine._object_hit's plane path: one row of M^-1 (X[l]: (3, 4) in the working dtype)."""
+    oy = o0 * X[l, 1, 0] + o1 * X[l, 1, 1] + o2 * X[l, 1, 2] + X[l, 1, 3]
+    dy = d0 * X[l, 1, 0] + d1 * X[l, 1, 1] + d2 * X[l, 1, 2]
     t = -oy / dy
     if math.isfinite(t) and t > tmin:
         return t, 0
@@ -206,19 +206,19 @@ def plane_hit(o0, o1, o2, d0, d1, d2, a, tmin, K):
 
 
 @njit
-def to_object(o0, o1, o2, a):
-    """tracer.transforms.transform_points for one point (a: (3, 4), same dtype)."""
-    x = o0 * a[0, 0] + o1 * a[0, 1] + o2 * a[0, 2] + a[0, 3]
-    y = o0 * a[1, 0] + o1 * a[1, 1] + o2 * a[1, 2] + a[1, 3]
-    z = o0 * a[2, 0] + o1 * a[2, 1] + o2 * a[2, 2] + a[2, 3]
+def to_object(o0, o1, o2, X, l):
+    """tracer.transforms.transform_points for one point (X[l]: (3, 4), same dtype; no view is made)."""
+    x = o0 * X[l, 0, 0] + o1 * X[l, 0, 1] + o2 * X[l, 0, 2] + X[l, 0, 3]
+    y = o0 * X[l, 1, 0] + o1 * X[l, 1, 1] + o2 * X[l, 1, 2] + X[l, 1, 3]
+    z = o0 * X[l, 2, 0] + o1 * X[l, 2, 1] + o2 * X[l, 2, 2] + X[l, 2, 3]
     return x, y, z
 
 
 @njit
-def to_object_vec(d0, d1, d2, a):
-    x = d0 * a[0, 0] + d1 * a[0, 1] + d2 * a[0, 2]
-    y = d0 * a[1, 0] + d1 * a[1, 1] + d2 * a[1, 2]
-    z = d0 * a[2, 0] + d1 * a[2, 1] + d2 * a[2, 2]
+def to_object_vec(d0, d1, d2, X, l):
+    x = d0 * X[l, 0, 0] + d1 * X[l, 0, 1] + d2 * X[l, 0, 2]
+    y = d0 * X[l, 1, 0] + d1 * X[l, 1, 1] + d2 * X[l, 1, 2]
+    z = d0 * X[l, 2, 0] + d1 * X[l, 2, 1] + d2 * X[l, 2, 2]
     return x, y, z
 
 

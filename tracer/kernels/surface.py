@@ -33,9 +33,9 @@ def surface(o, d, t, leaf, part, sign, L_kind, L_xf, L_par, L_stretch, L_mesh, M
         ti = t[i]
         for k in range(3):
             p[i, k] = o[i, k] + ti * d[i, k]
+        ox, oy, oz = to_object(o[i, 0], o[i, 1], o[i, 2], L_xf, li)
+        dx, dy, dz = to_object_vec(d[i, 0], d[i, 1], d[i, 2], L_xf, li)
         a = L_xf[li]
-        ox, oy, oz = to_object(o[i, 0], o[i, 1], o[i, 2], a)
-        dx, dy, dz = to_object_vec(d[i, 0], d[i, 1], d[i, 2], a)
         px = ox + ti * dx
         py = oy + ti * dy
         pz = oz + ti * dz

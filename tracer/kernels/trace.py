@@ -80,11 +80,11 @@ def _node_box(o, inv, lo, hi, j):
 
 
 @njit
-def _mesh_hit(mesh, ow, dw, a, tmin, best, any_hit, M, K):
+def _mesh_hit(mesh, ow, dw, X, l, tmin, best, any_hit, M, K, stack):
     """Nearest triangle of one mesh with tmin < t <= best (ties: lowest index): (t, tri)."""
     M_v, M_node, M_tri, N_lo, N_hi, N_first, N_count, N_order = M
-    ox, oy, oz = to_object(ow[0], ow[1], ow[2], a)
-    dx, dy, dz = to_object_vec(dw[0], dw[1], dw[2], a)
+    ox, oy, oz = to_object(ow[0], ow[1], ow[2], X, l)
+    dx, dy, dz = to_object_vec(dw[0], dw[1], dw[2], X, l)
     o = (ox, oy, oz)
     kx, ky, kz, sx, sy, sz = ray_space(dx, dy, dz, K)
     inv = (1.0 / dx, 1.0 / dy, 1.0 / dz)
@@ -95,7 +95,6 @@ def _mesh_hit(mesh, ow, dw, a, tmin, best, any_hit, M, K):
     btri = -1
     if root < 0:
         return bt, btri
-    stack = np.empty(STACK, np.int64)
     sp = 0
     stack[0] = root
     sp = 1
@@ -117,8 +116,9 @@ def _mesh_hit(mesh, ow, dw, a, tmin, best, any_hit, M, K):
         f = N_first[nd]
         for q in range(f, f + cnt):
             tri = N_order[q]
-            v = M_v[t0 + tri]
-            t = triangle_t(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8], kx, ky, kz, sx, sy, sz, o, K)
+            g = t0 + tri
+            t = triangle_t(M_v[g, 0], M_v[g, 1], M_v[g, 2], M_v[g, 3], M_v[g, 4], M_v[g, 5], M_v[g, 6], M_v[g, 7],
+                           M_v[g, 8], kx, ky, kz, sx, sy, sz, o, K)
             if t > tmin and t <= best and (t < bt or (t == bt and tri < btri)):
                 bt, btri = t, tri
                 if any_hit and t < best:
@@ -127,41 +127,26 @@ def _mesh_hit(mesh, ow, dw, a, tmin, best, any_hit, M, K):
 
 
 @njit
-def _leaf_hit(leaf, ow, dw, tmin, best, any_hit, S, M, K, scratch):
-    """The nearest hit (t, part) of one compiled leaf primitive, t > tmin."""
-    L_kind, L_xf, L_par, L_mesh = S
-    kind = L_kind[leaf]
-    a = L_xf[leaf]
-    if kind == PLANE:
-        return plane_hit(ow[0], ow[1], ow[2], dw[0], dw[1], dw[2], a, tmin, K)
-    if kind == MESH:
-        return _mesh_hit(L_mesh[leaf], ow, dw, a, tmin, best, any_hit, M, K)
-    ox, oy, oz = to_object(ow[0], ow[1], ow[2], a)
-    dx, dy, dz = to_object_vec(dw[0], dw[1], dw[2], a)
-    if kind == SPHERE:
-        return sphere_hit(ox, oy, oz, dx, dy, dz, tmin, K)
-    if kind == CUBE:
-        return cube_hit(ox, oy, oz, dx, dy, dz, tmin, K)
-    if kind == CYLINDER:
-        return cylinder_hit(ox, oy, oz, dx, dy, dz, tmin, L_par[leaf, 0], L_par[leaf, 1] != 0, L_par[leaf, 2],
-                            scratch, K)
-    return K[2], -1
-
-
-@njit
 def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, out_t, out_obj, out_leaf, out_part, counts):
     """Nearest (or any) hit of rays o + t d (n, 3) with tmin < t < tmax against the compiled objects.
 
     Fills out_t (inf on a miss), out_obj / out_leaf / out_part (-1 on a miss); with
     ``counts`` of shape (objects, 3) adds N, extent hits and primitive tests per object.
+    One loop hands out the next object to test -- unbounded ones, then the
+    hierarchy's leaves (or, extents off, every bounded object) -- so that the
+    primitive tests are written once, inline, with no per-call array passing.
     """
     O_leaf, O_index, O_lo, O_hi, U, B = O
     T_lo, T_hi, T_first, T_count, T_order = T
+    L_kind, L_xf, L_par, L_mesh = S
     stats = counts.shape[0] > 0
     scratch = np.empty(1, out_t.dtype)
     stack = np.empty(STACK, np.int64)
-    n = o.shape[0]
-    for i in range(n):
+    mstack = np.empty(STACK, np.int64)
+    nU = len(U)
+    nB = len(B)
+    INF = K[2]
+    for i in range(o.shape[0]):
         ow = (o[i, 0], o[i, 1], o[i, 2])
         dw = (d[i, 0], d[i, 1], d[i, 2])
         inv = (K[1] / dw[0], K[1] / dw[1], K[1] / dw[2])
@@ -173,40 +158,30 @@ def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, out_t, out_obj, out
         bleaf = -1
         bpart = -1
         done = False
-        # Stage 1: unbounded objects.
-        for u in U:
-            ob = O_index[u]
-            if stats:
-                counts[ob, 0] += 1
-                counts[ob, 1] += 1
-                counts[ob, 2] += 1
-            t, part = _leaf_hit(O_leaf[u], ow, dw, tmn, best, any_hit, S, M, K, scratch)
-            if t < best or (t == best and ob < bobj):
-                best, bobj, bleaf, bpart = t, ob, O_leaf[u], part
-                if any_hit:
-                    done = True
-                    break
-        if not extents:
-            # Stage 2 without extents: every bounded object, no box.
-            for u in B:
-                if done:
-                    break
-                ob = O_index[u]
-                if stats:
-                    counts[ob, 0] += 1
-                    counts[ob, 1] += 1
-                    counts[ob, 2] += 1
-                t, part = _leaf_hit(O_leaf[u], ow, dw, tmn, best, any_hit, S, M, K, scratch)
-                if t < best or (t == best and ob < bobj):
-                    best, bobj, bleaf, bpart = t, ob, O_leaf[u], part
-                    if any_hit:
-                        done = True
-        elif len(B) > 0 and not done:
-            # Stage 2: the hierarchy, nearest child first.
-            sp = 0
+        ui = 0
+        bi = 0
+        q = 0
+        qend = 0
+        sp = 0
+        if extents and nB > 0:
             stack[0] = 0
             sp = 1
-            while sp > 0:
+        while True:
+            # Stage 1: the next object to test.
+            boxed = False
+            if ui < nU:
+                u = U[ui]
+                ui += 1
+            elif not extents:
+                if bi >= nB or done:
+                    break
+                u = B[bi]
+                bi += 1
+            elif q < qend:
+                u = B[T_order[q]]
+                q += 1
+                boxed = True
+            elif sp > 0 and not done:
                 sp -= 1
                 nd = stack[sp]
                 near, far = _node_box(ow64, inv64, T_lo, T_hi, nd)
@@ -214,51 +189,77 @@ def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, out_t, out_obj, out
                     continue
                 cnt = T_count[nd]
                 if cnt == 0:
-                    l = T_first[nd]
+                    lc = T_first[nd]
                     if sp + 2 > STACK:
                         continue
-                    # Visit the child whose box centre comes first along the ray.
+                    # Nearest child first: the one whose box centre comes first along the ray.
                     cl = 0.0
                     cr = 0.0
                     for k in range(3):
-                        cl += (T_lo[l, k] + T_hi[l, k]) * dw[k]
-                        cr += (T_lo[l + 1, k] + T_hi[l + 1, k]) * dw[k]
+                        cl += (T_lo[lc, k] + T_hi[lc, k]) * dw[k]
+                        cr += (T_lo[lc + 1, k] + T_hi[lc + 1, k]) * dw[k]
                     if cl <= cr:
-                        stack[sp] = l + 1
-                        stack[sp + 1] = l
+                        stack[sp] = lc + 1
+                        stack[sp + 1] = lc
                     else:
-                        stack[sp] = l
-                        stack[sp + 1] = l + 1
+                        stack[sp] = lc
+                        stack[sp + 1] = lc + 1
                     sp += 2
+                else:
+                    q = T_first[nd]
+                    qend = q + cnt
+                continue
+            else:
+                break
+            ob = O_index[u]
+            if stats:
+                counts[ob, 0] += 1
+            if done:
+                continue  # a blocked feeler: the rest of its leaf is reached, not tested
+            # Stage 2: the object's own extent (the seed's box test).
+            if boxed:
+                bn, bf = _box(ow, inv, O_lo, O_hi, u, K)
+                if not (bn <= bf and bf > tmn):
                     continue
-                f = T_first[nd]
-                for q in range(f, f + cnt):
-                    u = B[T_order[q]]
-                    ob = O_index[u]
-                    if stats:
-                        counts[ob, 0] += 1
-                    if done:
-                        continue
-                    bn, bf = _box(ow, inv, O_lo, O_hi, u, K)
-                    if not (bn <= bf and bf > tmn):
-                        continue
-                    if stats:
-                        counts[ob, 1] += 1
-                    if not (bn <= best):
-                        continue
-                    if stats:
-                        counts[ob, 2] += 1
-                    t, part = _leaf_hit(O_leaf[u], ow, dw, tmn, best, any_hit, S, M, K, scratch)
-                    if t < best or (t == best and ob < bobj):
-                        best, bobj, bleaf, bpart = t, ob, O_leaf[u], part
-                        if any_hit:
-                            done = True
-                if done:
-                    break
+                if stats:
+                    counts[ob, 1] += 1
+                if not (bn <= best):
+                    continue
+                if stats:
+                    counts[ob, 2] += 1
+            elif stats:
+                counts[ob, 1] += 1
+                counts[ob, 2] += 1
+            # Stage 3: the primitive, in object space.
+            leaf = O_leaf[u]
+            kind = L_kind[leaf]
+            if kind == PLANE:
+                t, part = plane_hit(ow[0], ow[1], ow[2], dw[0], dw[1], dw[2], L_xf, leaf, tmn, K)
+            elif kind == MESH:
+                t, part = _mesh_hit(L_mesh[leaf], ow, dw, L_xf, leaf, tmn, best, any_hit, M, K, mstack)
+            else:
+                ox, oy, oz = to_object(ow[0], ow[1], ow[2], L_xf, leaf)
+                dx, dy, dz = to_object_vec(dw[0], dw[1], dw[2], L_xf, leaf)
+                if kind == SPHERE:
+                    t, part = sphere_hit(ox, oy, oz, dx, dy, dz, tmn, K)
+                elif kind == CUBE:
+                    t, part = cube_hit(ox, oy, oz, dx, dy, dz, tmn, K)
+                elif kind == CYLINDER:
+                    t, part = cylinder_hit(ox, oy, oz, dx, dy, dz, tmn, L_par[leaf, 0], L_par[leaf, 1] != 0,
+                                           L_par[leaf, 2], scratch, K)
+                else:
+                    t, part = INF, -1
+            if t < best or (t == best and ob < bobj):
+                best, bobj, bleaf, bpart = t, ob, leaf, part
+                if any_hit:
+                    done = True
+                    sp = 0
+                    if not boxed:
+                        break
         if bobj >= 0:
             out_t[i] = best
         else:
-            out_t[i] = K[2]
+            out_t[i] = INF
         out_obj[i] = bobj
         out_leaf[i] = bleaf
         out_part[i] = bpart
