@@ -43,7 +43,10 @@ def _naive_sphere(self, o, d):
 
 def test_stable_discriminant_is_what_passes_s01(monkeypatch):
     # The remedy, removed: S01 in float32 must fail without the closest-approach discriminant.
+    # It is planted in the numpy reference (the kernels are compiled from the stable form).
     from raycheck.tracer import shapes
+
+    monkeypatch.setenv("RAYCHECK_BACKEND", "numpy")
 
     assert run_case("S01", precision="float32", fast=True).passed
     monkeypatch.setattr(shapes.Sphere, "_roots", _naive_sphere)
@@ -55,6 +58,7 @@ def test_stability_cli_exit_status(tmp_path, capsys, monkeypatch):
     from raycheck.cli import main
     from raycheck.tracer import shapes
 
+    monkeypatch.setenv("RAYCHECK_BACKEND", "numpy")  # the remedy is planted in the numpy reference below
     out = tmp_path / "s.json"
     assert main(["stability", "--cases", "S01,S05", "--precision", "float64", "--fast", "--json", str(out)]) == 0
     rec = json.loads(out.read_text())

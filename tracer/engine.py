@@ -501,6 +501,8 @@ class _Query:
     def test(self, ob: _Object, idx: np.ndarray, *, cull: bool):
         st = self.eng._stats(ob)
         t0 = time.perf_counter()
+        if self.any_hit:
+            idx = idx[self.best[idx] != -INF]  # a blocked feeler is done: not counted, not tested again
         n_in = len(idx)
         if cull and n_in:
             near, far = self.box(idx, ob.lo, ob.hi)

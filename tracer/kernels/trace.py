@@ -211,11 +211,11 @@ def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, out_t, out_obj, out
                 continue
             else:
                 break
+            if done:
+                continue  # a blocked feeler is done: the rest of its leaf is neither counted nor tested
             ob = O_index[u]
             if stats:
                 counts[ob, 0] += 1
-            if done:
-                continue  # a blocked feeler: the rest of its leaf is reached, not tested
             # Stage 2: the object's own extent (the seed's box test).
             if boxed:
                 bn, bf = _box(ow, inv, O_lo, O_hi, u, K)

@@ -1,0 +1,165 @@
+"""The numba backend against the numpy reference, threads, and numba beside Mitsuba's drjit.
+
+Both backends implement the same functions (tracer/shapes.py and tracer/kernels/),
+so on every conformance scene they must agree to 1e-12 relative in float64; here
+they are in fact required to be bit-identical in every channel, which they are.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from raycheck.reports.suite import BUILTIN_SUITE
+from raycheck.tracer import RenderStats, load_scene, render, scene_from_dict
+from raycheck.tracer.engine import Engine, intersect_rays
+
+from conftest import require_reference
+
+SCENES = sorted(p.stem for p in BUILTIN_SUITE.glob("*.yaml"))
+
+
+def _small(scene, width=40):
+    nc, nr = scene.camera.resolution
+    cam = dataclasses.replace(scene.camera, resolution=(width, max(1, round(width * nr / nc))))
+    return dataclasses.replace(scene, camera=cam)
+
+
+def _agree(a: dict, b: dict, rel=1e-12):
+    assert a.keys() == b.keys()
+    for k in a:
+        x, y = np.asarray(a[k], float), np.asarray(b[k], float)
+        assert np.array_equal(np.isfinite(x), np.isfinite(y)), k
+        f = np.isfinite(x)
+        np.testing.assert_allclose(y[f], x[f], rtol=rel, atol=0, err_msg=k)
+
+
+@pytest.mark.parametrize("name", SCENES)
+def test_backends_agree_on_conformance_scene(name):
+    scene = _small(load_scene(BUILTIN_SUITE / f"{name}.yaml"))
+    ref = render(scene, aovs="all", backend="numpy", threads=1)
+    fast = render(scene, aovs="all", backend="numba", threads=1)
+    _agree(ref, fast)
+    # Bit for bit, in fact: the kernels repeat the numpy formulas operation for operation.
+    for k in ref:
+        assert np.array_equal(ref[k], fast[k]), f"{name}: channel {k} differs in its last bits"
+
+
+@pytest.mark.parametrize("name", ["19_csg_drilled_cube", "26_showcase", "27_many_objects", "12_mesh_file"])
+def test_image_does_not_depend_on_thread_count(name):
+    scene = _small(load_scene(BUILTIN_SUITE / f"{name}.yaml"), 64)
+    one = render(scene, aovs="all", samples=2, threads=1)
+    two = render(scene, aovs="all", samples=2, threads=2)
+    for k in one:
+        assert np.array_equal(one[k], two[k]), k
+
+
+def _random_rays(n, rng, eye=(0, 6, 14)):
+    o = np.broadcast_to(np.asarray(eye, float), (n, 3))
+    d = np.c_[rng.uniform(-0.5, 0.5, n), rng.uniform(-0.6, -0.2, n), -np.ones(n)]
+    return o, d
+
+
+def test_many_objects_hits_agree_with_extents_off_and_numpy(rng):
+    # The hierarchy (binned SAH) must find exactly what testing every object finds.
+    scene = load_scene(BUILTIN_SUITE / "27_many_objects.yaml")
+    o, d = _random_rays(4000, rng)
+    brute = intersect_rays(scene, o, d, extents=False, backend="numpy")
+    for backend in ("numpy", "numba"):
+        h = intersect_rays(scene, o, d, backend=backend)
+        assert np.array_equal(h["id"], brute["id"]), backend
+        assert np.array_equal(h["t"], brute["t"]), backend
+
+
+def test_large_mesh_matches_numpy(rng):
+    # 2000 triangles: the numpy path clusters them, the kernels walk the mesh's own BVH.
+    u, v = np.meshgrid(np.linspace(0, np.pi, 21), np.linspace(0, 2 * np.pi, 51)[:-1], indexing="ij")
+    verts = np.stack([np.sin(u) * np.cos(v), np.cos(u), np.sin(u) * np.sin(v)], -1).reshape(-1, 3)
+    faces = [[i * 50 + j, (i + 1) * 50 + j, i * 50 + (j + 1) % 50] for i in range(20) for j in range(50)]
+    faces += [[i * 50 + (j + 1) % 50, (i + 1) * 50 + j, (i + 1) * 50 + (j + 1) % 50] for i in range(20)
+              for j in range(50)]
+    scene = scene_from_dict({"camera": {"eye": [0, 0, 4], "look_at": [0, 0, 0], "fov": 40, "resolution": [8, 8]},
+                             "lights": [{"position": [3, 3, 3]}], "materials": {"m": {"color": [1, 1, 1]}},
+                             "objects": [{"shape": "mesh", "vertices": verts.tolist(), "faces": faces,
+                                          "material": "m"}]})
+    o = np.broadcast_to([0.0, 0.0, 4.0], (3000, 3))
+    d = np.c_[rng.uniform(-0.35, 0.35, (3000, 2)), -np.ones(3000)]
+    a = intersect_rays(scene, o, d, backend="numpy")
+    b = intersect_rays(scene, o, d, backend="numba")
+    assert a["hit"].mean() > 0.3
+    for k in ("t", "id", "leaf", "N", "P", "err"):
+        assert np.array_equal(a[k], b[k]), k
+
+
+def test_float32_backends_agree_on_hits():
+    scene = _small(load_scene(BUILTIN_SUITE / "27_many_objects.yaml"), 64)
+    a = render(scene, aovs="id,Z", precision="float32", backend="numpy")
+    b = render(scene, aovs="id,Z", precision="float32", backend="numba")
+    assert np.mean(a["id"] != b["id"]) < 1e-3
+    same = a["id"] == b["id"]
+    np.testing.assert_allclose(b["Z"][same & np.isfinite(a["Z"])], a["Z"][same & np.isfinite(a["Z"])], rtol=1e-5)
+
+
+def test_extent_counts_agree_without_extents():
+    # Extents off, every ray meets every object: both backends count N = f N = tests exactly.
+    scene = _small(load_scene(BUILTIN_SUITE / "22_extents_off.yaml"))
+    stats = {}
+    for backend in ("numpy", "numba"):
+        st = RenderStats()
+        render(scene, stats=st, backend=backend, threads=2)
+        stats[backend] = [(s["N"], s["extent_hits"], s["primitive_tests"]) for s in st.objects]
+    assert stats["numpy"] == stats["numba"]
+    # With extents the hierarchy culls by the nearest hit so far, whose order differs: the counts
+    # stay consistent (N >= f N >= tests) and N is bounded by the rays traced.
+    scene = _small(load_scene(BUILTIN_SUITE / "27_many_objects.yaml"))
+    st = RenderStats()
+    render(scene, stats=st, backend="numba")
+    total = sum(st.rays.values())
+    for s in st.objects:
+        assert total >= s["N"] >= s["extent_hits"] >= s["primitive_tests"] >= 0
+    assert sum(s["primitive_tests"] for s in st.objects if s["bounded"]) < 0.2 * total * (len(st.objects) - 1)
+
+
+def test_backend_is_validated():
+    from raycheck.tracer.errors import UsageError
+
+    scene = load_scene(BUILTIN_SUITE / "02_sphere.yaml")
+    with pytest.raises(UsageError, match="numba, numpy"):
+        Engine(scene, backend="cuda")
+    with pytest.raises(UsageError, match="threads"):
+        render(scene, threads=0)
+
+
+def test_numba_and_drjit_share_a_process(tmp_path):
+    """Mitsuba (drjit's libLLVM) and numba (llvmlite's LLVM) in one process, both working, either order."""
+    mitsuba = require_reference("mitsuba")
+    variant, _ = mitsuba.select_variant()
+    code = textwrap.dedent(f"""
+        import numpy as np
+        import mitsuba as mi
+        mi.set_variant({variant!r})
+        from raycheck.tracer import load_scene, render
+        from raycheck.reports.suite import BUILTIN_SUITE
+        def mi_t():
+            s = mi.load_dict({{"type": "scene", "s": {{"type": "sphere"}}}})
+            si = s.ray_intersect(mi.Ray3f(mi.Point3f(0, 0, -5), mi.Vector3f(0, 0, 1)))
+            return float(np.array(si.t).ravel()[0])
+        a = mi_t()
+        scene = load_scene(BUILTIN_SUITE / "09_shadow.yaml")
+        f1 = render(scene, backend="numba", threads=2)
+        b = mi_t()
+        f2 = render(scene, backend="numpy", threads=1)
+        print(a, b, all(np.array_equal(f1[k], f2[k]) for k in f1))
+    """)
+    env = dict(os.environ)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    a, b, same = r.stdout.split()[-3:]
+    assert abs(float(a) - 4.0) < 1e-5 and abs(float(b) - 4.0) < 1e-5
+    assert same == "True"
