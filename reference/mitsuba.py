@@ -31,7 +31,6 @@ import os
 import re
 import subprocess
 import sys
-import tempfile
 import time
 import weakref
 from dataclasses import dataclass, field
@@ -40,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from raycheck.exporters import mitsuba as mx
+from raycheck.tracer import procs
 from raycheck.tracer.errors import ReferenceFailed, ReferenceMissing
 from raycheck.tracer.scene import Scene
 
@@ -141,8 +141,8 @@ print('RAYCHECK-PROBE', sys.argv[1], repr(t), '.'.join(str(v) for v in ver))
 
 def _probe(variant: str, env: dict, timeout: float) -> tuple[bool, str]:
     try:
-        r = subprocess.run([sys.executable, "-P", "-c", _PROBE, variant], env=env, capture_output=True,
-                           text=True, timeout=timeout)
+        r = procs.run([sys.executable, "-P", "-c", _PROBE, variant], env=env, text=True, timeout=timeout,
+                      limits=_WORKER_LIMITS)
     except subprocess.TimeoutExpired:
         return False, f"{variant} probe timed out after {timeout:g} s"
     lines = [l for l in r.stdout.splitlines() if l.startswith("RAYCHECK-PROBE")]
@@ -245,6 +245,9 @@ def version() -> str:
 
 # ---- Worker ----------------------------------------------------------------------
 
+#: Resource limits of each worker process (the limits table's, see tracer.procs).
+_WORKER_LIMITS = procs.ChildLimits()
+
 
 def _worker_env(llvm_path: str | None) -> dict:
     env = dict(os.environ)
@@ -257,8 +260,7 @@ def _run_worker(op: str, exp: mx.MitsubaExport | None, variant: str, *, options:
                 arrays: dict | None = None, timeout: float = DEFAULT_TIMEOUT, xml: tuple | None = None):
     """Run one operation in a fresh worker process; returns (arrays, meta, wall seconds)."""
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="raycheck-mitsuba-") as tmp:
-        jobdir = Path(tmp)
+    with procs.run_folder("mitsuba") as jobdir:
         job: dict = {"op": op, "variant": variant, "options": options or {}}
         if exp is not None:
             job["scene"] = exp.scene_dict
@@ -274,8 +276,9 @@ def _run_worker(op: str, exp: mx.MitsubaExport | None, variant: str, *, options:
         np.savez(jobdir / "in.npz", **(arrays or {}))
         env = _worker_env(os.environ.get("DRJIT_LIBLLVM_PATH") or find_libllvm()[0])
         try:
-            r = subprocess.run([sys.executable, "-P", "-m", "raycheck.reference._mitsuba_worker", str(jobdir)],
-                               env=env, cwd=str(jobdir), capture_output=True, text=True, timeout=timeout)
+            # Own process group, parent-death signal and rlimits (tracer.procs).
+            r = procs.run([sys.executable, "-P", "-m", "raycheck.reference._mitsuba_worker", str(jobdir)],
+                          env=env, cwd=str(jobdir), text=True, timeout=timeout, limits=_WORKER_LIMITS)
         except subprocess.TimeoutExpired:
             raise ReferenceFailed(f"Mitsuba worker ({op}, {variant}) timed out after {timeout:g} s") from None
         if r.returncode != 0 or not (jobdir / "out.npz").exists():
@@ -290,6 +293,18 @@ def _run_worker(op: str, exp: mx.MitsubaExport | None, variant: str, *, options:
             out = {k: z[k] for k in z.files}
         meta = json.loads((jobdir / "out.json").read_text())
     return out, meta, time.perf_counter() - t0
+
+
+def _llvm_tag(variant: str) -> str:
+    """The libLLVM an llvm variant compiles its kernels with (part of cache keys); '' otherwise."""
+    if not variant.startswith("llvm"):
+        return ""
+    path = os.environ.get("DRJIT_LIBLLVM_PATH") or find_libllvm()[0] or ""
+    return os.path.basename(os.path.realpath(path)) if path else ""
+
+
+def _cache_meta(op: str, variant: str) -> dict:
+    return {"kind": f"mitsuba-{op}", "version": f"{version()}, {variant}"}
 
 
 def _canonical(exp: mx.MitsubaExport) -> str:
@@ -382,7 +397,8 @@ def render_aov(scene: Scene, *, timeout: float = DEFAULT_TIMEOUT, variant: str |
     """
     export_options.setdefault("shading", "local")  # materials do not change the AOVs
     exp, variant = _resolve(scene, variant, **export_options)
-    key = cache.cache_key(renderer="mitsuba", op="aov", scene=_canonical(exp), version=version(), variant=variant)
+    key = cache.cache_key(renderer="mitsuba", op="aov", scene=_canonical(exp), version=version(), variant=variant,
+                          llvm=_llvm_tag(variant))
     info: dict = {"variant": variant}
 
     def compute():
@@ -393,7 +409,7 @@ def render_aov(scene: Scene, *, timeout: float = DEFAULT_TIMEOUT, variant: str |
         out["keys"] = np.array(meta["shape_keys"])
         return out
 
-    res, hit = cache.cached(key, compute, no_cache=no_cache)
+    res, hit = cache.cached(key, compute, no_cache=no_cache, meta=_cache_meta("aov", variant))
     keys = [str(k) for k in res["keys"]]
     d = _pixel_dirs(scene)
     dn = np.linalg.norm(d, axis=-1)
@@ -440,7 +456,7 @@ def render_direct(scene: Scene, *, spp: int = 1, timeout: float = DEFAULT_TIMEOU
     exp, variant = _resolve(scene, variant, **export_options)
     lights = [l.key for l in exp.lights]
     key = cache.cache_key(renderer="mitsuba", op="direct", scene=_canonical(exp), spp=spp, version=version(),
-                          variant=variant)
+                          variant=variant, llvm=_llvm_tag(variant))
 
     def compute():
         out, meta, wall = _run_worker("direct", exp, variant, timeout=timeout,
@@ -453,7 +469,7 @@ def render_direct(scene: Scene, *, spp: int = 1, timeout: float = DEFAULT_TIMEOU
         out["light_s"] = np.asarray(meta["light_s"], np.float64)
         return out
 
-    res, hit = cache.cached(key, compute, no_cache=no_cache)
+    res, hit = cache.cached(key, compute, no_cache=no_cache, meta=_cache_meta("direct", variant))
     nc, nr = scene.camera.resolution
     rgb = np.zeros((nr, nc, 3))
     mismatches = list(exp.mismatches)
@@ -514,7 +530,7 @@ def ray_oracle(scene, origins: np.ndarray, directions: np.ndarray, *, timeout: f
     dn = np.linalg.norm(d, axis=1)
     exp, variant = _resolve(scene, variant, **export_options)
     key = cache.cache_key(renderer="mitsuba", op="oracle", scene=_canonical(exp), rays=_array_hash(o, d),
-                          version=version(), variant=variant)
+                          version=version(), variant=variant, llvm=_llvm_tag(variant))
 
     def compute():
         out, meta, wall = _run_worker("oracle", exp, variant, timeout=timeout,
@@ -525,7 +541,7 @@ def ray_oracle(scene, origins: np.ndarray, directions: np.ndarray, *, timeout: f
         out["wall_s"] = np.float64(wall)
         return out
 
-    res, hit = cache.cached(key, compute, no_cache=no_cache)
+    res, hit = cache.cached(key, compute, no_cache=no_cache, meta=_cache_meta("oracle", variant))
     keys = [str(k) for k in res["keys"]]
     obj = _object_ids(res["shape"], keys, exp)
     ok = obj >= 0
@@ -560,7 +576,7 @@ def shadow_oracle(scene, points: np.ndarray, *, normals: np.ndarray | None = Non
     exp, variant = _resolve(scene, variant, **export_options)
     lights = np.array([l.position for l in exp.lights], np.float64).reshape(-1, 3)
     key = cache.cache_key(renderer="mitsuba", op="shadow", scene=_canonical(exp), points=_array_hash(p, nrm),
-                          version=version(), variant=variant)
+                          version=version(), variant=variant, llvm=_llvm_tag(variant))
 
     def compute():
         arrays = {"points": p, "lights": lights}
@@ -569,7 +585,7 @@ def shadow_oracle(scene, points: np.ndarray, *, normals: np.ndarray | None = Non
         out, meta, wall = _run_worker("shadow", exp, variant, timeout=timeout, arrays=arrays)
         return out
 
-    res, _ = cache.cached(key, compute, no_cache=no_cache)
+    res, _ = cache.cached(key, compute, no_cache=no_cache, meta=_cache_meta("shadow", variant))
     return res["occluded"].astype(bool)
 
 

@@ -40,6 +40,15 @@ LIMITS = {
     "csg_depth": 64,
     "mesh_triangles": 5_000_000,
     "condition_number": 1e12,
+    # Child processes (tracer/procs.py): per-process limits of every renderer
+    # raycheck starts; clamped to the hard limits raycheck itself runs under.
+    "child_cpu_seconds": 3600,
+    "child_address_space": 8 * 1024 ** 3,
+    "child_file_size": 2 * 1024 ** 3,
+    # One render of raycheck's own tracer (tracer/shading.py): wall seconds
+    # and rays of all kinds, checked as the light tree grows.
+    "render_seconds": 3600,
+    "render_rays": 2_000_000_000,
 }
 
 
@@ -472,6 +481,10 @@ _RENDER = Obj(
                      "k: a k x k regular grid of rays per pixel, box filter.", default=1),
         "max_depth": F(Num(minimum=1, maximum=LIMITS["max_depth"], integer=True),
                        "Surface interactions along one light-tree path (POV-Ray's max_trace_level).", default=5),
+        "adc_bailout": F(Num(minimum=0, maximum=1),
+                         "Adaptive depth control (POV-Ray's adc_bailout): a reflected or transmitted ray whose "
+                         "weight (the product of reflect or transmit factors along its path) is below this "
+                         "returns black; 0 turns it off.", default=1 / 255),
         "background": F(_COLOR, "Colour of rays that miss everything.", default=(0.0, 0.0, 0.0)),
         "ambient_light": F(_COLOR, "Ambient light colour.", default=(1.0, 1.0, 1.0)),
         "transparent_shadows": F(Bool(), "false: any hit blocks the light (the seed); true: filtered by transmit.",
