@@ -228,55 +228,17 @@ class Integrator:
         if primary is not None:
             primary.p[idx] = p
             primary.n_out[idx] = n_out
-        dd64 = dd.astype(float, copy=False)
-        D = dd64 / np.sqrt(_dot(dd64, dd64))[:, None]
-        n64 = n_out.astype(float, copy=False)
-        cos_out = _dot(n64, D)
-        N = np.where((cos_out > 0)[:, None], -n64, n64)  # facing the ray
         leaf = h.leaf
         w_hit = weight[idx]
         mat = eng.mat_table[leaf]  # one gather: colour, then the fields of MATERIAL_FIELDS
         C = mat[:, 0:3]
         ka, kd, ks, shin, kr, kt, ior = (mat[:, 3 + i] for i in range(7))
         alpha = 1.0 - kt
-        # Stage 3: ambient.
-        I = (alpha * ka)[:, None] * C * self.ambient_light
-        delta = offset_distance(p, h.t, dd, err)
-        Dn = D - 2.0 * _dot(D, N)[:, None] * N  # mirror direction, unit
         locals_ = [] if record is not None else None
-        # Stage 4: each light, through its shadow feeler.
-        for k, (q, lc, inv_sq) in enumerate(self.lights):
-            L = q.astype(float) - p.astype(float, copy=False)
-            dist = np.sqrt(_dot(L, L))
-            with np.errstate(invalid="ignore", divide="ignore"):
-                Lh = L / dist[:, None]
-            nl = _dot(N, Lh)
-            facing = nl >= NL_MIN
-            need = facing & ((kd > 0) | (ks > 0)) if self.plan.shade_only_lit_terms else facing.copy()
-            if primary is not None and "lit" in self.plan.aovs:
-                need = facing.copy()
-            s = np.zeros(len(idx))
-            s[facing] = 1.0
-            if self.plan.feel_lights[k] and need.any():
-                j = np.nonzero(need)[0]
-                Lj = Lh[j].astype(eng.dtype)
-                origin = spawn_ray(p[j], n_out[j], Lj, delta=delta[j])
-                s[j] = self._transmittance(origin, q[None, :] - origin)
-            if primary is not None:
-                primary.lit[idx, k] = np.where(facing, s, 0.0)
-            lcs = lc[None, :] * s[:, None]
-            if inv_sq:
-                lcs = lcs / (dist * dist)[:, None]
-            diff = np.where(facing, kd * nl, 0.0)[:, None] * alpha[:, None] * C * lcs
-            c = _dot(Dn, Lh)
-            spec_w = np.zeros(len(idx))
-            lit_hl = np.nonzero(facing & (c > 0) & (ks > 0))[0]  # the power only where a highlight can be
-            with np.errstate(over="ignore", under="ignore"):
-                spec_w[lit_hl] = ks[lit_hl] * np.power(c[lit_hl], shin[lit_hl])
-            spec = spec_w[:, None] * lcs
-            I += diff + spec
-            if locals_ is not None:
-                locals_.append((k, s, diff, spec))
+        # Stages 3 and 4 (ambient, then each light through its feeler): the numpy
+        # reference below, or the same formulas compiled (tracer/kernels/shade.py).
+        local = self._local_compiled if self._compiled_local(record) else self._local
+        D, N, cos_out, Dn, delta, I = local(h, oo, dd, p, n_out, err, mat, primary, idx, locals_)
         # Stage 5: refraction (and total internal reflection), then reflection.
         tir = np.zeros(len(idx), bool)
         if self.plan.refraction:
@@ -327,6 +289,71 @@ class Integrator:
             self._record(record, idx, h, p, n_out, N, locals_, color, ka, alpha, C, kr, kt)
             self._record_misses(record, hit, color)
         return color
+
+    # ---- local shading: ambient and direct light (stages 3-4) -------------------------
+
+    def _local(self, h, oo, dd, p, n_out, err, mat, primary, idx, locals_):
+        """Ambient plus every light's diffuse and highlight at hits ``h`` (numpy reference).
+
+        Returns D (unit ray directions), N (normals facing the ray), cos_out,
+        Dn (mirror directions), delta (offsets) and I (n, 3), the local colour.
+        """
+        eng = self.engine
+        dd64 = dd.astype(float, copy=False)
+        D = dd64 / np.sqrt(_dot(dd64, dd64))[:, None]
+        n64 = n_out.astype(float, copy=False)
+        cos_out = _dot(n64, D)
+        N = np.where((cos_out > 0)[:, None], -n64, n64)  # facing the ray
+        C = mat[:, 0:3]
+        ka, kd, ks, shin, kr, kt, ior = (mat[:, 3 + i] for i in range(7))
+        alpha = 1.0 - kt
+        # Stage 3: ambient.
+        I = (alpha * ka)[:, None] * C * self.ambient_light
+        delta = offset_distance(p, h.t, dd, err)
+        Dn = D - 2.0 * _dot(D, N)[:, None] * N  # mirror direction, unit
+        # Stage 4: each light, through its shadow feeler.
+        for k, (q, lc, inv_sq) in enumerate(self.lights):
+            L = q.astype(float) - p.astype(float, copy=False)
+            dist = np.sqrt(_dot(L, L))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                Lh = L / dist[:, None]
+            nl = _dot(N, Lh)
+            facing = nl >= NL_MIN
+            need = facing & ((kd > 0) | (ks > 0)) if self.plan.shade_only_lit_terms else facing.copy()
+            if primary is not None and "lit" in self.plan.aovs:
+                need = facing.copy()
+            s = np.zeros(len(idx))
+            s[facing] = 1.0
+            if self.plan.feel_lights[k] and need.any():
+                j = np.nonzero(need)[0]
+                Lj = Lh[j].astype(eng.dtype)
+                origin = spawn_ray(p[j], n_out[j], Lj, delta=delta[j])
+                s[j] = self._transmittance(origin, q[None, :] - origin)
+            if primary is not None:
+                primary.lit[idx, k] = np.where(facing, s, 0.0)
+            lcs = lc[None, :] * s[:, None]
+            if inv_sq:
+                lcs = lcs / (dist * dist)[:, None]
+            diff = np.where(facing, kd * nl, 0.0)[:, None] * alpha[:, None] * C * lcs
+            c = _dot(Dn, Lh)
+            spec_w = np.zeros(len(idx))
+            lit_hl = np.nonzero(facing & (c > 0) & (ks > 0))[0]  # the power only where a highlight can be
+            with np.errstate(over="ignore", under="ignore"):
+                spec_w[lit_hl] = ks[lit_hl] * np.power(c[lit_hl], shin[lit_hl])
+            spec = spec_w[:, None] * lcs
+            I += diff + spec
+            if locals_ is not None:
+                locals_.append((k, s, diff, spec))
+        return D, N, cos_out, Dn, delta, I
+
+    def _compiled_local(self, record) -> bool:
+        # The kernels mirror float64 numpy bit for bit; probes (records) keep the reference.
+        return record is None and self.engine.backend == "numba" and self.engine.dtype == np.float64
+
+    def _local_compiled(self, h, oo, dd, p, n_out, err, mat, primary, idx, locals_):
+        from .kernels.shade import local_shading
+
+        return local_shading(self, h, oo, dd, p, n_out, err, mat, primary, idx)
 
     # ---- light-tree records (probe) ----------------------------------------------
 

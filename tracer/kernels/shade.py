@@ -1,0 +1,165 @@
+"""Compiled local shading (Integrator._local, stages 3-4), float64, bit for bit.
+
+Two passes around the shadow feelers, so that the feelers themselves go
+through Engine.occluded / Integrator._transmittance exactly as on the numpy
+path (CSG and tori included, filtered shadows included):
+
+1. :func:`prepare` -- per hit: unit direction D, cos_out, N facing the ray,
+   ambient, the offset delta, the mirror direction Dn, and per light L/|L|,
+   the distance, N.L, facing, whether a feeler is needed, and its origin
+   (tracer.offsets.spawn_ray) and direction;
+2. the feelers (numpy glue, one batched query per light);
+3. the highlights' powers (numpy: its SIMD pow differs from libm's in the last bit);
+4. :func:`finish` -- per hit and light: diffuse and highlight from the
+   feeler's transmittance, added in the numpy order.
+
+Every dot product follows np.einsum's float64 order of additions (dot3).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .._jit import njit
+from .prims import dot3
+
+NL_MIN = 1e-10  # shading.NL_MIN
+
+
+@njit
+def prepare(dd, p, n_out, t, err, mat, amb, lq, need_rule, eps, tiny,
+            D, N, cos_out, Dn, delta, I, Lh, dist, nl, facing, need, f_org, f_dir):
+    n = dd.shape[0]
+    nlights = lq.shape[0]
+    for i in range(n):
+        dx, dy, dz = dd[i, 0], dd[i, 1], dd[i, 2]
+        ln = math.sqrt(dot3(dx, dy, dz, dx, dy, dz, True))
+        D0, D1, D2 = dx / ln, dy / ln, dz / ln
+        D[i, 0], D[i, 1], D[i, 2] = D0, D1, D2
+        n0, n1, n2 = n_out[i, 0], n_out[i, 1], n_out[i, 2]
+        co = dot3(n0, n1, n2, D0, D1, D2, True)
+        cos_out[i] = co
+        if co > 0:
+            N0, N1, N2 = -n0, -n1, -n2
+        else:
+            N0, N1, N2 = n0, n1, n2
+        N[i, 0], N[i, 1], N[i, 2] = N0, N1, N2
+        kt = mat[i, 8]
+        alpha = 1.0 - kt
+        ka = mat[i, 3]
+        for c in range(3):
+            I[i, c] = ((alpha * ka) * mat[i, c]) * amb[c]
+        # tracer.offsets.offset_distance
+        mp = max(abs(p[i, 0]), abs(p[i, 1]), abs(p[i, 2]))
+        md = max(abs(dx), abs(dy), abs(dz))
+        de = ((64 * eps) * (mp + abs(t[i]) * md) + tiny) + 4.0 * err[i]
+        delta[i] = de
+        w = 2.0 * dot3(D0, D1, D2, N0, N1, N2, True)
+        Dn[i, 0], Dn[i, 1], Dn[i, 2] = D0 - w * N0, D1 - w * N1, D2 - w * N2
+        kd = mat[i, 4]
+        ks = mat[i, 5]
+        for k in range(nlights):
+            L0 = lq[k, 0] - p[i, 0]
+            L1 = lq[k, 1] - p[i, 1]
+            L2 = lq[k, 2] - p[i, 2]
+            ds = math.sqrt(dot3(L0, L1, L2, L0, L1, L2, True))
+            dist[i, k] = ds
+            h0, h1, h2 = L0 / ds, L1 / ds, L2 / ds
+            Lh[i, k, 0], Lh[i, k, 1], Lh[i, k, 2] = h0, h1, h2
+            v = dot3(N0, N1, N2, h0, h1, h2, True)
+            nl[i, k] = v
+            fa = v >= NL_MIN
+            facing[i, k] = fa
+            # need_rule: 0 only where diffuse or specular, 1 wherever facing (plan flags, lit AOV)
+            ne = fa and (need_rule[k] == 1 or kd > 0 or ks > 0) and need_rule[k] >= 0
+            need[i, k] = ne
+            if ne:
+                # tracer.offsets.spawn_ray towards the light, then the feeler o + t (q - o).
+                sd = dot3(n0, n1, n2, h0, h1, h2, True)
+                side = 1.0 if sd > 0 else (-1.0 if sd < 0 else 1.0)
+                sdel = side * de
+                for c in range(3):
+                    oc = p[i, c] + sdel * n_out[i, c]
+                    f_org[i, k, c] = oc
+                    f_dir[i, k, c] = lq[k, c] - oc
+
+
+@njit
+def highlight_cos(Dn, Lh, out):
+    for i in range(Dn.shape[0]):
+        for k in range(Lh.shape[1]):
+            out[i, k] = dot3(Dn[i, 0], Dn[i, 1], Dn[i, 2], Lh[i, k, 0], Lh[i, k, 1], Lh[i, k, 2], True)
+
+
+@njit
+def finish(mat, lc, inv_sq, sw_all, dist, nl, facing, s, I, lit):
+    n = mat.shape[0]
+    for i in range(n):
+        kd = mat[i, 4]
+        alpha = 1.0 - mat[i, 8]
+        for k in range(lc.shape[0]):
+            fa = facing[i, k]
+            sk = s[i, k]
+            lit[i, k] = sk if fa else 0.0
+            ds = dist[i, k]
+            wd = ((kd * nl[i, k]) if fa else 0.0) * alpha
+            sw = sw_all[i, k]
+            for q in range(3):
+                lcs = lc[k, q] * sk
+                if inv_sq[k]:
+                    lcs = lcs / (ds * ds)
+                I[i, q] += (wd * mat[i, q]) * lcs + sw * lcs
+
+
+def local_shading(integ, h, oo, dd, p, n_out, err, mat, primary, idx):
+    """Integrator._local, compiled: the same (D, N, cos_out, Dn, delta, I)."""
+    n = len(h.t)
+    lights = integ.lights
+    nlights = len(lights)
+    plan = integ.plan
+    lit_aov = primary is not None and "lit" in plan.aovs
+    need_rule = np.array([(1 if (lit_aov or not plan.shade_only_lit_terms) else 0) if plan.feel_lights[k] else -1
+                          for k in range(nlights)], np.int64)
+    lq = np.array([q.astype(float) for q, _, _ in lights], float).reshape(nlights, 3)
+    lc = np.array([c for _, c, _ in lights], float).reshape(nlights, 3)
+    inv_sq = np.array([b for _, _, b in lights], np.bool_)
+    D = np.empty((n, 3))
+    N = np.empty((n, 3))
+    cos_out = np.empty(n)
+    Dn = np.empty((n, 3))
+    delta = np.empty(n)
+    I = np.empty((n, 3))
+    Lh = np.empty((n, nlights, 3))
+    dist = np.empty((n, nlights))
+    nl = np.empty((n, nlights))
+    facing = np.empty((n, nlights), np.bool_)
+    need = np.empty((n, nlights), np.bool_)
+    f_org = np.empty((n, nlights, 3))
+    f_dir = np.empty((n, nlights, 3))
+    fi = np.finfo(np.float64)
+    prepare(np.ascontiguousarray(dd, float), np.ascontiguousarray(p, float), np.ascontiguousarray(n_out, float),
+            np.ascontiguousarray(h.t, float), np.ascontiguousarray(err, float), np.ascontiguousarray(mat),
+            np.asarray(integ.ambient_light, float), lq, need_rule, float(fi.eps), float(fi.tiny),
+            D, N, cos_out, Dn, delta, I, Lh, dist, nl, facing, need, f_org, f_dir)
+    # The feelers, as the numpy path sends them: one batch per light.
+    s = facing.astype(float)
+    for k in range(nlights):
+        j = np.nonzero(need[:, k])[0]
+        if len(j):
+            s[j, k] = integ._transmittance(f_org[j, k], f_dir[j, k])
+    # The highlight's power in numpy (its pow is not libm's), only where a highlight can be.
+    c = np.empty((n, nlights))
+    highlight_cos(Dn, Lh, c)
+    ks, shin = mat[:, 5], mat[:, 6]
+    sw = np.zeros((n, nlights))
+    for k in range(nlights):
+        j = np.nonzero(facing[:, k] & (c[:, k] > 0) & (ks > 0))[0]
+        with np.errstate(over="ignore", under="ignore"):
+            sw[j, k] = ks[j] * np.power(c[j, k], shin[j])
+    lit = np.empty((n, nlights))
+    finish(np.ascontiguousarray(mat), lc, inv_sq, sw, dist, nl, facing, s, I, lit)
+    if primary is not None:
+        primary.lit[idx] = lit
+    return D, N, cos_out, Dn, delta, I
