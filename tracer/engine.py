@@ -162,11 +162,13 @@ class Engine:
         self.leaves: list[_Leaf] = []
         self.objects: list[_Object] = []
         self._leaf_shapes: dict = {}
+        self._pre: dict = {}
+        self._prepare_simple(scene.objects, local_from_world)
         for i, node in enumerate(scene.objects):
             first = len(self.leaves)
             tree = self._compile(node, local_from_world)
             lo, hi = self._bounds(node, local_from_world)
-            bounded = bool(np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)))
+            bounded = bool(np.isfinite(lo).all() and np.isfinite(hi).all())
             ob = _Object(i, node, tree, lo.astype(self.dtype), hi.astype(self.dtype), bounded)
             # The leaves _compile just appended are this object's (one pass: O(leaves), not O(leaves^2)).
             ob.leaves = self.leaves[first:]
@@ -182,9 +184,49 @@ class Engine:
 
     # ---- compilation -------------------------------------------------------------
 
+    def _prepare_simple(self, nodes, local_from_world):
+        """Transforms and world boxes of every top-level primitive at once (batched numpy, not per object)."""
+        simple = [n for n in nodes if not n.is_csg]
+        if len(simple) < 64:
+            return
+        W = np.array([n.world_from_object for n in simple])
+        M = local_from_world[None] @ W
+        A = M[:, :3, :3]
+        if self.dtype == np.float32:
+            sv = np.linalg.svd(A, compute_uv=False)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
+            if not np.all(cond <= FLOAT32_MAX_CONDITION):
+                return  # the per-object path names the offending object
+        Ainv = np.linalg.inv(A)
+        ofw = np.zeros((len(simple), 4, 4))
+        ofw[:, :3, :3] = Ainv
+        ofw[:, :3, 3] = -np.einsum("nij,nj->ni", Ainv, M[:, :3, 3])
+        ofw[:, 3, 3] = 1.0
+        shapes = [make_shape(n) for n in simple]
+        b = [sh.bounds() for sh in shapes]
+        lo = np.array([x[0] for x in b], float)
+        hi = np.array([x[1] for x in b], float)
+        finite = np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
+        lo_f, hi_f = np.where(finite[:, None], lo, 0.0), np.where(finite[:, None], hi, 0.0)
+        # tracer.transforms.aabb_of_box, batched.
+        c = np.einsum("nij,nj->ni", A, (lo_f + hi_f) / 2) + M[:, :3, 3]
+        h = np.einsum("nij,nj->ni", np.abs(A), (hi_f - lo_f) / 2)
+        pad = 8 * np.finfo(float).eps * (np.abs(c) + h + 1e-300)
+        wlo = np.where(finite[:, None], c - h - pad, -np.inf)
+        whi = np.where(finite[:, None], c + h + pad, np.inf)
+        for k, n in enumerate(simple):
+            self._pre[id(n)] = (shapes[k], ofw[k], wlo[k], whi[k])
+
     def _compile(self, node: Node, local_from_world: np.ndarray):
         if node.is_csg:
             return _Csg(node.shape, [self._compile(c, local_from_world) for c in node.children])
+        pre = self._pre.get(id(node))
+        if pre is not None:
+            leaf = _Leaf(node, pre[0], pre[1], node.leaf_index, 0.0)
+            self.leaves.append(leaf)
+            self._leaf_shapes[id(node)] = leaf.shape
+            return leaf
         local_from_object = local_from_world @ node.world_from_object
         if self.dtype == np.float32:
             # In float32 a transform this ill-conditioned leaves no correct digit in
@@ -200,6 +242,9 @@ class Engine:
         return leaf
 
     def _bounds(self, node: Node, local_from_world: np.ndarray):
+        pre = self._pre.get(id(node))
+        if pre is not None:
+            return pre[2], pre[3]
         if not node.is_csg:
             lo, hi = self._leaf_shapes[id(node)].bounds()
             return tf.aabb_of_box(local_from_world @ node.world_from_object, lo, hi)
