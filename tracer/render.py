@@ -17,7 +17,8 @@ from .plan import AOV_GROUPS, Plan, make_plan
 from .scene import Scene
 from .shading import Integrator, PrimaryInfo
 
-__all__ = ["render", "primary_rays", "pixel_rays", "RenderStats", "CHUNK_RAYS", "extent_report", "default_threads"]
+__all__ = ["render", "primary_rays", "pixel_rays", "RenderStats", "CHUNK_RAYS", "extent_report", "default_threads",
+           "limit_threads"]
 
 # Rays traced together. Large enough to amortise numpy's per-call overhead,
 # small enough that 1920x1080 at 4x4 samples stays far below 2 GB.
@@ -119,6 +120,18 @@ def default_threads() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not Linux
         return max(1, os.cpu_count() or 1)
+
+
+def limit_threads(n: int = 1) -> None:
+    """For pool and Dask workers: at most ``n`` render threads per process.
+
+    Sets ``RAYCHECK_THREADS`` (render's default), ``NUMBA_NUM_THREADS`` and the
+    BLAS/OpenMP counts, so that k workers on k cores do not each start a thread
+    per core. Call it first in a worker (e.g. a pool's ``initializer``).
+    """
+    for var in ("RAYCHECK_THREADS", "NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                "MKL_NUM_THREADS"):
+        os.environ[var] = str(int(n))
 
 
 def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | None = None,
