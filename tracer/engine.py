@@ -93,6 +93,10 @@ class ObjectStats:
         per_prim = self.t_primitive / self.primitive_tests if self.primitive_tests else 0.0
         m = per_prim / per_box if per_box > 0 else 0.0
         predicted = m / (1.0 + f * m) if m > 0 else 0.0
+        if self.t_extent == 0 and self.t_primitive == 0 and self.primitive_tests:
+            # Counted by the compiled kernels, which do not time single tests: no T, no m
+            # (raycheck render --extents-report times them on the numpy path).
+            m = predicted = None
         return {"N": self.rays, "f": f, "m": m, "predicted_speedup": predicted, "extent_hits": self.extent_hits,
                 "t_extent_s": self.t_extent, "t_primitive_s": self.t_primitive,
                 "primitive_tests": self.primitive_tests}
