@@ -65,15 +65,8 @@ def main():
         t0 = time.perf_counter()
         run(ten_spheres((1920, 1080), samples=4), "1920x1080 at 4x4 samples", 1)
         me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-        import os
-
-        workers = int(os.environ.get("RAYCHECK_WORKERS") or min(os.cpu_count() or 1, 8))
-        # The render forks workers: the peak is at most the parent's plus every worker at its largest.
-        print(f"peak resident memory: parent {me:.0f} MB, largest worker {child:.0f} MB, "
-              f"bound on the total {me + workers * child:.0f} MB (target < 2048 MB); "
-              f"{time.perf_counter() - t0:.1f} s")
-
+        # Tiles render in threads of this process (no workers): its peak is the whole peak.
+        print(f"peak resident memory: {me:.0f} MB (target < 2048 MB); {time.perf_counter() - t0:.1f} s")
 
 if __name__ == "__main__":
     main()
