@@ -163,3 +163,18 @@ def test_numba_and_drjit_share_a_process(tmp_path):
     a, b, same = r.stdout.split()[-3:]
     assert abs(float(a) - 4.0) < 1e-5 and abs(float(b) - 4.0) < 1e-5
     assert same == "True"
+
+
+def test_cli_backend_and_threads(tmp_path, capsys):
+    from raycheck.cli import main
+    from raycheck.tracer.imageio import read_exr as read_image
+
+    scene = BUILTIN_SUITE / "17_csg_union.yaml"
+    a, b = tmp_path / "a.exr", tmp_path / "b.exr"
+    assert main(["render", str(scene), "-o", str(a), "--backend", "numpy", "--threads", "1", "-q"]) == 0
+    assert main(["render", str(scene), "-o", str(b), "--backend", "numba", "--threads", "2", "-q"]) == 0
+    fa, fb = read_image(a), read_image(b)
+    for k in ("R", "G", "B", "Z", "id"):
+        assert np.array_equal(fa[k], fb[k]), k
+    assert main(["render", str(scene), "-o", str(a), "--threads", "0"]) == 2
+    assert "--threads 0" in capsys.readouterr().err
