@@ -55,7 +55,14 @@ def announce_compile(tag: str):
         if _done[0]:
             return
         _done[0] = True
-        marker = numba_cache_dir() / f"raycheck-{tag}-numba{numba.__version__}.ok"
+        # One marker per version of the kernels' source: numba recompiles when it changes.
+        import hashlib
+
+        here = Path(__file__).parent
+        h = hashlib.sha256()
+        for src in sorted([here / "bvh.py", here / "_jit.py", *(here / "kernels").glob("*.py")]):
+            h.update(src.read_bytes())
+        marker = numba_cache_dir() / f"raycheck-{tag}-{h.hexdigest()[:16]}-numba{numba.__version__}.ok"
         if marker.exists():
             return
         print(f"raycheck: compiling the numba kernels once (cached in {numba_cache_dir()})", file=sys.stderr)

@@ -64,6 +64,9 @@ def build_bvh(lo: np.ndarray, hi: np.ndarray, *, leaf_max: int = LEAF_MAX) -> Bv
     hi = np.ascontiguousarray(hi, np.float64).reshape(-1, 3)
     if len(lo) == 0:
         return None
+    from ._jit import announce_compile
+
+    announce_compile("kernels")
     nlo, nhi, first, count, order = _build(lo, hi, leaf_max, BINS)
     return Bvh(nlo, nhi, first, count, order)
 

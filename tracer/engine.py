@@ -341,7 +341,7 @@ class Engine:
                     from ._jit import announce_compile
                     from .kernels import CompiledScene
 
-                    announce_compile("kernels1")
+                    announce_compile("kernels")
                     self._cs = CompiledScene(self)
         return self._cs
 
