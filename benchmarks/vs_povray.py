@@ -40,7 +40,7 @@ from raycheck.reports.suite import BUILTIN_SUITE
 from raycheck.tracer import RenderStats, load_scene, render, scene_from_dict
 
 SCENES = ["02_sphere", "09_shadow", "13_mirror", "19_csg_drilled_cube", "26_showcase", "27_many_objects"]
-SPHERE_COUNTS = [10, 100, 1000, 10000, 100000]
+SPHERE_COUNTS = [10, 100, 1000, 10000, 99_999]  # objects with the floor: at most 10^5 (tracer.spec LIMITS)
 
 
 def machine() -> str:
@@ -183,6 +183,7 @@ def main(argv=None):
     ap.add_argument("--out", default=str(Path(__file__).with_name("RESULTS.md")))
     ap.add_argument("--quick", action="store_true", help="spheres up to 10^4, no mesh, no memory probe")
     ap.add_argument("--skip", default="", help="comma-separated sections to skip: scenes,spheres,mesh,memory")
+    ap.add_argument("--append", action="store_true", help="add to the --out file instead of starting it")
     a = ap.parse_args(argv)
     from raycheck.reference import povray
 
@@ -198,11 +199,15 @@ def main(argv=None):
     def out(s=""):
         print(s, flush=True)
         lines.append(s)
+        Path(a.out).write_text("\n".join(lines) + "\n")  # as it goes: a long run keeps what it measured
 
     def table_head(cols):
         out("| " + " | ".join(cols) + " |")
         out("|" + "---|" * len(cols))
 
+    if a.append and Path(a.out).exists():
+        lines = Path(a.out).read_text().rstrip("\n").split("\n") + ["", f"(appended; load average now "
+                                                                      f"{os.getloadavg()[0]:.1f})", ""]
     for line in lines:
         print(line)
     if "scenes" not in skip:

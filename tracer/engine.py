@@ -32,6 +32,7 @@ from .shapes import Shape, make_shape, slab
 __all__ = ["Engine", "Hits", "ObjectStats", "intersect_rays", "object_tlists", "BACKENDS", "default_backend"]
 
 BACKENDS = ("numba", "numpy")
+_NO_COUNTS = np.zeros((0, 3), np.int64)
 
 
 def default_backend() -> str:
@@ -359,16 +360,12 @@ class Engine:
         obj = np.empty(n, np.int64)
         leaf = np.empty(n, np.int64)
         part = np.empty(n, np.int64)
-        sink = getattr(self._local, "sink", None)
-        counts = np.zeros((len(self.objects) if sink is not None else 0, 3), np.int64)
+        # The kernels count into this thread's (objects, 3) array, folded into the sink at its end.
+        counts = getattr(self._local, "counts", None)
+        if counts is None:
+            counts = _NO_COUNTS
         trace(o, d, tmn, tmx, any_hit, bool(self.extents), cs.S, cs.O, cs.T, cs.M, cs.K, t, obj, leaf, part,
               counts)
-        if sink is not None:
-            for i in np.nonzero(counts[:, 0])[0]:
-                st = sink[i]
-                st.rays += int(counts[i, 0])
-                st.extent_hits += int(counts[i, 1])
-                st.primitive_tests += int(counts[i, 2])
         sign = np.ones(n, np.int8)
         if not cs.deferred:
             if any_hit:
@@ -387,8 +384,20 @@ class Engine:
         return q.result()
 
     def stats_sink(self, sink: list | None):
-        """Count extent statistics of this thread's queries into ``sink`` (one ObjectStats per object)."""
+        """Count extent statistics of this thread's queries into ``sink`` (one ObjectStats per object).
+
+        ``None`` ends the count (and folds the kernels' counts into the previous sink).
+        """
+        old = getattr(self._local, "sink", None)
+        counts = getattr(self._local, "counts", None)
+        if old is not None and counts is not None:
+            for i in np.nonzero(counts[:, 0])[0]:
+                st = old[i]
+                st.rays += int(counts[i, 0])
+                st.extent_hits += int(counts[i, 1])
+                st.primitive_tests += int(counts[i, 2])
         self._local.sink = sink
+        self._local.counts = np.zeros((len(self.objects), 3), np.int64) if sink is not None else None
 
     def _stats(self, ob: _Object) -> ObjectStats:
         sink = getattr(self._local, "sink", None)
