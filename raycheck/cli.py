@@ -108,7 +108,7 @@ def cmd_render(a) -> int:
     from raycheck.tracer.limits import check_render
 
     check_render(scene, samples=a.samples, aovs=aovs)
-    frame = render(scene, samples=a.samples, aovs=aovs, stats=stats, progress=not a.quiet)
+    frame = render(scene, samples=a.samples, aovs=aovs, stats=stats, progress=not a.quiet, **_speed_kwargs(a))
     if out.suffix.lower() == ".npyd":
         from raycheck.tracer.imageio import write_npyd
 
@@ -295,6 +295,21 @@ def cmd_stability(a) -> int:
     from raycheck.reports.stability import run_stability_cli
 
     return run_stability_cli(a)
+
+
+# ---- render speed options (backend, threads) -----------------------------------------
+
+
+def _add_speed_options(r):
+    r.add_argument("--backend", choices=("numba", "numpy"),
+                   help="intersection backend: compiled kernels (numba, the default) or the numpy reference")
+    r.add_argument("--threads", type=int, metavar="N", help="render threads (default: every core)")
+
+
+def _speed_kwargs(a) -> dict:
+    if a.threads is not None and a.threads < 1:
+        raise UsageError(f"--threads {a.threads}: pass a thread count of at least 1")
+    return {"backend": a.backend, "threads": a.threads}
 
 
 # ---- raycheck cache ------------------------------------------------------------------
@@ -509,6 +524,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--aov", help="comma-separated AOVs: Z,P,N,id,lit or all (default: all for EXR)")
     r.add_argument("--extents-report", action="store_true",
                    help="also render without extents and print the seed's predicted and measured speedups")
+    _add_speed_options(r)
     r.set_defaults(func=cmd_render)
 
     pr = sub.add_parser("probe", help="explain one ray: t-lists, hit and light tree")
