@@ -89,11 +89,13 @@ LIMIT_DOCS = {
     "child_file_size": "Largest file a renderer process may write (RLIMIT_FSIZE).",
     "render_seconds": "Wall seconds of one render of raycheck's own tracer, checked as the light tree grows.",
     "render_rays": "Rays of all kinds in one render of raycheck's own tracer.",
+    "mitsuba_csg_triangles": "Input triangles of the Mitsuba export's mesh booleans per group of overlapping CSG "
+                             "operands (about 0.7 kB of manifold3d memory each); past it the export tessellates "
+                             "more coarsely and records the larger error bound.",
 }
 
 # The Mitsuba export's mesh booleans (exporters.mitsuba): input triangles per group of
-# overlapping CSG operands (about 0.7 kB of manifold3d memory each); past it the export
-# tessellates more coarsely (and records the larger error bound).
+# overlapping CSG operands.
 LIMITS["mitsuba_csg_triangles"] = 1_000_000
 
 
