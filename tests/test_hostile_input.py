@@ -425,3 +425,18 @@ def test_yaml_12_number_spellings(tmp_path, capsys):
     assert list(s.objects[0].world_from_object[:3, 3]) == [-1e-3, 16.0, 8.0]
     p.write_text(p.read_text().replace("-1e-3", "-.inf"))
     _one_line_exit_2(capsys, ["plan", str(p)], names=("objects[0].transform[0].translate[0]", "-inf"))
+
+
+def test_the_loader_builds_the_same_documents_as_pyyaml():
+    """The fast path (libyaml + one iterative construction pass) against PyYAML's own safe_load."""
+    from raycheck.tracer.scene import _parse_text
+
+    root = Path(__file__).resolve().parents[1]
+    files = sorted(root.glob("scenes/*.yaml")) + sorted(root.glob("reports/suites/**/*.yaml"))
+    assert files
+    for f in files:
+        text = f.read_text()
+        assert _parse_text(text, str(f), is_json=False) == yaml.safe_load(text), f
+    text = ("a: &a {x: [1, 2.5, .inf, null, true, 'q']}\nb: *a\nc: {<<: *a, y: 2}\nd: !!set {p, q}\n"
+            "e: [[1, [2, [3]]], {k: {k: {k: v}}}]\n")
+    assert _parse_text(text, "t", is_json=False) == yaml.safe_load(text)

@@ -370,6 +370,77 @@ def _check_nodes(root, file: str) -> None:
                 stack.append((c, depth + 1, False))
 
 
+_SEQ_TAG = "tag:yaml.org,2002:seq"
+_MAP_TAG = "tag:yaml.org,2002:map"
+_STR_TAG = "tag:yaml.org,2002:str"
+_MERGE_TAG = "tag:yaml.org,2002:merge"
+
+
+def _construct(loader, root):
+    """The document of ``root``: plain lists, dicts and scalars built in one iterative pass.
+
+    PyYAML's constructor spends most of a large scene's load time in its generic
+    machinery; scenes use only sequences, mappings and plain scalars, so those
+    are built here directly (aliases keep sharing one object, as in PyYAML), and
+    anything else (merge keys, explicit tags such as !!set or !!timestamp) goes
+    to :class:`_Constructor` for that subtree. Duplicate keys are errors in both.
+    Cycles cannot occur: a recursive alias was refused by :func:`_check_nodes`.
+    """
+    memo: dict[int, Any] = {}
+    stack = [(root, False)]
+    while stack:
+        node, done = stack.pop()
+        key = id(node)
+        if not done and key in memo:
+            continue
+        if isinstance(node, yaml.ScalarNode):
+            tag = node.tag
+            if tag == _STR_TAG:
+                memo[key] = node.value
+            elif tag == _INT_TAG or tag == _FLOAT_TAG:
+                memo[key] = _scalar(loader, node)
+            else:
+                memo[key] = loader.construct_object(node, deep=True)
+            continue
+        if not done:
+            plain_map = node.tag == _MAP_TAG and not any(k.tag == _MERGE_TAG for k, _ in node.value)
+            if not (plain_map or node.tag == _SEQ_TAG):
+                memo[key] = loader.construct_object(node, deep=True)
+                continue
+            stack.append((node, True))
+            kids = node.value if node.tag == _SEQ_TAG else [n for kv in node.value for n in kv]
+            stack.extend((c, False) for c in reversed(kids) if id(c) not in memo)
+            continue
+        if node.tag == _SEQ_TAG:
+            memo[key] = [memo[id(c)] for c in node.value]
+            continue
+        out: dict = {}
+        first: dict = {}
+        for kn, vn in node.value:
+            k = memo[id(kn)]
+            try:
+                if k in out:
+                    raise _DuplicateKey(k, kn.start_mark.line + 1, first[k])
+            except TypeError:
+                raise yaml.constructor.ConstructorError("while constructing a mapping", node.start_mark,
+                                                        "found an unhashable key", kn.start_mark) from None
+            out[k] = memo[id(vn)]
+            first[k] = f"line {kn.start_mark.line + 1}, column {kn.start_mark.column + 1}"
+        memo[key] = out
+    return memo[id(root)]
+
+
+def _scalar(loader, node):
+    try:
+        if node.tag == _INT_TAG:
+            return loader.construct_yaml_int(node)
+        return loader.construct_yaml_float(node)
+    except (ValueError, OverflowError) as e:
+        raise yaml.constructor.ConstructorError(
+            None, None, f"cannot read {node.value!r} as {node.tag.rsplit(':', 1)[-1]} ({e})",
+            node.start_mark) from None
+
+
 def _json_pairs(pairs):
     seen = {}
     for k, v in pairs:
@@ -403,7 +474,7 @@ def _parse_text(text: str, file: str, *, is_json: bool) -> Any:
             raise SceneError(file, "", "the file is empty; expected a mapping with camera and objects")
         if "*" in text:  # without an alias there is no bomb and no recursion to find
             _check_nodes(node, file)
-        return loader.construct_document(node)  # depth: check_document in scene_from_dict
+        return _construct(loader, node)  # depth: check_document in scene_from_dict
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
         line = mark.line + 1 if mark else None
