@@ -440,3 +440,31 @@ def test_the_loader_builds_the_same_documents_as_pyyaml():
     text = ("a: &a {x: [1, 2.5, .inf, null, true, 'q']}\nb: *a\nc: {<<: *a, y: 2}\nd: !!set {p, q}\n"
             "e: [[1, [2, [3]]], {k: {k: {k: v}}}]\n")
     assert _parse_text(text, "t", is_json=False) == yaml.safe_load(text)
+
+
+def test_a_real_full_disk(tmp_path):
+    """A 64 kB tmpfs where one can be mounted (root, not in most CI): the old result stays, no temp file."""
+    tiny = tmp_path / "tiny"
+    tiny.mkdir()
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(tiny)],
+                                           capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        good = _good(tmp_path)
+        doc = yaml.safe_load(good.read_text())
+        doc["camera"]["resolution"] = [256, 256]
+        good.write_text(yaml.safe_dump(doc))
+        many = tmp_path / "many.yaml"
+        doc["objects"] = [{"shape": "sphere", "material": "m", "transform": [{"translate": [i, 0, 0]}]}
+                          for i in range(2000)]
+        many.write_text(yaml.safe_dump(doc))
+        for argv, name in ((["render", str(good), "-o", str(tiny / "o.exr"), "-q"], "o.exr"),
+                           (["export", str(many), "--to", "povray", "-o", str(tiny / "o.pov")], "o.pov")):
+            (tiny / name).write_text("the previous result\n")
+            p = _sub(argv)
+            assert p.returncode == 1 and "cannot write" in p.stderr and "internal" not in p.stderr, p.stderr
+            assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+            assert (tiny / name).read_text() == "the previous result\n"
+            assert not list(tiny.glob(".tmp-*"))
+    finally:
+        subprocess.run(["umount", str(tiny)], capture_output=True)
