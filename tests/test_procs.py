@@ -247,24 +247,18 @@ def test_killed_mitsuba_reference_leaves_nothing(tmp_path, sig, expected):
 
 @pytest.mark.parametrize("sig,expected", [(signal.SIGKILL, -9), (signal.SIGTERM, 143)], ids=["kill-9", "sigterm"])
 def test_killed_render_leaves_nothing(tmp_path, sig, expected):
+    # The render traces its tiles in threads of its own process: there is no worker to leave behind.
     scene = heavy_scene(tmp_path, resolution=(640, 480))
-    proc = start_cli(["render", str(scene), "-q", "-o", str(tmp_path / "out.exr")], tmp_path,
-                     RAYCHECK_WORKERS="2")
-
-    def running():
-        d = descendants(proc.pid)
-        return d if sum("raycheck" in c or "python" in c for _, c in d.values()) >= 1 else None
-    assert wait_for(running, 60), "the render started no worker"
+    proc = start_cli(["render", str(scene), "-q", "-o", str(tmp_path / "out.exr"), "--threads", "2"], tmp_path)
     seen = {}
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 1.0:
+    while time.monotonic() - t0 < 3.0:
         seen.update(descendants(proc.pid))
         time.sleep(0.1)
     assert proc.poll() is None, "the render finished before the kill; make the scene heavier"
+    assert seen == {}, f"the render started child processes: {seen}"
     os.kill(proc.pid, sig)
     assert proc.wait(timeout=30) == expected
-    wait_for(lambda: not alive(seen), 2.0)
-    assert not alive(seen), f"still running after the kill: {alive(seen)}"
     assert not (tmp_path / "out.exr").exists()
 
 
