@@ -145,7 +145,7 @@ def _scene_rank(sc):
 
 
 _GATE_ORDER = ("hits", "objects", "positions", "depth", "normals", "shadows", "shadows_on_off", "csg", "csg_tlists",
-               "shading")
+               "shading", "shading_whitted")
 
 
 def _gate_cols(scenes):
