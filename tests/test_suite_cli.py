@@ -243,3 +243,20 @@ def test_report_shows_the_mitsuba_render_whenever_mitsuba_rendered(tmp_path, cap
     assert not (out / "img").exists() and (out / "summary.md").is_file()
     assert main(["suite", str(scene), "-q", "--report", str(out), "--keep-images"]) == 0
     assert (out / "img" / "17_csg_union" / "mitsuba.png").is_file()
+
+
+def test_an_aov_the_capabilities_leave_out_makes_its_gates_not_supported(tmp_path, capsys, povray_present):
+    exe = shutil.which("raycheck") or f"{sys.executable} -m raycheck"
+    scene = _scene(tmp_path, "09_shadow", references=["povray"])
+    cmd = f"{exe} render {{scene}} -o {{out}} -q --aov Z,P,N,id"  # no lit.K channels
+    caps = tmp_path / "caps.json"
+    caps.write_text(json.dumps({"contract": 1, "aovs": ["R", "G", "B", "Z", "P", "N", "id"]}))
+    assert main(["suite", str(scene), "-q", "--tracer", cmd, "--capabilities", str(caps),
+                 "--json", str(tmp_path / "r.json")]) == 0, capsys.readouterr().out
+    sc = json.loads((tmp_path / "r.json").read_text())["scenes"][0]
+    ns = {g["name"] for g in sc["gates"] if g["status"] == "not_supported"}
+    assert ns == {"shadows", "shadows_on_off"}
+    assert all("does not write lit" in g["why"] for g in sc["gates"] if g["status"] == "not_supported")
+    # Undeclared, the same image fails those gates instead: a missing AOV never drops a gate silently.
+    assert main(["suite", str(scene), "-q", "--tracer", cmd]) == 1
+    assert "lacks channels lit.0" in capsys.readouterr().out
