@@ -69,7 +69,7 @@ from raycheck.reports.gates.base import gate_message
 
 from .html_common import *  # noqa: F401,F403
 from .html_common import (STATUS_RANK, VERDICT_CLASS, GROUP_ORDER, GROUP_TITLES, MASK_GROUPS, MAGMA, VIRIDIS, _Images, _as_dict, _as_list,
-                          _badge, _compact, _details_text, _flatten, _gate_label, _image_key_label,
+                          _badge, _details_text, _flatten, _gate_label, _image_key_label,
                           _image_sort_key, _img_tag, _is_num, _kv_table, _num_attr, _placeholder, _rlabel,
                           _slug, _status)
 from .html_plots import _combined_plot, _evt_points, _ordered, _svg_plot

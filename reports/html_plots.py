@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import statistics
 
-from .html_common import EXTRA_COLOURS, RENDERERS, SERIES_STYLE, _as_dict, _as_list, _is_num, _rlabel, esc, fmt
+from .html_common import EXTRA_COLOURS, RENDERERS, SERIES_STYLE, _as_list, _is_num, _rlabel, esc, fmt
 
 
 def _series_style(name, idx):

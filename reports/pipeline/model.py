@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from raycheck.reports.gates import GateResult
 
 __all__ = ["Verdict", "SuiteOptions", "SceneTask", "SceneResult", "SuiteResult", "REFERENCES",
            "scene_verdict", "run_verdict", "exit_status", "EXIT_MEANING"]
