@@ -122,7 +122,7 @@ def test_tlist_message_and_minimum():
     g = G.CSG_TLISTS.evaluate(_inputs(scene, ours, ref, ours_lists={1: a}, ref_lists={1: a}, step=step))
     assert g.status == "pass"
     g = G.CSG_TLISTS.evaluate(_inputs(scene, ours, ref, ours_lists={1: []}, ref_lists={1: []}, step={1: []}))
-    assert g.status == "incomplete" and "fewer than the minimum" in _check_message(g)
+    assert g.status == "incomplete" and "(compared 0 rays, fewer than the minimum 1)" in _check_message(g)
 
 
 @pytest.mark.parametrize("name", sorted(G.REGISTRY))

@@ -260,3 +260,28 @@ def test_an_aov_the_capabilities_leave_out_makes_its_gates_not_supported(tmp_pat
     # Undeclared, the same image fails those gates instead: a missing AOV never drops a gate silently.
     assert main(["suite", str(scene), "-q", "--tracer", cmd]) == 1
     assert "lacks channels lit.0" in capsys.readouterr().out
+
+
+def test_a_crashing_tracer_is_error_and_exits_3_with_its_stderr(tmp_path, capsys):
+    crash = tmp_path / "crash.py"
+    crash.write_text("import sys\nprint('segfault in bvh_build()', file=sys.stderr)\nsys.exit(139)\n")
+    scene = _scene(tmp_path, "02_sphere", references=["povray"])
+    cmd = f"{sys.executable} {crash} {{scene}} {{out}}"
+    assert main(["suite", str(scene), "-q", "--tracer", cmd, "--json", str(tmp_path / "r.json"),
+                 "--junit", str(tmp_path / "j.xml")]) == 3
+    out = capsys.readouterr().out
+    assert out.startswith("ERROR: 1 scenes: 0 passed, 0 failed, 0 incomplete, 1 errors")
+    assert "ERROR 02_sphere:" in out and "exit status 139" in out and "tracer stderr: segfault in bvh_build()" in out
+    sc = json.loads((tmp_path / "r.json").read_text())["scenes"][0]
+    assert sc["verdict"] == "ERROR" and "segfault in bvh_build()" in sc["tracer"]["stderr"]
+    err = ET.parse(tmp_path / "j.xml").getroot().find("testcase[@name='scene']/error")
+    assert err is not None and err.get("type") == "SceneError"
+    # A failure elsewhere in the run wins: FAIL exits 1 even beside an ERROR.
+    crash.write_text("import subprocess, sys\n"
+                     "if '02_sphere' in sys.argv[1]:\n    sys.exit(139)\n"
+                     "sys.exit(subprocess.call([sys.executable, '-m', 'raycheck', 'render', sys.argv[1], '-o', "
+                     "sys.argv[2], '-q']))\n")
+    failing = _scene(tmp_path, "04_cube", references=["povray"], gates={"positions": {"povray": -1.0}})
+    assert main(["suite", str(scene), str(failing), "-q", "--tracer", cmd]) == 1
+    out = capsys.readouterr().out
+    assert out.startswith("FAIL: 2 scenes: 0 passed, 1 failed, 0 incomplete, 1 errors")

@@ -102,7 +102,7 @@ def gates_markdown() -> str:
              "Each gate declares the AOVs it reads and the fewest pixels (or rays) it must compare: under that "
              "minimum it is INCOMPLETE, never PASS; a needed AOV that the tracer did not write fails it (or makes "
              "it NOT SUPPORTED when the tracer's capabilities say it does not write that AOV).",
-             "", "| gate | POV-Ray | Mitsuba | AOVs | min. pixels | what it measures |", "|---|---|---|---|---|---|"]
+             "", "| gate | POV-Ray | Mitsuba | AOVs | min. pixels (rays) | what it measures |", "|---|---|---|---|---|---|"]
     for g in REGISTRY.values():
         lines.append(f"| `{g.name}` | {_cell(g, 'povray')} | {_cell(g, 'mitsuba')} | {', '.join(g.aovs) or '—'} | "
                      f"{g.min_pixels} | {g.doc} |")

@@ -47,6 +47,7 @@ class GateResult:
     min_pixels: int | None = None
     worst_pixels: list = field(default_factory=list)  # [[row, col], ...], worst first
     repro: str = ""  # a command that explains the worst pixel (raycheck probe SCENE --pixel R C)
+    unit: str = "pixels"  # what ``pixels`` counts (``rays`` for the t-list gate)
 
     @property
     def key(self) -> str:
@@ -96,7 +97,8 @@ def gate_message(g: dict) -> str:
     elif g.get("metric"):
         parts.append(str(g["metric"]))
     if g.get("pixels") is not None and st == "incomplete" and g.get("min_pixels") is not None:
-        parts.append(f"(compared {g['pixels']} pixels, fewer than the minimum {g['min_pixels']})")
+        parts.append(f"(compared {g['pixels']} {g.get('unit') or 'pixels'}, fewer than the minimum "
+                     f"{g['min_pixels']})")
     if g.get("allowance"):
         parts.append(f"[allowance: {g['allowance']}]")
     if g.get("why"):
@@ -176,6 +178,7 @@ class Gate:
     doc: str
     float32: dict = field(default_factory=dict)
     op: str = "<="
+    unit: str = "pixels"
 
     def threshold(self, scene, reference: str, precision: str = "float64") -> float:
         table = self.float32 if precision == "float32" and reference in self.float32 else self.thresholds
@@ -185,7 +188,7 @@ class Gate:
         """Judge ``value`` against this gate's threshold; INCOMPLETE under the minimum pixel count."""
         thr = self.threshold(inp.scene, inp.reference, inp.precision)
         g = judge(self.name, inp.reference, metric, value, thr, op=self.op, pixels=int(pixels),
-                  min_pixels=self.min_pixels, **kw)
+                  min_pixels=self.min_pixels, unit=self.unit, **kw)
         if pixels < self.min_pixels:
             g.status = "incomplete"
         if inp.precision == "float32" and self.float32:

@@ -96,4 +96,4 @@ CSG = _Csg(
 CSG_TLISTS = _CsgTlists(
     "csg_tlists", ("povray",), (), 1, {"povray": 1e-9},
     "For each CSG object, the largest relative difference between our entry/exit t-lists and POV-Ray's native "
-    "CSG along sampled pixel rays; a different number of intervals fails outright.")
+    "CSG along sampled pixel rays; a different number of intervals fails outright.", unit="rays")
