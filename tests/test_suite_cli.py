@@ -66,7 +66,7 @@ def test_missing_reference_is_incomplete_and_exits_3(tmp_path, capsys, monkeypat
     scene = _scene(tmp_path, references=["povray"])
     assert main(["suite", str(scene), "-q", "--json", str(tmp_path / "r.json")]) == 3
     out = capsys.readouterr().out
-    assert "INCOMPLETE 02_sphere: povray is missing" in out and "1 INCOMPLETE" in out
+    assert "INCOMPLETE 02_sphere: povray is missing" in out and "1 incomplete" in out
     rec = json.loads((tmp_path / "r.json").read_text())
     sc = rec["scenes"][0]
     assert sc["verdict"] == "INCOMPLETE" and rec["summary"]["exit_status"] == 3
@@ -89,7 +89,7 @@ def test_without_a_renderer_every_scene_says_incomplete(tmp_path, capsys, monkey
     scenes = [_scene(tmp_path, "02_sphere"), _scene(tmp_path, "09_shadow")]
     assert main(["suite", *map(str, scenes), "-q", "--json", str(tmp_path / "r.json")]) == 3
     out = capsys.readouterr().out
-    assert out.startswith("INCOMPLETE: 2 scenes: 0 PASS, 0 FAIL, 2 INCOMPLETE")
+    assert out.startswith("INCOMPLETE: 2 scenes: 0 passed, 0 failed, 2 incomplete, 0 errors, 0 not supported;")
     rec = json.loads((tmp_path / "r.json").read_text())
     gone = ["povray", "mitsuba"] if lacking == "both" else [lacking]
     for sc in rec["scenes"]:
@@ -226,4 +226,37 @@ def test_capabilities_lacking_a_feature_make_the_scene_not_supported(tmp_path, c
     cmd = f"{exe} render {{scene}} -o {{out}} -q"
     assert main(["suite", str(scene), "-q", "--tracer", cmd, "--capabilities", str(caps)]) == 0
     out = capsys.readouterr().out
-    assert "1 NOT SUPPORTED" in out and "NOT SUPPORTED 19_csg_drilled_cube:" in out
+    assert "1 not supported" in out and "NOT SUPPORTED 19_csg_drilled_cube:" in out
+
+
+def test_report_shows_the_mitsuba_render_whenever_mitsuba_rendered(tmp_path, capsys):
+    # 17_csg_union is tessellated for Mitsuba, so no Mitsuba shading gate runs; its render is still shown.
+    require_reference("mitsuba")
+    scene = _scene(tmp_path, "17_csg_union", references=["mitsuba"])
+    out = tmp_path / "report"
+    assert main(["suite", str(scene), "-q", "--report", str(out)]) == 0
+    rec = json.loads((out / "results.json").read_text())["scenes"][0]
+    assert "mitsuba" in rec["images"] and not any(g["name"] == "shading" for g in rec["gates"])
+    page = (out / "index.html").read_text(encoding="utf-8")
+    assert "record has no &#x27;mitsuba&#x27; image" not in page and "has no 'mitsuba' image" not in page
+    # Self-contained: no img/ folder beside it unless asked; summary.md beside it.
+    assert not (out / "img").exists() and (out / "summary.md").is_file()
+    assert main(["suite", str(scene), "-q", "--report", str(out), "--keep-images"]) == 0
+    assert (out / "img" / "17_csg_union" / "mitsuba.png").is_file()
+
+
+def test_an_aov_the_capabilities_leave_out_makes_its_gates_not_supported(tmp_path, capsys, povray_present):
+    exe = shutil.which("raycheck") or f"{sys.executable} -m raycheck"
+    scene = _scene(tmp_path, "09_shadow", references=["povray"])
+    cmd = f"{exe} render {{scene}} -o {{out}} -q --aov Z,P,N,id"  # no lit.K channels
+    caps = tmp_path / "caps.json"
+    caps.write_text(json.dumps({"contract": 1, "aovs": ["R", "G", "B", "Z", "P", "N", "id"]}))
+    assert main(["suite", str(scene), "-q", "--tracer", cmd, "--capabilities", str(caps),
+                 "--json", str(tmp_path / "r.json")]) == 0, capsys.readouterr().out
+    sc = json.loads((tmp_path / "r.json").read_text())["scenes"][0]
+    ns = {g["name"] for g in sc["gates"] if g["status"] == "not_supported"}
+    assert ns == {"shadows", "shadows_on_off"}
+    assert all("does not write lit" in g["why"] for g in sc["gates"] if g["status"] == "not_supported")
+    # Undeclared, the same image fails those gates instead: a missing AOV never drops a gate silently.
+    assert main(["suite", str(scene), "-q", "--tracer", cmd]) == 1
+    assert "lacks channels lit.0" in capsys.readouterr().out
