@@ -674,10 +674,10 @@ def _process_setup() -> None:
 def main(argv: list[str] | None = None) -> int:
     args = None
     try:
-        parser = _parser()
-        _autocomplete(parser)
         if argv is None:  # the real command line, not a test calling main([...])
             _process_setup()
+        parser = _parser()
+        _autocomplete(parser)
         args = parser.parse_args(argv)
         _apply_settings(args)
         if verbosity(args) <= -2:  # -qq: errors only (stderr stays; stdout goes nowhere)

@@ -78,6 +78,17 @@ def alive(procs_seen: dict[int, tuple[str, str]]) -> dict[int, str]:
     return left
 
 
+def catches(pid: int, sig: int) -> bool:
+    """Whether the process has a handler for ``sig`` (SigCgt in /proc/PID/status)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("SigCgt:"):
+                return bool(int(line.split()[1], 16) & (1 << (sig - 1)))
+    except OSError:
+        pass
+    return False
+
+
 def run_folders(tmp: Path) -> list[str]:
     return sorted(p.name for p in tmp.iterdir() if p.name.startswith("raycheck-"))
 
@@ -249,25 +260,26 @@ def test_killed_mitsuba_reference_leaves_nothing(tmp_path, sig, expected):
 @pytest.mark.parametrize("sig,expected", [(signal.SIGKILL, -9), (signal.SIGTERM, 143), (signal.SIGINT, 130)],
                          ids=["kill-9", "sigterm", "sigint"])
 def test_killed_render_leaves_nothing(tmp_path, sig, expected):
+    """The render works in threads (or, with a fork pool, in workers that get the parent-death signal)."""
     scene = heavy_scene(tmp_path, resolution=(640, 480))
-    proc = start_cli(["render", str(scene), "-q", "-o", str(tmp_path / "out.exr")], tmp_path,
-                     RAYCHECK_WORKERS="2")
-
-    def running():
-        d = descendants(proc.pid)
-        return d if sum("raycheck" in c or "python" in c for _, c in d.values()) >= 1 else None
-    assert wait_for(running, 60), "the render started no worker"
+    out = tmp_path / "out" / "out.exr"
+    out.parent.mkdir()
+    proc = start_cli(["render", str(scene), "-q", "-o", str(out)], tmp_path, RAYCHECK_WORKERS="2")
+    assert wait_for(lambda: catches(proc.pid, signal.SIGTERM), 60), "the CLI installed no SIGTERM handler"
     seen = {}
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 1.0:
+    while time.monotonic() - t0 < 2.0:
         seen.update(descendants(proc.pid))
         time.sleep(0.1)
     assert proc.poll() is None, "the render finished before the kill; make the scene heavier"
     os.kill(proc.pid, sig)
+    t_kill = time.monotonic()
     assert proc.wait(timeout=30) == expected
+    assert time.monotonic() - t_kill < 2.0 + 2.0, "the render took too long to stop"
     wait_for(lambda: not alive(seen), 2.0)
     assert not alive(seen), f"still running after the kill: {alive(seen)}"
-    assert not (tmp_path / "out.exr").exists()
+    assert list(out.parent.iterdir()) == [], "no image and no temporary file may be left"
+    assert run_folders(tmp_path) == []
 
 
 def test_povray_reference_under_a_lower_address_space_limit(tmp_path):
