@@ -282,6 +282,32 @@ def test_killed_render_leaves_nothing(tmp_path, sig, expected):
     assert run_folders(tmp_path) == []
 
 
+@pytest.mark.parametrize("sig,expected", [(signal.SIGKILL, -9), (signal.SIGTERM, 143)], ids=["kill-9", "sigterm"])
+def test_killed_parallel_suite_leaves_nothing(tmp_path, sig, expected):
+    """``suite -j 2``: pool workers, and the POV-Ray and Mitsuba processes under them."""
+    require_reference("povray")
+    scenes = [str(SUITE / n) for n in ("02_sphere.yaml", "09_shadow.yaml", "13_mirror.yaml")]
+    proc = start_cli(["suite", *scenes, "-j", "2", "--no-cache", "-q"], tmp_path)
+
+    def renderer_running():
+        d = descendants(proc.pid)
+        progs = [c.split()[0] if c.split() else "" for _, c in d.values()]
+        return d if any(p.endswith("povray") for p in progs) or any("_mitsuba_worker" in c for _, c in d.values()) \
+            else None
+    assert wait_for(renderer_running, 120), "no renderer started below the suite's workers"
+    seen = {}
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 0.5:
+        seen.update(descendants(proc.pid))
+        time.sleep(0.05)
+    assert proc.poll() is None
+    os.kill(proc.pid, sig)
+    assert proc.wait(timeout=30) == expected
+    wait_for(lambda: not alive(seen) and not run_folders(tmp_path), 2.0)
+    assert not alive(seen), f"still running after the kill: {alive(seen)}"
+    assert run_folders(tmp_path) == []
+
+
 def test_povray_reference_under_a_lower_address_space_limit(tmp_path):
     """The 8 GiB limit is clamped to the hard limit raycheck runs under (it used to fail in preexec_fn)."""
     require_reference("povray")
