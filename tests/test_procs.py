@@ -78,6 +78,17 @@ def alive(procs_seen: dict[int, tuple[str, str]]) -> dict[int, str]:
     return left
 
 
+def catches(pid: int, sig: int) -> bool:
+    """Whether the process has a handler for ``sig`` (SigCgt in /proc/PID/status)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("SigCgt:"):
+                return bool(int(line.split()[1], 16) & (1 << (sig - 1)))
+    except OSError:
+        pass
+    return False
+
+
 def run_folders(tmp: Path) -> list[str]:
     return sorted(p.name for p in tmp.iterdir() if p.name.startswith("raycheck-"))
 
@@ -249,19 +260,53 @@ def test_killed_mitsuba_reference_leaves_nothing(tmp_path, sig, expected):
 @pytest.mark.parametrize("sig,expected", [(signal.SIGKILL, -9), (signal.SIGTERM, 143), (signal.SIGINT, 130)],
                          ids=["kill-9", "sigterm", "sigint"])
 def test_killed_render_leaves_nothing(tmp_path, sig, expected):
-    # The render traces its tiles in threads of its own process: there is no worker to leave behind.
+    """The render traces its tiles in threads of its own process: there is no worker to leave behind."""
     scene = heavy_scene(tmp_path, resolution=(640, 480))
-    proc = start_cli(["render", str(scene), "-q", "-o", str(tmp_path / "out.exr"), "--threads", "2"], tmp_path)
+    out = tmp_path / "out" / "out.exr"
+    out.parent.mkdir()
+    proc = start_cli(["render", str(scene), "-q", "-o", str(out), "--threads", "2"], tmp_path)
+    assert wait_for(lambda: catches(proc.pid, signal.SIGTERM), 60), "the CLI installed no SIGTERM handler"
     seen = {}
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 3.0:
+    while time.monotonic() - t0 < 2.0:
         seen.update(descendants(proc.pid))
         time.sleep(0.1)
     assert proc.poll() is None, "the render finished before the kill; make the scene heavier"
     assert seen == {}, f"the render started child processes: {seen}"
     os.kill(proc.pid, sig)
+    t_kill = time.monotonic()
     assert proc.wait(timeout=30) == expected
-    assert not (tmp_path / "out.exr").exists()
+    assert time.monotonic() - t_kill < 2.0 + 2.0, "the render took too long to stop"
+    wait_for(lambda: not alive(seen), 2.0)
+    assert not alive(seen), f"still running after the kill: {alive(seen)}"
+    assert list(out.parent.iterdir()) == [], "no image and no temporary file may be left"
+    assert run_folders(tmp_path) == []
+
+
+@pytest.mark.parametrize("sig,expected", [(signal.SIGKILL, -9), (signal.SIGTERM, 143)], ids=["kill-9", "sigterm"])
+def test_killed_parallel_suite_leaves_nothing(tmp_path, sig, expected):
+    """``suite -j 2``: pool workers, and the POV-Ray and Mitsuba processes under them."""
+    require_reference("povray")
+    scenes = [str(SUITE / n) for n in ("02_sphere.yaml", "09_shadow.yaml", "13_mirror.yaml")]
+    proc = start_cli(["suite", *scenes, "-j", "2", "--no-cache", "-q"], tmp_path)
+
+    def renderer_running():
+        d = descendants(proc.pid)
+        progs = [c.split()[0] if c.split() else "" for _, c in d.values()]
+        return d if any(p.endswith("povray") for p in progs) or any("_mitsuba_worker" in c for _, c in d.values()) \
+            else None
+    assert wait_for(renderer_running, 120), "no renderer started below the suite's workers"
+    seen = {}
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 0.5:
+        seen.update(descendants(proc.pid))
+        time.sleep(0.05)
+    assert proc.poll() is None
+    os.kill(proc.pid, sig)
+    assert proc.wait(timeout=30) == expected
+    wait_for(lambda: not alive(seen) and not run_folders(tmp_path), 2.0)
+    assert not alive(seen), f"still running after the kill: {alive(seen)}"
+    assert run_folders(tmp_path) == []
 
 
 def test_povray_reference_under_a_lower_address_space_limit(tmp_path):
