@@ -102,14 +102,13 @@ def test_client_passes_the_whole_default_suite(rc_tracer, tmp_path):
     require_reference("povray")
     require_reference("mitsuba")
     out = tmp_path / "r.json"
-    # --allow-incomplete: 01_calibration and 03_ellipsoid_seed have gates under the minimum pixel count
-    # for raycheck's own tracer too (reported to the lead); FAIL still exits 1.
     r = subprocess.run([sys.executable, "-m", "raycheck", "suite", "--tracer", f"{rc_tracer} {{scene_json}} -o {{out}}",
-                        "--capabilities", "auto", "--allow-incomplete", "--json", str(out), "-q"],
+                        "--capabilities", "auto", "--json", str(out), "-q"],
                        capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads(out.read_text())["summary"]
-    assert summary["failed"] == 0 and summary["errors"] == 0 and summary["passed"] >= 8
+    assert summary["failed"] == 0 and summary["errors"] == 0 and summary["incomplete"] == 0
+    assert summary["passed"] >= 10 and summary["passed"] + summary["not_supported"] == summary["scenes"]
 
 
 @pytest.mark.parametrize("reflect, bailout", [(0.1, 1 / 255), (0.1, 0.0), (0.9, 1 / 255)])
