@@ -98,7 +98,17 @@ def main() -> int:
     ap.add_argument("--from-json", help="re-render the table from a --json file instead of running")
     a = ap.parse_args()
     if a.from_json:
-        results = json.loads(Path(a.from_json).read_text())
+        text = Path(a.from_json).read_text()
+        if a.from_json.endswith(".log"):  # the progress lines only (no gate names): a fallback
+            results = {}
+            for line in text.splitlines():
+                head, _, tail = line.partition(": ")
+                bug, _, rest = head.split(None, 2) if len(head.split()) > 2 else (head, "", "")
+                exit_ = int(head.split()[2]) if len(head.split()) > 2 and head.split()[2].isdigit() else None
+                results[bug] = {"exit": exit_, "scenes": {x.strip(): ["(gates not recorded)"] for x in tail.split(",")
+                                                          if x.strip()}}
+        else:
+            results = json.loads(text)
         names = [s for s in a.scenes.split(",") if s]
         Path(a.output).write_text(markdown(results, names))
         return 0
