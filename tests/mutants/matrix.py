@@ -75,6 +75,9 @@ def markdown(results: dict, scenes: list[str]) -> str:
              "`tests/test_mutations.py` asserts this for every bug (xfail, with the reason, where the gate or "
              "scene that catches it is not in the suite yet).", "",
              "Scenes run: " + ", ".join(f"`{s}`" for s in scenes) + ".", "",
+             "`rows_flipped`, `ambient_missing` and `depth_background` are planted for the likely-cause rules "
+             "(reports/diagnosis.py, tests/test_diagnosis.py) beyond the issue's twelve; they are not asserted "
+             "here.", "",
 
              "| bug | what is planted | exit | verdicts | non-showcase scenes failing | scenes: failing gates |",
              "|---|---|---|---|---|---|"]
