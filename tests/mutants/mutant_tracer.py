@@ -21,14 +21,19 @@ from __future__ import annotations
 
 import argparse
 import inspect
+import os
 import sys
 import textwrap
 
-import numpy as np
+# The bugs are planted in the tracer's Python code: keep the numpy backend, which runs it
+# (a compiled backend, where there is one, would bypass the patched functions).
+os.environ.setdefault("RAYCHECK_BACKEND", "numpy")
 
-from raycheck.tracer import csg, load_scene, primary_rays, render, shading
-from raycheck.tracer import transforms as tf
-from raycheck.tracer.imageio import write_image, write_npyd
+import numpy as np  # noqa: E402
+
+from raycheck.tracer import csg, load_scene, primary_rays, render, shading  # noqa: E402
+from raycheck.tracer import transforms as tf  # noqa: E402
+from raycheck.tracer.imageio import write_image, write_npyd  # noqa: E402
 
 
 DRY_RUN = False  # set by --check
