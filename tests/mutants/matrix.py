@@ -75,6 +75,9 @@ def markdown(results: dict, scenes: list[str]) -> str:
              "`tests/test_mutations.py` asserts this for every bug (xfail, with the reason, where the gate or "
              "scene that catches it is not in the suite yet).", "",
              "Scenes run: " + ", ".join(f"`{s}`" for s in scenes) + ".", "",
+             "`rows_flipped`, `ambient_missing` and `depth_background` are planted for the likely-cause rules "
+             "(reports/diagnosis.py, tests/test_diagnosis.py) beyond the issue's twelve; they are not asserted "
+             "here.", "",
 
              "| bug | what is planted | exit | verdicts | non-showcase scenes failing | scenes: failing gates |",
              "|---|---|---|---|---|---|"]
@@ -98,7 +101,17 @@ def main() -> int:
     ap.add_argument("--from-json", help="re-render the table from a --json file instead of running")
     a = ap.parse_args()
     if a.from_json:
-        results = json.loads(Path(a.from_json).read_text())
+        text = Path(a.from_json).read_text()
+        if a.from_json.endswith(".log"):  # the progress lines only (no gate names): a fallback
+            results = {}
+            for line in text.splitlines():
+                head, _, tail = line.partition(": ")
+                bug, _, rest = head.split(None, 2) if len(head.split()) > 2 else (head, "", "")
+                exit_ = int(head.split()[2]) if len(head.split()) > 2 and head.split()[2].isdigit() else None
+                results[bug] = {"exit": exit_, "scenes": {x.strip(): ["(gates not recorded)"] for x in tail.split(",")
+                                                          if x.strip()}}
+        else:
+            results = json.loads(text)
         names = [s for s in a.scenes.split(",") if s]
         Path(a.output).write_text(markdown(results, names))
         return 0
