@@ -16,6 +16,7 @@ never leaves half an image behind.
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
