@@ -643,8 +643,7 @@ def _add_history_and_bless(sub) -> None:
     bl.add_argument("--tracer", help="as for suite: the tracer command to run")
     bl.add_argument("--no-cache", action="store_true")
     bl.add_argument("-j", dest="jobs", type=int, default=1)
-    bl.add_argument("--dask", metavar="ADDRESS")
-    bl.add_argument("-q", "--quiet", action="store_true")
+    bl.add_argument("--dask", metavar="ADDRESS", help="as for suite: run the scenes on Dask (tcp://HOST:PORT or local[:N])")
     bl.set_defaults(func=cmd_bless)
 
 
