@@ -46,11 +46,28 @@ def _clean(text: str) -> str:
     return re.sub(r" at 0x[0-9a-fA-F]+", "", text)
 
 
+class _Sorted:
+    """A set default shown with its items sorted: a set's own repr follows the hash seed, so the page would
+    change from run to run."""
+
+    def __init__(self, value: set | frozenset):
+        self.value = value
+
+    def __repr__(self) -> str:
+        items = ", ".join(sorted(map(repr, self.value)))
+        if isinstance(self.value, frozenset):
+            return f"frozenset({{{items}}})" if items else "frozenset()"
+        return f"{{{items}}}" if items else "set()"
+
+
 def _signature(obj) -> str:
     try:
-        return _clean(str(inspect.signature(obj)))
+        sig = inspect.signature(obj)
     except (TypeError, ValueError):
         return "(...)"
+    params = [p.replace(default=_Sorted(p.default)) if isinstance(p.default, (set, frozenset)) else p
+              for p in sig.parameters.values()]
+    return _clean(str(sig.replace(parameters=params)))
 
 
 def _doc(obj) -> str:
