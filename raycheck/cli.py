@@ -372,7 +372,8 @@ environment variables (docs/configuration.md; each overrides [tool.raycheck] in 
   RAYCHECK_POVRAY           the POV-Ray 3.7 program (default: povray on PATH)
   RAYCHECK_POVRAY_SANDBOX   auto (default), require, namespace, userns or off
   RAYCHECK_MITSUBA_VARIANT  force a Mitsuba variant, e.g. scalar_rgb (default: llvm_ad_rgb if libLLVM loads)
-  RAYCHECK_WORKERS          processes raycheck's tracer renders with (default: cores, at most 8)
+  RAYCHECK_THREADS          threads raycheck's own tracer renders with (default: every core)
+  RAYCHECK_BACKEND          numba (default) or numpy: the intersection backend of raycheck's own tracer
   RAYCHECK_STRICT=1         as --strict, for suite, compare and the pytest fixture
   RAYCHECK_DEBUG=1          a traceback instead of one line for unexpected errors (as -vv)
 

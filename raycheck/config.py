@@ -11,7 +11,7 @@ Stage: configuration. A setting comes from the first of
 so a project can state its settings once, CI can override them with a variable,
 and a person at the terminal overrides both. Settings that library code reads
 from the environment (the cache folder, the POV-Ray program, Mitsuba's variant,
-the worker count) reach it through that variable: a config value is exported
+the render thread count and backend) reach it through that variable: a config value is exported
 into ``os.environ`` only where the variable is not already set, which keeps the
 order above and passes the value on to child processes.
 
@@ -81,8 +81,10 @@ SETTINGS: tuple[Setting, ...] = (
             "how POV-Ray runs isolated: `auto` (default), `require`, `namespace`, `userns` or `off`"),
     Setting("mitsuba_variant", str, "RAYCHECK_MITSUBA_VARIANT", None, None,
             "force a Mitsuba variant, e.g. `scalar_rgb` (default: `llvm_ad_rgb` where libLLVM loads)"),
-    Setting("workers", int, "RAYCHECK_WORKERS", None, None,
-            "processes raycheck's tracer renders with (default: the core count, at most 8)"),
+    Setting("threads", int, "RAYCHECK_THREADS", None, None,
+            "threads raycheck's own tracer renders with (`render --threads`; default: every core)"),
+    Setting("backend", str, "RAYCHECK_BACKEND", None, None,
+            "intersection backend of raycheck's own tracer: `numba` (default) or `numpy` (`render --backend`)"),
 )
 
 _BY_KEY = {s.key: s for s in SETTINGS}

@@ -52,9 +52,9 @@ __all__ = ["Executor", "InlineExecutor", "PoolExecutor", "DaskExecutor", "make_e
            "THREAD_VARS"]
 
 # Thread-count variables of the libraries a worker may load (numba reads only its own).
-# RAYCHECK_WORKERS is the tracer's own count of render processes (tracer.render).
+# RAYCHECK_THREADS is the tracer's own count of render threads (tracer.render.default_threads).
 THREAD_VARS = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS",
-               "RAYCHECK_WORKERS")
+               "RAYCHECK_THREADS")
 _TOPIC = "raycheck-progress"
 _POLL_S = 0.2
 
@@ -343,12 +343,8 @@ def _dask_task(fn, key, task):
     """Runs on a Dask worker: bounded threads, stage events through the worker's event log."""
     from distributed import get_worker
 
-    import multiprocessing as mp
-
     for var in THREAD_VARS:
         os.environ.setdefault(var, "1")
-    if mp.current_process().daemon:  # a nanny's worker may not start processes of its own
-        os.environ["RAYCHECK_WORKERS"] = "1"
     worker = get_worker()
 
     def sink(ev):

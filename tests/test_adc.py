@@ -138,7 +138,7 @@ def test_work_and_time_limits_give_one_line_errors(monkeypatch):
     doc = cavity()
     doc["camera"]["resolution"] = [16, 12]
     scene = scene_from_dict(copy.deepcopy(doc))
-    monkeypatch.setenv("RAYCHECK_WORKERS", "1")
+    monkeypatch.setenv("RAYCHECK_THREADS", "1")
     monkeypatch.setitem(LIMITS, "render_rays", 5000)
     with pytest.raises(RenderError, match=r"more than 5000 rays .*render\.adc_bailout") as e:
         render(scene)

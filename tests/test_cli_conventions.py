@@ -94,7 +94,7 @@ def test_help_lists_exit_statuses_and_every_environment_variable(capsys):
     for code in ("0  success", "1  failure", "2  bad input or usage", "3  a reference"):
         assert code in top
     variables = _source_variables()
-    assert {"RAYCHECK_CACHE_DIR", "RAYCHECK_POVRAY", "RAYCHECK_MITSUBA_VARIANT", "RAYCHECK_WORKERS",
+    assert {"RAYCHECK_CACHE_DIR", "RAYCHECK_POVRAY", "RAYCHECK_MITSUBA_VARIANT", "RAYCHECK_THREADS",
             "RAYCHECK_DEBUG", "RAYCHECK_STRICT"} <= variables
     docs = (ROOT / "docs" / "configuration.md").read_text()
     test_only = set(re.findall(r"RAYCHECK_[A-Z_]+[A-Z]", docs.split("### For raycheck's own tests")[1]
@@ -122,7 +122,7 @@ def project(tmp_path, monkeypatch):
             monkeypatch.setenv(s.env, "x")
             monkeypatch.delenv(s.env)
     (tmp_path / "pyproject.toml").write_text('[tool.raycheck]\nstrict = true\njobs = 3\ncache_dir = "rc-cache"\n'
-                                             'workers = 2\n')
+                                             'threads = 2\n')
     sub = tmp_path / "a" / "b"
     sub.mkdir(parents=True)
     monkeypatch.chdir(sub)
@@ -142,10 +142,10 @@ def test_precedence_cli_over_env_over_config_over_default(project, monkeypatch):
     assert config.resolve("jobs", None, config=config.Config(None, {})) == 1
     # Relative paths are relative to the pyproject.toml's folder, and reach library code through the env.
     assert cfg.values["cache_dir"] == str(project / "rc-cache")
-    monkeypatch.setenv("RAYCHECK_WORKERS", "7")
+    monkeypatch.setenv("RAYCHECK_THREADS", "7")
     config.apply_environment(cfg)
     assert os.environ["RAYCHECK_CACHE_DIR"] == str(project / "rc-cache")
-    assert os.environ["RAYCHECK_WORKERS"] == "7"                         # env kept over config
+    assert os.environ["RAYCHECK_THREADS"] == "7"                         # env kept over config
     from raycheck.reference.cache import cache_dir
 
     assert Path(cache_dir()) == project / "rc-cache"
