@@ -363,7 +363,7 @@ exit status:
   0  success
   1  failure: a gate failed, a render or a reference broke
   2  bad input or usage (one line naming the file, the field and what was expected)
-  3  a reference a gate needs is missing (strict mode: --strict or RAYCHECK_STRICT=1)
+  3  a reference a gate needs is missing: a scene is INCOMPLETE (0 with --allow-incomplete)
   130  interrupted
 
 environment variables (docs/configuration.md; each overrides [tool.raycheck] in pyproject.toml):
@@ -374,7 +374,8 @@ environment variables (docs/configuration.md; each overrides [tool.raycheck] in 
   RAYCHECK_MITSUBA_VARIANT  force a Mitsuba variant, e.g. scalar_rgb (default: llvm_ad_rgb if libLLVM loads)
   RAYCHECK_THREADS          threads raycheck's own tracer renders with (default: every core)
   RAYCHECK_BACKEND          numba (default) or numpy: the intersection backend of raycheck's own tracer
-  RAYCHECK_STRICT=1         as --strict, for suite, compare and the pytest fixture
+  RAYCHECK_ALLOW_INCOMPLETE=1  as --allow-incomplete, for suite and compare
+  RAYCHECK_STRICT=1         as --raycheck-strict, for the pytest fixture (a missing reference fails)
   RAYCHECK_DEBUG=1          a traceback instead of one line for unexpected errors (as -vv)
 
 configuration: [tool.raycheck] in the nearest pyproject.toml; precedence: options > environment >

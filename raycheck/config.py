@@ -66,7 +66,11 @@ class Setting:
 
 SETTINGS: tuple[Setting, ...] = (
     Setting("strict", bool, "RAYCHECK_STRICT", "strict", False,
-            "a reference that a gate needs but that is missing is a failure (exit 3), not a skip"),
+            "the pytest fixture `raycheck_gate`: a reference that a gate needs but that is missing fails the "
+            "test instead of skipping it (`raycheck suite` exits 3 on INCOMPLETE anyway)"),
+    Setting("allow_incomplete", bool, "RAYCHECK_ALLOW_INCOMPLETE", "allow_incomplete", False,
+            "`raycheck suite` and `compare` exit 0 when scenes are INCOMPLETE (a reference missing, e.g. a laptop "
+            "without POV-Ray; `--allow-incomplete`); FAIL still exits 1"),
     Setting("jobs", int, None, "jobs", 1, "scenes run at once by `raycheck suite` (`-j`)"),
     Setting("tracer", str, None, "tracer", None,
             "the tracer command to check, with {scene} and {out} (`--tracer`); default: raycheck's own"),
@@ -196,7 +200,7 @@ def markdown_table() -> str:
     """The settings as a Markdown table (docs/configuration.md embeds it; a test keeps it current)."""
     rows = ["| key | type | environment variable | option | default | meaning |",
             "| --- | --- | --- | --- | --- | --- |"]
-    opt = {"strict": "`--strict`", "jobs": "`-j N`", "tracer": "`--tracer CMD`"}
+    opt = {"strict": "`--strict`", "allow_incomplete": "`--allow-incomplete`", "jobs": "`-j N`", "tracer": "`--tracer CMD`"}
     for s in SETTINGS:
         default = "see meaning" if s.default is None else f"`{str(s.default).lower() if s.kind is bool else s.default}`"
         rows.append(f"| `{s.key}` | {s.kind.__name__} | {f'`{s.env}`' if s.env else '-'} | {opt.get(s.key, '-')} "

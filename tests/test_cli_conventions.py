@@ -158,10 +158,13 @@ def test_config_reaches_the_suite_command(project, monkeypatch, capsys):
     doc["suite"] = {"references": ["povray"]}
     scene.write_text(yaml.safe_dump(doc))
     monkeypatch.setenv("RAYCHECK_POVRAY", str(project / "no-povray"))
-    assert main(["suite", str(scene), "-q"]) == 3          # strict = true from [tool.raycheck]
-    monkeypatch.setenv("RAYCHECK_STRICT", "0")
-    assert main(["suite", str(scene), "-q"]) == 0          # the environment overrides it
-    assert main(["suite", str(scene), "-q", "--strict"]) == 3  # the option overrides the environment
+    # The scene is INCOMPLETE (no POV-Ray): exit 3, unless allow_incomplete says 0.
+    assert main(["suite", str(scene), "-q"]) == 3          # the default
+    (project / "pyproject.toml").write_text("[tool.raycheck]\nallow_incomplete = true\n")
+    assert main(["suite", str(scene), "-q"]) == 0          # allow_incomplete = true from [tool.raycheck]
+    monkeypatch.setenv("RAYCHECK_ALLOW_INCOMPLETE", "0")
+    assert main(["suite", str(scene), "-q"]) == 3          # the environment overrides it
+    assert main(["suite", str(scene), "-q", "--allow-incomplete"]) == 0  # the option overrides the environment
 
 
 def test_bad_config_is_one_line(project, capsys):
