@@ -598,18 +598,29 @@ def op_whitted(job: dict, jobdir: Path, arrays: dict) -> tuple[dict, dict]:
 
 def _feeler(geo: _Geometry, o: np.ndarray, q: np.ndarray, transmit: np.ndarray, *, filtered: bool,
             rel: float) -> np.ndarray:
-    """Light (n,) in [0, 1] reaching the light at ``q`` from origins ``o``: binary, or filtered by transmit."""
-    seg = q[None, :] - o
-    maxt = np.full(len(o), 1.0 - 1e-6)  # the unnormalised direction: t = 1 at the light
+    """Light (n,) in [0, 1] reaching the light at ``q`` from origins ``o``: binary, or filtered by transmit.
+
+    Feelers are unit directions with ``maxt`` just short of the light: Mitsuba's
+    ``Ray3f.d`` must be normalised (with the segment itself as direction, t = 1 at
+    the light, ``ray_intersect`` reported sphere hits far from the sphere on long
+    grazing feelers: floor points 300-1800 units away came back shadowed).
+    """
+
+    def towards(origins):
+        seg = q[None, :] - origins
+        dist = np.linalg.norm(seg, axis=1)
+        return seg / np.maximum(dist, 1e-300)[:, None], dist * (1.0 - 1e-6)
+
+    dd, maxt = towards(o)
     if not filtered:
-        return np.where(geo.occluded(o, seg, maxt), 0.0, 1.0)
+        return np.where(geo.occluded(o, dd, maxt), 0.0, 1.0)
     s = np.ones(len(o))
     active = np.arange(len(o))
-    oo, dd = o, seg
+    oo = o
     for _ in range(MAX_SHADOW_CROSSINGS):
         if len(active) == 0:
             break
-        h = geo.intersect(oo, dd, np.full(len(oo), 1.0 - 1e-6))
+        h = geo.intersect(oo, dd, maxt)
         hit = h["shape"] >= 0
         k = np.where(hit, transmit[np.where(hit, h["shape"], -1)], 1.0)
         s[active[hit]] *= k[hit]
@@ -618,7 +629,7 @@ def _feeler(geo: _Geometry, o: np.ndarray, q: np.ndarray, transmit: np.ndarray, 
             break
         active = active[go]
         oo = _offset(h["p"][go], h["n"][go], dd[go], rel)
-        dd = q[None, :] - oo
+        dd, maxt = towards(oo)
     return s
 
 

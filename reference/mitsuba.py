@@ -498,6 +498,9 @@ def render_direct(scene: Scene, *, spp: int = 1, timeout: float = DEFAULT_TIMEOU
 
 
 WHITTED_OFFSET = 1e-6  # secondary-ray offset, times (1 + max|p|), along the geometric normal
+# The worker's Whitted algorithm, in the cache key: bump it when the worker changes what it computes
+# (2: shadow feelers with unit directions; Mitsuba misreported sphere hits on unnormalised ones).
+WHITTED_REVISION = 2
 
 
 def render_whitted(scene: Scene, *, timeout: float = DEFAULT_TIMEOUT, variant: str | None = None,
@@ -532,7 +535,7 @@ def render_whitted(scene: Scene, *, timeout: float = DEFAULT_TIMEOUT, variant: s
                "ambient_light": [float(x) for x in rs.ambient_light], "background": [float(x) for x in rs.background],
                "max_depth": int(rs.max_depth), "adc_bailout": float(getattr(rs, "adc_bailout", 1 / 255)),
                "transparent_shadows": bool(rs.transparent_shadows), "offset": float(offset)}
-    key = cache.cache_key(renderer="mitsuba", op="whitted", scene=_canonical(exp),
+    key = cache.cache_key(renderer="mitsuba", op="whitted", revision=WHITTED_REVISION, scene=_canonical(exp),
                           options=json.dumps(options, sort_keys=True), version=version(), variant=variant)
 
     def compute():

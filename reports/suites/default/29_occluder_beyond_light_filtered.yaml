@@ -1,5 +1,5 @@
 suite: {description: "Filtered shadows with a tinted pane and a wall beyond the light: only surfaces between a point and the light may filter it"}
-camera: {eye: [0.6, 2.2, 6.5], look_at: [0, -0.2, 0], fov: 45, resolution: [96, 72]}
+camera: {eye: [0.6, 2.2, 6.5], look_at: [0, 0.3, 0], fov: 45, resolution: [96, 72]}
 lights:
   - {position: [-0.6, 1.0, 0.4], color: [0.9, 0.9, 0.9]}
 render: {transparent_shadows: true}
