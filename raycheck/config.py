@@ -11,7 +11,7 @@ Stage: configuration. A setting comes from the first of
 so a project can state its settings once, CI can override them with a variable,
 and a person at the terminal overrides both. Settings that library code reads
 from the environment (the cache folder, the POV-Ray program, Mitsuba's variant,
-the worker count) reach it through that variable: a config value is exported
+the render thread count and backend) reach it through that variable: a config value is exported
 into ``os.environ`` only where the variable is not already set, which keeps the
 order above and passes the value on to child processes.
 
@@ -66,7 +66,11 @@ class Setting:
 
 SETTINGS: tuple[Setting, ...] = (
     Setting("strict", bool, "RAYCHECK_STRICT", "strict", False,
-            "a reference that a gate needs but that is missing is a failure (exit 3), not a skip"),
+            "the pytest fixture `raycheck_gate`: a reference that a gate needs but that is missing fails the "
+            "test instead of skipping it (`raycheck suite` exits 3 on INCOMPLETE anyway)"),
+    Setting("allow_incomplete", bool, "RAYCHECK_ALLOW_INCOMPLETE", "allow_incomplete", False,
+            "`raycheck suite` and `compare` exit 0 when scenes are INCOMPLETE (a reference missing, e.g. a laptop "
+            "without POV-Ray; `--allow-incomplete`); FAIL still exits 1"),
     Setting("jobs", int, None, "jobs", 1, "scenes run at once by `raycheck suite` (`-j`)"),
     Setting("tracer", str, None, "tracer", None,
             "the tracer command to check, with {scene} and {out} (`--tracer`); default: raycheck's own"),
@@ -81,8 +85,10 @@ SETTINGS: tuple[Setting, ...] = (
             "how POV-Ray runs isolated: `auto` (default), `require`, `namespace`, `userns` or `off`"),
     Setting("mitsuba_variant", str, "RAYCHECK_MITSUBA_VARIANT", None, None,
             "force a Mitsuba variant, e.g. `scalar_rgb` (default: `llvm_ad_rgb` where libLLVM loads)"),
-    Setting("workers", int, "RAYCHECK_WORKERS", None, None,
-            "processes raycheck's tracer renders with (default: the core count, at most 8)"),
+    Setting("threads", int, "RAYCHECK_THREADS", None, None,
+            "threads raycheck's own tracer renders with (`render --threads`; default: every core)"),
+    Setting("backend", str, "RAYCHECK_BACKEND", None, None,
+            "intersection backend of raycheck's own tracer: `numba` (default) or `numpy` (`render --backend`)"),
 )
 
 _BY_KEY = {s.key: s for s in SETTINGS}
@@ -194,7 +200,7 @@ def markdown_table() -> str:
     """The settings as a Markdown table (docs/configuration.md embeds it; a test keeps it current)."""
     rows = ["| key | type | environment variable | option | default | meaning |",
             "| --- | --- | --- | --- | --- | --- |"]
-    opt = {"strict": "`--strict`", "jobs": "`-j N`", "tracer": "`--tracer CMD`"}
+    opt = {"strict": "`--strict`", "allow_incomplete": "`--allow-incomplete`", "jobs": "`-j N`", "tracer": "`--tracer CMD`"}
     for s in SETTINGS:
         default = "see meaning" if s.default is None else f"`{str(s.default).lower() if s.kind is bool else s.default}`"
         rows.append(f"| `{s.key}` | {s.kind.__name__} | {f'`{s.env}`' if s.env else '-'} | {opt.get(s.key, '-')} "
