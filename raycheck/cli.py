@@ -102,7 +102,9 @@ def cmd_render(a) -> int:
     out = Path(a.output)
     if out.suffix.lower() not in (".exr", ".png", ".npyd"):
         raise UsageError(f"{out}: -o must end in .exr, .png or .npyd (a folder of .npy files)")
-    _check_outputs(a.output, a.stats)
+    # A .npyd output is a folder, which the contract's harness creates empty beforehand.
+    npyd_dir = out.suffix.lower() == ".npyd" and out.is_dir()
+    _check_outputs(str(out / "rgb.npy") if npyd_dir else a.output, a.stats)
     stats = RenderStats()
     aovs = a.aov if a.aov is not None else ("all" if out.suffix.lower() in (".exr", ".npyd") else None)
     from raycheck.tracer.limits import check_render
