@@ -68,13 +68,14 @@ def _write_text(path: str, text: str):
 
 def _check_outputs(*paths: str | None) -> None:
     """Refuse unwritable outputs before the work starts (exit 2), e.g. ``-o /proc/x.exr``."""
+    from raycheck.tracer.imageio import is_npyd
     from raycheck.tracer.safeio import FileProblem, check_writable
 
     for path in paths:
         if path in (None, "-"):
             continue
         try:
-            check_writable(path)
+            check_writable(path, replace_folder=is_npyd(path))  # a .npyd image is a folder
         except FileProblem as e:
             raise UsageError(f"{path}: cannot write the output here: {e}") from None
 

@@ -104,13 +104,15 @@ def read_bytes(path: str | os.PathLike, *, limit: int) -> bytes:
     return b"".join(chunks)
 
 
-def check_writable(path: str | os.PathLike) -> Path:
+def check_writable(path: str | os.PathLike, *, replace_folder: bool = False) -> Path:
     """Check, before any work, that ``path`` can be written; returns it as a Path.
 
     The nearest existing folder above it must be a writable folder (missing
     folders are created at write time); where the parent exists, a temporary
     file is created and removed in it, which is the only test that /proc,
-    read-only mounts and ACLs all answer truthfully.
+    read-only mounts and ACLs all answer truthfully. ``replace_folder``: the
+    output is itself a folder (the ``.npyd`` image format, replaced atomically),
+    so an existing folder at ``path`` is not an error.
 
     Raises
     ------
@@ -123,7 +125,7 @@ def check_writable(path: str | os.PathLike) -> Path:
     if str(p) in ("", ".") or p.name in ("", ".", ".."):
         raise FileProblem("expected a file name")
     try:
-        if p.is_dir():
+        if p.is_dir() and not replace_folder:
             raise FileProblem("it is a folder; expected a file name")
         anc = p.parent
         while not anc.exists():
