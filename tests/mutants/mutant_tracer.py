@@ -82,7 +82,12 @@ MUTANTS = {
 
 
 def plant(bug: str) -> None:
-    """Apply a *source* bug to the imported tracer."""
+    """Apply a *source* bug to the imported tracer.
+
+    Local shading (ambient, the lights and their feelers) is ``Integrator._local``, the
+    numpy reference that the numpy backend runs (the numba backend's compiled copy is not
+    patched: hence RAYCHECK_BACKEND=numpy above).
+    """
     I = shading.Integrator
     if bug == "pixel_corners":
         from raycheck.tracer import scene as scene_mod
@@ -95,14 +100,14 @@ def plant(bug: str) -> None:
     elif bug == "csg_difference_normals":
         patch_source(csg, "combine", 'sign_b = -b.sign if op == "difference" else b.sign', "sign_b = b.sign")
     elif bug == "blinn":
-        patch_source(I, "radiance", "c = _dot(Dn, Lh)",
+        patch_source(I, "_local", "c = _dot(Dn, Lh)",
                      "hv = Lh - D\nc = _dot(N, hv / np.sqrt(_dot(hv, hv))[:, None])")
     elif bug == "shadow_acne":
-        patch_source(I, "radiance", "origin = spawn_ray(p[j], n_out[j], Lj, delta=delta[j])", "origin = p[j]")
+        patch_source(I, "_local", "origin = spawn_ray(p[j], n_out[j], Lj, delta=delta[j])", "origin = p[j]")
     elif bug == "feelers_past_light":
         patch_source(I, "_transmittance", "t_max = feeler_t_max(eng.dtype)", "t_max = np.inf")
     elif bug == "falloff_ignored":
-        patch_source(I, "radiance", "if inv_sq:", "if False:")
+        patch_source(I, "_local", "if inv_sq:", "if False:")
     elif bug == "ior_inverted":
         patch_source(I, "radiance", "eta = np.where(entering, 1.0 / ior[tr], ior[tr])",
                      "eta = np.where(entering, ior[tr], 1.0 / ior[tr])")
@@ -110,7 +115,7 @@ def plant(bug: str) -> None:
         patch_source(I, "radiance", 'I[j] += self.radiance(org, dirs, depth + 1, kind="tir"',
                      'I[j] += 0.0 * self.radiance(org, dirs, depth + 1, kind="tir"')
     elif bug == "ambient_missing":
-        patch_source(I, "radiance", "I = (alpha * ka)[:, None] * C * self.ambient_light",
+        patch_source(I, "_local", "I = (alpha * ka)[:, None] * C * self.ambient_light",
                      "I = np.zeros((len(idx), 3))")
     elif bug == "depth_background":
         patch_source(I, "radiance", "if depth > self.max_depth:",
