@@ -261,7 +261,8 @@ def test_killed_mitsuba_reference_leaves_nothing(tmp_path, sig, expected):
                          ids=["kill-9", "sigterm", "sigint"])
 def test_killed_render_leaves_nothing(tmp_path, sig, expected):
     """The render traces its tiles in threads of its own process: there is no worker to leave behind."""
-    scene = heavy_scene(tmp_path, resolution=(640, 480))
+    # 1280x960: the compiled backend renders 640x480 in ~2.5 s on 2 threads, too close to the 2 s watched below.
+    scene = heavy_scene(tmp_path, resolution=(1280, 960))
     out = tmp_path / "out" / "out.exr"
     out.parent.mkdir()
     proc = start_cli(["render", str(scene), "-q", "-o", str(out), "--threads", "2"], tmp_path)
