@@ -46,9 +46,10 @@ CASES: dict[str, tuple[list[str], str | None]] = {
     "ambient_missing": (["02_sphere", "09_shadow"], None),
 }
 # The likely cause the suite must print for the bug (reports.diagnosis through the pipeline), where the
-# references' frames carry what the rule reads (geometry: yes; shaded colours and shadow verdicts: not yet).
+# references' data carry what the rule reads (geometry, shaded renders and shadow verdicts).
 EXPECTED_CAUSE = {"pixel_corners": "pixel centres or half-pixel shift", "z_unnormalised": "Z along the unnormalised ray",
-                  "camera_fov_vertical": "field of view or W/H convention", "rows_flipped": "row order or handedness"}
+                  "camera_fov_vertical": "field of view or W/H convention", "rows_flipped": "row order or handedness",
+                  "ambient_missing": "ambient term missing"}
 
 # Always on (CI): three bugs on the same two small scenes, so the honest run covers them all.
 FAST = ("pixel_corners", "lit_from_1", "z_unnormalised")

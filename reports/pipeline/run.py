@@ -46,9 +46,11 @@ def _likely_causes(scene, ours, refs, failed) -> list:
         from raycheck.reports.diagnosis import likely_causes
     except ImportError:
         return []
-    frames = {k: v.frame for k, v in refs.items() if v.frame is not None}
+    # The RefData objects themselves: likely_causes merges their oracle frame, shaded render and
+    # shadow verdicts (reference_frame), which the ambient, depth-limit and grazing-offset rules read.
+    data = {k: v for k, v in refs.items() if v.frame is not None or v.shaded is not None or v.occluded is not None}
     try:
-        return [str(x) for x in likely_causes(scene, ours, frames, failed)]
+        return [str(x) for x in likely_causes(scene, ours, data, failed)]
     except Exception as e:  # a diagnosis must never cost the verdict
         return [f"(diagnosis failed: {type(e).__name__}: {e})"]
 
