@@ -44,12 +44,14 @@ CASES: dict[str, tuple[list[str], str | None]] = {
     "z_unnormalised": (["02_sphere", "04_cube"], None),
     "rows_flipped": (["02_sphere", "04_cube"], None),
     "ambient_missing": (["02_sphere", "09_shadow"], None),
+    "depth_background": (["36_depth_limit_mirrors", "37_depth_limit_glass"], None),
 }
 # The likely cause the suite must print for the bug (reports.diagnosis through the pipeline), where the
 # references' data carry what the rule reads (geometry, shaded renders and shadow verdicts).
 EXPECTED_CAUSE = {"pixel_corners": "pixel centres or half-pixel shift", "z_unnormalised": "Z along the unnormalised ray",
                   "camera_fov_vertical": "field of view or W/H convention", "rows_flipped": "row order or handedness",
-                  "ambient_missing": "ambient term missing"}
+                  "ambient_missing": "ambient term missing",
+                  "depth_background": "depth limit returns background, expected black"}
 
 # Always on (CI): three bugs on the same two small scenes, so the honest run covers them all.
 FAST = ("pixel_corners", "lit_from_1", "z_unnormalised")
@@ -134,4 +136,4 @@ def test_mutant_list_covers_the_issue():
     from mutant_tracer import MUTANTS
 
     assert set(CASES) <= set(MUTANTS)
-    assert len([b for b in CASES if b not in ("rows_flipped", "ambient_missing")]) >= 12
+    assert len([b for b in CASES if b not in ("rows_flipped", "ambient_missing", "depth_background")]) >= 12

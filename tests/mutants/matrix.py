@@ -31,7 +31,7 @@ DEFAULT_SCENES = ["02_sphere", "04_cube", "09_shadow", "10_two_lights", "13_mirr
                   "19_csg_drilled_cube", "21_csg_half_sphere", "23_inverse_square", "28_occluder_beyond_light",
                   "29_occluder_beyond_light_filtered", "30_falloff_near_light", "31_falloff_two_lights",
                   "32_refraction_lens", "33_tir_prism", "34_csg_difference_many", "35_csg_difference_cavities",
-                  SHOWCASE]
+                  "36_depth_limit_mirrors", "37_depth_limit_glass", SHOWCASE]
 
 
 def tracer_command(bug: str) -> str:
@@ -75,10 +75,9 @@ def markdown(results: dict, scenes: list[str]) -> str:
              "`tests/test_mutations.py` asserts this for every bug (xfail, with the reason, where the gate or "
              "scene that catches it is not in the suite yet).", "",
              "Scenes run: " + ", ".join(f"`{s}`" for s in scenes) + ".", "",
-             "`rows_flipped`, `ambient_missing` and `depth_background` are planted for the likely-cause rules "
-             "(reports/diagnosis.py, tests/test_diagnosis.py) beyond the issue's twelve; they are not asserted "
-             "here.", "",
-
+             "`rows_flipped`, `ambient_missing` and `depth_background` are planted beyond the issue's twelve, for "
+             "the likely-cause rules (reports/diagnosis.py, tests/test_diagnosis.py); tests/test_mutations.py "
+             "asserts them too, with the likely cause each must print.", "",
              "| bug | what is planted | exit | verdicts | non-showcase scenes failing | scenes: failing gates |",
              "|---|---|---|---|---|---|"]
     for bug, r in results.items():
