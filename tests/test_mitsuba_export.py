@@ -432,3 +432,44 @@ def test18_boolean_budget_coarsens_then_refuses(monkeypatch):
                                {"shape": "mesh", "vertices": v, "faces": f, "transform": [{"translate": [1, 0, 0]}]}]))
     with pytest.raises(ReferenceFailed, match=r"24 triangles of mesh booleans, more than LIMITS"):
         mx.to_dict(boxes)
+
+
+def test19_planar_csg_is_exact_with_flat_faces():
+    # A difference whose leaves are all planar (cubes, a half-space) is represented exactly by the mesh
+    # boolean: bound 0, so the Mitsuba normals gate judges it (the subtracted operands' reversed normals
+    # included). Checked independently: every triangle lies on a face of its own leaf and its flat normal
+    # is that face's world normal (M^-T), outward for the base cube and reversed for the subtracted leaves.
+    kids = [{"shape": "cube", "transform": [{"rotate": [15, 30, 0]}]},
+            {"shape": "cube", "transform": [{"scale": 0.6}, {"rotate": [0, 0, 30]}, {"translate": [1.0, -0.6, 0.4]}]},
+            {"shape": "plane", "transform": [{"rotate": [180, 0, 0]}, {"rotate": [35, 0, 20]},
+                                             {"translate": [0, 0.6, 0.2]}]}]
+    scene = make_scene([{"shape": "difference", "material": "m", "children": kids}])
+    exp = mx.to_dict(scene)
+    assert exp.tessellation_error == {0: 0.0}
+    leaves = scene.objects[0].leaves()
+    seen = set()
+    for key, mesh in exp.meshes.items():
+        leaf = next(l for l in leaves if key.endswith(f"_{l.leaf_index:04d}"))
+        assert mesh.normals is None, f"{key}: a planar leaf must be flat-shaded"
+        m = np.asarray(leaf.world_from_object, float)
+        inv = np.linalg.inv(m)
+        v = np.asarray(mesh.vertices, float)[np.asarray(mesh.faces, np.int64)]  # (k, 3, 3)
+        obj = v @ inv[:3, :3].T + inv[:3, 3]
+        n_tri = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+        n_tri /= np.linalg.norm(n_tri, axis=-1, keepdims=True)
+        sign = 1.0 if leaf is leaves[0] else -1.0  # subtracted operands face out of the result
+        axes = [1] if leaf.shape == "plane" else [0, 1, 2]
+        for t in range(len(v)):
+            ok = False
+            for k in axes:
+                for s in ((1.0,) if leaf.shape == "plane" else (1.0, -1.0)):
+                    face = 0.0 if leaf.shape == "plane" else s
+                    if np.allclose(obj[t, :, k], face, atol=1e-9):
+                        n_obj = np.zeros(3)
+                        n_obj[k] = s
+                        n_w = inv[:3, :3].T @ n_obj
+                        n_w /= np.linalg.norm(n_w)
+                        ok = ok or np.allclose(n_tri[t], sign * n_w, atol=1e-9)
+            assert ok, f"{key}: triangle {t} is not on a face of its leaf with that face's normal"
+        seen.add(leaf.leaf_index)
+    assert seen == {l.leaf_index for l in leaves}, "every operand contributes faces"
