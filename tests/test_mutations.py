@@ -33,7 +33,7 @@ CASES: dict[str, tuple[list[str], str | None]] = {
     "camera_fov_vertical": (["02_sphere", "04_cube"], None),
     "pixel_corners": (["02_sphere", "04_cube"], None),
     "normals_inverse": (["04_cube", "10_two_lights"], None),
-    "csg_difference_normals": (["19_csg_drilled_cube", "21_csg_half_sphere"], None),
+    "csg_difference_normals": (["38_csg_difference_boxes", "39_csg_difference_planes"], None),
     "blinn": (["02_sphere", "09_shadow"], None),
     "shadow_acne": (["09_shadow", "10_two_lights"], None),
     "feelers_past_light": (["28_occluder_beyond_light", "29_occluder_beyond_light_filtered"], None),
@@ -52,6 +52,9 @@ EXPECTED_CAUSE = {"pixel_corners": "pixel centres or half-pixel shift", "z_unnor
                   "camera_fov_vertical": "field of view or W/H convention", "rows_flipped": "row order or handedness",
                   "ambient_missing": "ambient term missing",
                   "depth_background": "depth limit returns background, expected black"}
+
+# Gates that must fail on at least two non-showcase scenes for the bug (the issue asks for both references).
+EXPECTED_GATES = {"csg_difference_normals": ("normals[povray]", "normals[mitsuba]")}
 
 # Always on (CI): three bugs on the same two small scenes, so the honest run covers them all.
 FAST = ("pixel_corners", "lit_from_1", "z_unnormalised")
@@ -110,6 +113,8 @@ def test_planted_bug_is_caught_by_two_non_showcase_scenes(references, tmp_path, 
     if bug in EXPECTED_CAUSE:
         named = [s for s in catching if any(c.startswith(EXPECTED_CAUSE[bug]) for c in causes.get(s, []))]
         assert named, f"{bug}: no failing scene names the likely cause {EXPECTED_CAUSE[bug]!r}: {causes}"
+    for gate in EXPECTED_GATES.get(bug, ()):
+        assert len([s for s in catching if gate in fails[s]]) >= 2, f"{bug}: {gate} fails on fewer than two: {fails}"
 
 
 def test_honest_wrapper_passes(references, tmp_path):

@@ -31,7 +31,8 @@ DEFAULT_SCENES = ["02_sphere", "04_cube", "09_shadow", "10_two_lights", "13_mirr
                   "19_csg_drilled_cube", "21_csg_half_sphere", "23_inverse_square", "28_occluder_beyond_light",
                   "29_occluder_beyond_light_filtered", "30_falloff_near_light", "31_falloff_two_lights",
                   "32_refraction_lens", "33_tir_prism", "34_csg_difference_many", "35_csg_difference_cavities",
-                  "36_depth_limit_mirrors", "37_depth_limit_glass", SHOWCASE]
+                  "36_depth_limit_mirrors", "37_depth_limit_glass", "38_csg_difference_boxes",
+                  "39_csg_difference_planes", SHOWCASE]
 
 
 def tracer_command(bug: str) -> str:
