@@ -151,6 +151,7 @@ class _Writer:
         self.mismatches: list[str] = []
         self.notes: list[str] = []
         self.float32_leaves: list[int] = []
+        self.merge = False  # write union as merge (no inner surfaces): the t-list oracle's option
 
     def texture_id(self, mat) -> int:
         key = (tuple(float(c) for c in mat.color), float(mat.ambient), float(mat.diffuse), float(mat.specular),
@@ -182,7 +183,7 @@ class _Writer:
         lines: list[str] = []
         mods: list[str] = []
         if node.is_csg:
-            lines.append(f"{indent}{node.shape} {{")
+            lines.append(f"{indent}{'merge' if self.merge and node.shape == 'union' else node.shape} {{")
             for child in node.children:
                 lines += self.node(child, inner, textured=textured, ancestors=ancestors + [node.shape],
                                    record=record, flatten=flatten)
@@ -329,8 +330,14 @@ def _declare(obj, index: int, w: _Writer, *, textured: bool, record: bool) -> li
     return [f"// object {index}" + ("" if textured else " (bare geometry)")] + lines
 
 
-def objects_sdl(scene, *, textured: bool = True, writer: _Writer | None = None) -> tuple[str, _Writer]:
+def objects_sdl(scene, *, textured: bool = True, writer: _Writer | None = None,
+                merge: bool = False) -> tuple[str, _Writer]:
     """``#declare RC_O<i> = ...;`` for every top-level object (textures first).
+
+    ``merge=True`` writes each CSG union as ``merge``, which drops the operands' surfaces inside the
+    union (``union`` keeps them, so ``trace()`` would stop there): the t-list oracle needs only the
+    solid's true boundary crossings. Meshes are standalone triangles with no inside in a union, so
+    a union holding a mesh is still not the solid's boundary under ``merge``.
 
     With ``textured=False`` the bare geometry ``RC_G<i>`` is declared instead
     (no textures, no interiors). Returns the text and the writer holding the
@@ -338,6 +345,7 @@ def objects_sdl(scene, *, textured: bool = True, writer: _Writer | None = None) 
     each top-level object as its own identifier.
     """
     w = writer or _Writer()
+    w.merge = bool(merge)
     body: list[str] = []
     for i, obj in enumerate(scene.objects):
         body += _declare(obj, i, w, textured=textured, record=True)

@@ -742,8 +742,8 @@ def _run_batches(make, n: int, *, timeout: float, memory: int, jobs: int | None,
     return [r or b"" for r in results], parse, time.perf_counter() - t0
 
 
-def _geometry(scene) -> tuple[str, list[str]]:
-    text, _ = objects_sdl(scene, textured=False)
+def _geometry(scene, *, merge: bool = False) -> tuple[str, list[str]]:
+    text, _ = objects_sdl(scene, textured=False, merge=merge)
     return text, [object_identifier(i, geometry_only=True) for i in range(len(scene.objects))]
 
 
@@ -922,7 +922,7 @@ def tlist_oracle(scene, origins, directions, object_index: int, *, max_hits: int
         raise UsageError("max_hits must be at least 1")
     if not 0 <= int(object_index) < len(scene.objects):
         raise UsageError(f"object_index must be below {len(scene.objects)}")
-    geometry, ids = _geometry(scene)
+    geometry, ids = _geometry(scene, merge=True)  # unions as merge: boundary crossings only
     ident = ids[int(object_index)]
     per_ray = "\n".join([
         "#declare RC_K = 0; #declare RC_GO = 1; #declare RC_Q = RC_O;",

@@ -788,3 +788,27 @@ def test_oracle_numbers_are_exact(povray, rng):
         assert np.array_equal(r["P"][big, k], o[big, k])
         assert np.abs(r["P"][~big, k] - o[~big, k]).max() <= 1e-35
     np.testing.assert_allclose(r["t"], o[:, 1] / np.linalg.norm(d, axis=1), rtol=1e-15)
+
+
+def test_tlist_oracle_top_level_union_has_no_inner_surfaces(povray, rng):
+    # A union of two overlapping balls and a cube: the oracle writes it as merge, so trace() reports only
+    # the solid's boundary (with union it would also stop on each operand's surface inside the other).
+    from raycheck.reference.metrics import tlist_agreement
+
+    union = {"shape": "union", "children": [
+        {"shape": "sphere", "transform": [{"scale": 0.8}, {"translate": [-0.4, 0, 0]}]},
+        {"shape": "sphere", "transform": [{"scale": 0.7}, {"translate": [0.45, 0.1, 0]}]},
+        {"shape": "cube", "transform": [{"scale": 0.4}, {"rotate": [20, 30, 0]}, {"translate": [0, 0.6, 0.2]}]}]}
+    scene = scene_from_dict({"camera": _cam(), "objects": [union]})
+    o, d = _rays_through([0, 0.2, 0], rng, 300, 0.5)
+    res = povray.tlist_oracle(scene, o, d, 0)
+    ana = analytic_tlists(scene.objects[0], o, d)
+    ana_iv = [np.array([(a, b) for a, b, _, _ in lst]).reshape(-1, 2) for lst in ana]
+    ok = np.array([len(ts) < 2 or np.min(np.diff(ts)) * np.linalg.norm(d[i]) > 1e-3
+                   for i, ts in enumerate(np.sort(np.concatenate([[a, b] for a, b, _, _ in lst])) if lst
+                                          else np.array([]) for lst in ana)])
+    assert ok.mean() > 0.9
+    agree = tlist_agreement([ana_iv[i] for i in np.flatnonzero(ok)],
+                            [res["intervals"][i] for i in np.flatnonzero(ok)], rtol=1e-9)
+    assert agree["agree"], agree
+    assert sum(len(a) for a in ana_iv) > 100

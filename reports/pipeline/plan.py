@@ -46,8 +46,13 @@ class ScenePlan:
     error_vs_time: bool = False
 
 
-def _has_union(node) -> bool:
-    return node.is_csg and (node.shape == "union" or any(_has_union(c) for c in node.children))
+def _union_with_mesh(node) -> bool:
+    """A union with a mesh leaf below it: merge cannot drop surfaces inside the mesh (no inside there)."""
+    if not node.is_csg:
+        return False
+    if node.shape == "union" and any(l.shape == "mesh" for l in node.leaves()):
+        return True
+    return any(_union_with_mesh(c) for c in node.children)
 
 
 def only_direct_light(scene) -> bool:
@@ -92,14 +97,14 @@ def make_scene_plan(scene, task: SceneTask, *, available: dict) -> ScenePlan:
         left.append({"what": "shadows gates", "why": "the scene has no lights"})
     if not csg:
         left.append({"what": "csg gates", "why": "the scene has no CSG object"})
-    plan.tlist_objects = [j for j, ob in enumerate(scene.objects) if ob.is_csg and not _has_union(ob)]
+    plan.tlist_objects = [j for j, ob in enumerate(scene.objects) if ob.is_csg and not _union_with_mesh(ob)]
     plan.tlists = bool(plan.tlist_objects) and not plan.external
     if csg and plan.external:
         left.append({"what": "csg_tlists gate", "why": "an external tracer reports no t-lists"})
     elif csg and len(plan.tlist_objects) < sum(ob.is_csg for ob in scene.objects):
-        left.append({"what": "csg_tlists of CSG objects with a union",
-                     "why": "the POV-Ray export writes union, which keeps its children's inner surfaces, so "
-                            "POV-Ray's trace() reports crossings inside the solid (merge would not)"})
+        left.append({"what": "csg_tlists of CSG objects with a union holding a mesh",
+                     "why": "the t-list oracle writes union as merge, but a mesh is standalone triangles with no "
+                            "inside there, so POV-Ray's trace() would report crossings inside the solid"})
     plan.error_vs_time = bool(opts.error_vs_time and (scene.suite or {}).get("error_vs_time")
                               and task.tracer is None and not opts.tracer_cmd)
 
