@@ -8,9 +8,52 @@ file" message), ``POVINI`` pointing at an empty INI, every option given
 explicitly, a wall-clock timeout and resource limits (address space, file
 size, no core files).
 
-The sandbox (modes ``namespace``, ``userns``, ``none``; ``RAYCHECK_POVRAY_SANDBOX``;
-what each enforces) and :func:`run_sdl` live in :mod:`raycheck.reference.povray_sandbox`;
-this module re-exports their public names.
+Sandbox (``shared/notes/povray-3.7.md`` section 9: POV-Ray's own I/O
+restrictions do not work in Debian's build). The strongest mode that works is
+used, probed once per process; :func:`sandbox_status` says which:
+
+``namespace``
+    (run as root) new mount, network, PID, IPC and UTS namespaces; a fresh
+    read-only tmpfs root holding read-only binds of ``/usr``, ``/etc/povray``,
+    ``/etc/ld.so.cache``, ``/dev/null`` and the sandbox home, plus the run
+    folder read-write; ``chroot`` into it and drop to uid/gid 65534 with no
+    capabilities and ``no_new_privs``. Nothing outside the run folder can be
+    written (or read, beyond system binaries and libraries), and there is no
+    network.
+``userns``
+    (not root, unprivileged user namespaces allowed) the same namespaces and
+    chroot inside a user namespace; the process stays the namespace's root
+    but owns nothing outside it.
+``none``
+    neither works: fresh folder, controlled environment and resource limits
+    only; writes anywhere the calling user may write are possible. Set
+    ``RAYCHECK_POVRAY_SANDBOX=require`` to refuse running in this mode.
+
+``RAYCHECK_POVRAY_SANDBOX`` = ``auto`` (default), ``require``, ``namespace``,
+``userns`` or ``off`` (see :func:`sandbox_status`); ``RAYCHECK_POVRAY`` names
+the executable (default: ``povray`` on PATH).
+
+What the ``namespace`` sandbox enforces, checked by
+``tests/test_povray.py::test_sandbox_blocks_writes_and_reads_outside_the_run_folder``
+(``#fopen ... write`` to a host folder, ``../``, ``/usr`` and ``#fopen ... read``
+of a host file all fail; the same write succeeds with the sandbox off): no
+writes outside the run folder, no reads outside ``/usr``, ``/etc/povray``,
+``/etc/ld.so.cache``, the sandbox home and the run folder, no network, no
+view of host processes, no capabilities. Also enforced, through
+:mod:`tracer.procs`: ``RLIMIT_AS`` (``memory``, default 8 GiB),
+``RLIMIT_CPU`` (``LIMITS["child_cpu_seconds"]``), ``RLIMIT_FSIZE`` 2 GiB per
+file, no core files (each clamped to the hard limit raycheck runs under), a
+wall-clock timeout after which the whole process group is killed, and a
+parent-death signal: POV-Ray is killed when raycheck dies, however it dies
+(the sandbox script sets it again after ``setpriv``'s uid change, which
+clears it), and its run folder is removed. Not enforced: the number of threads, total disk
+use inside the run folder (each file <= 2 GiB), and there is no seccomp
+filter. Shell-outs (``Pre_Scene_Command`` etc.) are off anyway: no INI file
+sets them, the command line never does, and the system ``povray.conf``
+forbids them.
+
+The runner (finding POV-Ray, the sandbox, :func:`run_sdl`) lives in
+:mod:`raycheck.reference.povray_sandbox`; this module re-exports its public names.
 """
 
 from __future__ import annotations
