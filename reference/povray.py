@@ -369,6 +369,30 @@ def _run_batches(make, n: int, *, timeout: float, memory: int, jobs: int | None,
     return [r or b"" for r in results], parse, time.perf_counter() - t0
 
 
+def _cached_batches(kind: str, geometry: str, per_ray: str, o: np.ndarray, d: np.ndarray, parse, *,
+                    timeout: float, memory: int, jobs: int | None, no_cache: bool) -> dict:
+    """The oracles' shared stage: run ``per_ray`` SDL over rays (n, 3) in batches, cached.
+
+    The cache key is (``kind``, the geometry SDL, ``per_ray``, the POV-Ray
+    version, a hash of the rays); ``parse(outs) -> dict`` turns the batches'
+    ``hits.txt`` bytes (in order) into arrays. The result also holds the
+    floats ``parse_time`` (summed Parse Time) and ``wall_time``.
+    """
+    ver = version()
+    key = cache.cache_key(kind=kind, v=1, geometry=geometry, per_ray=per_ray, version=ver,
+                          rays=cache_hash(o, d))
+
+    def compute() -> dict:
+        def make(lo, hi):
+            return _oracle_program(geometry, hi - lo, per_ray), {"rays.txt": _rays_file(o[lo:hi], d[lo:hi])}
+
+        outs, parse_time, wall = _run_batches(make, len(o), timeout=timeout, memory=memory, jobs=jobs)
+        return {**parse(outs), "parse_time": parse_time, "wall_time": wall}
+
+    res, _ = cache.cached(key, compute, no_cache=no_cache, meta={"kind": kind, "version": f"POV-Ray {ver}"})
+    return res
+
+
 def _geometry(scene) -> tuple[str, list[str]]:
     text, _ = objects_sdl(scene, textured=False)
     return text, [object_identifier(i, geometry_only=True) for i in range(len(scene.objects))]
@@ -419,15 +443,8 @@ def trace_oracle(scene, origins, directions, *, timeout: float = DEFAULT_TIMEOUT
         '#write(RC_F, "-1\\n")',
         "#end",
     ])
-    ver = version()
-    key = cache.cache_key(kind="povray-trace", v=1, geometry=geometry, per_ray=per_ray, version=ver,
-                          rays=cache_hash(o, d))
 
-    def compute() -> dict:
-        def make(lo, hi):
-            return _oracle_program(geometry, hi - lo, per_ray), {"rays.txt": _rays_file(o[lo:hi], d[lo:hi])}
-
-        outs, parse, wall = _run_batches(make, n, timeout=timeout, memory=memory, jobs=jobs)
+    def parse(outs: list[bytes]) -> dict:
         P = np.zeros((n, 3))
         N = np.zeros((n, 3))
         obj = np.full(n, -1, np.int64)
@@ -447,10 +464,10 @@ def trace_oracle(scene, origins, directions, *, timeout: float = DEFAULT_TIMEOUT
                 i += 1
         if i != n:
             raise ReferenceFailed(f"POV-Ray's trace() oracle wrote {i} results for {n} rays")
-        return {"P": P, "N": N, "object": obj, "parse_time": parse, "wall_time": wall}
+        return {"P": P, "N": N, "object": obj}
 
-    res, _ = cache.cached(key, compute, no_cache=no_cache,
-                          meta={"kind": "povray-trace", "version": f"POV-Ray {ver}"})
+    res = _cached_batches("povray-trace", geometry, per_ray, o, d, parse, timeout=timeout, memory=memory,
+                          jobs=jobs, no_cache=no_cache)
     hit = res["object"] >= 0
     t = np.where(hit, np.linalg.norm(res["P"] - o, axis=1) / np.linalg.norm(d, axis=1), np.inf)
     wall = float(res["wall_time"])
@@ -562,15 +579,8 @@ def tlist_oracle(scene, origins, directions, object_index: int, *, max_hits: int
         "#end",
         '#write(RC_F, "\\n")',
     ])
-    ver = version()
-    key = cache.cache_key(kind="povray-tlist", v=1, geometry=geometry, per_ray=per_ray, version=ver,
-                          rays=cache_hash(o, d))
 
-    def compute() -> dict:
-        def make(lo, hi):
-            return _oracle_program(geometry, hi - lo, per_ray), {"rays.txt": _rays_file(o[lo:hi], d[lo:hi])}
-
-        outs, parse, wall = _run_batches(make, n, timeout=timeout, memory=memory, jobs=jobs)
+    def parse(outs: list[bytes]) -> dict:
         P = np.zeros((n, K, 3))
         N = np.zeros((n, K, 3))
         count = np.zeros(n, np.int64)
@@ -590,10 +600,10 @@ def tlist_oracle(scene, origins, directions, object_index: int, *, max_hits: int
                 i += 1
         if i != n:
             raise ReferenceFailed(f"POV-Ray's t-list oracle wrote {i} results for {n} rays")
-        return {"P": P, "N": N, "count": count, "parse_time": parse, "wall_time": wall}
+        return {"P": P, "N": N, "count": count}
 
-    res, _ = cache.cached(key, compute, no_cache=no_cache,
-                          meta={"kind": "povray-tlist", "version": f"POV-Ray {ver}"})
+    res = _cached_batches("povray-tlist", geometry, per_ray, o, d, parse, timeout=timeout, memory=memory,
+                          jobs=jobs, no_cache=no_cache)
     count = res["count"]
     valid = np.arange(K)[None, :] < count[:, None]
     dn = np.linalg.norm(d, axis=1)
