@@ -1,0 +1,800 @@
+"""The exact oracle's arithmetic, transforms and primitives (sphere, cube, plane, tapered cylinder, torus, mesh).
+
+Split out of :mod:`raycheck.reference.exact`, which states the conventions
+(object-space definitions, regularised solids, ``_Line`` pieces and
+crossings), combines primitives by CSG and holds the public functions; it
+re-exports :data:`DPS`, :data:`mp` and :func:`exact_inverse` from here.
+"""
+
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+
+import numpy as np
+from mpmath.ctx_mp import MPContext
+from mpmath.libmp import to_float
+
+#: Significant decimal digits of the oracle's arithmetic.
+DPS = 50
+
+#: The oracle's private mpmath context (the global ``mpmath.mp`` is untouched).
+mp = MPContext()
+mp.dps = DPS
+
+_INF = math.inf
+_MPF = mp.mpf
+_TOL = mp.mpf(2) ** (-(mp.prec - 12))  # relative convergence tolerance of root polishing
+
+
+def _f2f(x) -> float:
+    """Nearest float64 of an exact value (Fraction, mpf, int or float)."""
+    if isinstance(x, float):
+        return x
+    if isinstance(x, Fraction):
+        try:
+            return float(x)
+        except OverflowError:
+            return math.copysign(_INF, x)
+    if isinstance(x, int):
+        return float(x)
+    return to_float(x._mpf_, rnd="n")
+
+
+def _to_mp(x):
+    return x if isinstance(x, _MPF) else _MPF(x)
+
+
+# ---------------------------------------------------------------------------
+# transforms
+# ---------------------------------------------------------------------------
+
+
+def _adjugate_inverse(A):
+    """Exact inverse and determinant of a 3x3 matrix of Fractions."""
+    (a, b, c), (d, e, f), (g, h, i) = A
+    co = [
+        [e * i - f * h, c * h - b * i, b * f - c * e],
+        [f * g - d * i, a * i - c * g, c * d - a * f],
+        [d * h - e * g, b * g - a * h, a * e - b * d],
+    ]
+    det = a * co[0][0] + b * co[1][0] + c * co[2][0]
+    if det == 0:
+        raise ValueError("the transform is singular (its linear part has determinant 0)")
+    return [[x / det for x in row] for row in co], det
+
+
+def exact_inverse(m) -> list:
+    """The exact inverse of an affine 4x4 float matrix, as a 4x4 list of Fractions.
+
+    Parameters
+    ----------
+    m : (4, 4) array_like of float
+        Affine (last row ``0 0 0 1``) and invertible.
+
+    Returns
+    -------
+    list of list of Fraction
+        ``M^-1`` exactly.
+    """
+    x = _Xform(m)
+    inv = [row[:] + [-sum(row[j] * x.Tf[j] for j in range(3))] for row in x.Ainv_f]
+    return inv + [[Fraction(0), Fraction(0), Fraction(0), Fraction(1)]]
+
+
+class _Xform:
+    """An affine world_from_object transform with its exact inverse."""
+
+    def __init__(self, m):
+        m = np.asarray(m, dtype=float)
+        if m.shape != (4, 4):
+            raise ValueError(f"expected a 4x4 matrix, got shape {m.shape}")
+        if not np.array_equal(m[3], [0.0, 0.0, 0.0, 1.0]):
+            raise ValueError("expected an affine matrix (last row 0 0 0 1)")
+        if not np.all(np.isfinite(m)):
+            raise ValueError("the transform has non-finite entries")
+        self.m = m
+        self.Af = [[Fraction(float(m[i, j])) for j in range(3)] for i in range(3)]
+        self.Tf = [Fraction(float(m[i, 3])) for i in range(3)]
+        self.Ainv_f, self.det = _adjugate_inverse(self.Af)
+        self.Ainv = [[_MPF(x) for x in row] for row in self.Ainv_f]
+        self.T = [_MPF(float(m[i, 3])) for i in range(3)]
+        self.diag = all(self.Ainv_f[i][j] == 0 for i in range(3) for j in range(3) if i != j)
+        self.no_shift = all(t == 0 for t in self.Tf)
+        self.det_sign = 1 if self.det > 0 else -1
+
+    def obj_mp(self, o, d):
+        """Object-space origin and direction (6 mpf) of a world ray."""
+        T = self.T
+        if self.no_shift:
+            px, py, pz = _MPF(o[0]), _MPF(o[1]), _MPF(o[2])
+        else:
+            px, py, pz = _MPF(o[0]) - T[0], _MPF(o[1]) - T[1], _MPF(o[2]) - T[2]
+        qx, qy, qz = _MPF(d[0]), _MPF(d[1]), _MPF(d[2])
+        M = self.Ainv
+        if self.diag:
+            a, b, c = M[0][0], M[1][1], M[2][2]
+            return (a * px, b * py, c * pz), (a * qx, b * qy, c * qz)
+        r0, r1, r2 = M
+        return ((r0[0] * px + r0[1] * py + r0[2] * pz, r1[0] * px + r1[1] * py + r1[2] * pz,
+                 r2[0] * px + r2[1] * py + r2[2] * pz),
+                (r0[0] * qx + r0[1] * qy + r0[2] * qz, r1[0] * qx + r1[1] * qy + r1[2] * qz,
+                 r2[0] * qx + r2[1] * qy + r2[2] * qz))
+
+    def obj_frac(self, o, d):
+        """Object-space origin and direction, exact (6 Fractions)."""
+        T = self.Tf
+        px, py, pz = Fraction(o[0]) - T[0], Fraction(o[1]) - T[1], Fraction(o[2]) - T[2]
+        qx, qy, qz = Fraction(d[0]), Fraction(d[1]), Fraction(d[2])
+        M = self.Ainv_f
+        if self.diag:
+            a, b, c = M[0][0], M[1][1], M[2][2]
+            return (a * px, b * py, c * pz), (a * qx, b * qy, c * qz)
+        r0, r1, r2 = M
+        return ((r0[0] * px + r0[1] * py + r0[2] * pz, r1[0] * px + r1[1] * py + r1[2] * pz,
+                 r2[0] * px + r2[1] * py + r2[2] * pz),
+                (r0[0] * qx + r0[1] * qy + r0[2] * qz, r1[0] * qx + r1[1] * qy + r1[2] * qz,
+                 r2[0] * qx + r2[1] * qy + r2[2] * qz))
+
+    def normal_world(self, n):
+        """World unit normal ``M^-T n`` (3 mpf) of an object-space normal ``n``."""
+        M = self.Ainv
+        n0, n1, n2 = _to_mp(n[0]), _to_mp(n[1]), _to_mp(n[2])
+        w = [M[0][i] * n0 + M[1][i] * n1 + M[2][i] * n2 for i in range(3)]
+        s = mp.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        if not s:
+            return [mp.nan, mp.nan, mp.nan]
+        return [w[0] / s, w[1] / s, w[2] / s]
+
+
+# ---------------------------------------------------------------------------
+# per-ray results
+# ---------------------------------------------------------------------------
+
+
+class _Line:
+    """One primitive (or CSG node) along one line.
+
+    ``pieces``: list of ``(t_in, t_out, src_in, src_out)`` sorted and disjoint,
+    each end a Fraction, mpf or +-inf float; ``src`` is ``(line, tag, flip)`` or
+    None for an infinite end. ``None`` for open surfaces. ``cross``: crossings
+    ``(t, src)`` of an open surface. ``margin``: float.
+    """
+
+    __slots__ = ("prim", "obj", "pieces", "cross", "margin")
+
+    def __init__(self, prim, obj=None):
+        self.prim = prim
+        self.obj = obj
+        self.pieces = []
+        self.cross = None
+        self.margin = 0.0
+
+    def crossings(self):
+        if self.pieces is None:
+            return self.cross or []
+        out = []
+        for lo, hi, s_lo, s_hi in self.pieces:
+            if s_lo is not None:
+                out.append((lo, s_lo))
+            if s_hi is not None:
+                out.append((hi, s_hi))
+        return out
+
+
+def _src_normal(src, t):
+    line, tag, flip = src
+    n = line.prim.normal_world(line, tag, t)
+    return [-x for x in n] if flip else n
+
+
+# ---------------------------------------------------------------------------
+# primitives
+# ---------------------------------------------------------------------------
+
+
+class _Prim:
+    kind = "primitive"
+    solid = True
+
+    def __init__(self, node_shape, m, params, leaf):
+        self.x = _Xform(m)
+        self.params = params
+        self.leaf = leaf
+
+    def normal_world(self, line, tag, t):
+        return self.x.normal_world(self.normal_obj(line, tag, t))
+
+    def leaves(self):
+        return [self]
+
+
+class _Sphere(_Prim):
+    kind = "sphere"
+
+    def line(self, o, d, t_min):
+        (ox, oy, oz), (dx, dy, dz) = self.x.obj_mp(o, d)
+        L = _Line(self, (ox, oy, oz, dx, dy, dz))
+        a = dx * dx + dy * dy + dz * dz
+        if not a:
+            raise ValueError("zero ray direction")
+        k = (ox * dx + oy * dy + oz * dz) / a
+        fx, fy, fz = ox - k * dx, oy - k * dy, oz - k * dz
+        m = 1 - (fx * fx + fy * fy + fz * fz)  # 1 - p^2/r^2, p = distance of the line from the centre
+        L.margin = _f2f(m)
+        if m > 0:
+            h = mp.sqrt(m / a)
+            L.pieces = [(-k - h, -k + h, (L, 0, False), (L, 0, False))]
+        return L
+
+    def normal_obj(self, line, tag, t):
+        ox, oy, oz, dx, dy, dz = line.obj
+        return [ox + t * dx, oy + t * dy, oz + t * dz]
+
+
+class _Cube(_Prim):
+    kind = "cube"
+    _normals = [(-1, 0, 0), (1, 0, 0), (0, -1, 0), (0, 1, 0), (0, 0, -1), (0, 0, 1)]
+
+    def line(self, o, d, t_min):
+        O, D = self.x.obj_frac(o, d)
+        L = _Line(self)
+        lo, hi, tag_lo, tag_hi = -_INF, _INF, None, None
+        outside = 0
+        for i in range(3):
+            oi, di = O[i], D[i]
+            if di == 0:
+                if oi < -1 or oi > 1:
+                    outside = max(outside, abs(oi) - 1)
+                continue
+            ta, tb = (-1 - oi) / di, (1 - oi) / di
+            if ta <= tb:
+                near, far, tn, tf = ta, tb, 2 * i, 2 * i + 1
+            else:
+                near, far, tn, tf = tb, ta, 2 * i + 1, 2 * i
+            if near > lo:
+                lo, tag_lo = near, tn
+            if far < hi:
+                hi, tag_hi = far, tf
+        if lo == -_INF and hi == _INF and not outside:
+            raise ValueError("zero ray direction")
+        if outside:
+            L.margin = -float(outside)
+            return L
+        dn = math.sqrt(float(D[0] * D[0] + D[1] * D[1] + D[2] * D[2]))
+        L.margin = float(hi - lo) * dn  # signed object-space chord of the line
+        if lo < hi:
+            L.pieces = [(lo, hi, (L, tag_lo, False), (L, tag_hi, False))]
+        return L
+
+    def normal_obj(self, line, tag, t):
+        return self._normals[tag]
+
+
+class _Plane(_Prim):
+    kind = "plane"
+
+    def line(self, o, d, t_min):
+        O, D = self.x.obj_frac(o, d)
+        L = _Line(self)
+        y, dy = O[1], D[1]
+        dn = math.sqrt(float(D[0] * D[0] + D[1] * D[1] + D[2] * D[2]))
+        if dn == 0:
+            raise ValueError("zero ray direction")
+        L.margin = abs(float(dy)) / dn  # sine of the angle between the ray and the plane
+        if dy > 0:
+            L.pieces = [(-_INF, -y / dy, None, (L, 0, False))]
+        elif dy < 0:
+            L.pieces = [(-y / dy, _INF, (L, 0, False), None)]
+        elif y <= 0:
+            L.pieces = [(-_INF, _INF, None, None)]
+        return L
+
+    def normal_obj(self, line, tag, t):
+        return (0, 1, 0)
+
+
+def _quad_set(A, B, C):
+    """The closed set {t : A t^2 + 2 B t + C <= 0} as intervals, and its transversal roots."""
+    if A:
+        disc = B * B - A * C
+        if disc > 0:
+            sq = mp.sqrt(disc)
+            q = -(B + sq) if B >= 0 else -(B - sq)
+            r1 = q / A
+            r2 = C / q if q else r1
+            if r1 > r2:
+                r1, r2 = r2, r1
+            if A > 0:
+                return [(r1, r2, True, True)], [r1, r2]
+            return [(-_INF, r1, False, True), (r2, _INF, True, False)], [r1, r2]
+        if A > 0:
+            return [], []
+        return [(-_INF, _INF, False, False)], []
+    if B:
+        r = -C / (2 * B)
+        if B > 0:
+            return [(-_INF, r, False, True)], [r]
+        return [(r, _INF, True, False)], [r]
+    if C < 0:
+        return [(-_INF, _INF, False, False)], []
+    return [], []
+
+
+class _TaperedCylinder(_Prim):
+    kind = "tapered_cylinder"
+
+    def __init__(self, shape, m, params, leaf):
+        super().__init__(shape, m, params, leaf)
+        self.s = _MPF(float(params.get("s", 1.0)))
+        self.open = bool(params.get("open", False))
+        self.solid = not self.open
+
+    def line(self, o, d, t_min):
+        (ox, oy, oz), (dx, dy, dz) = self.x.obj_mp(o, d)
+        L = _Line(self, (ox, oy, oz, dx, dy, dz))
+        if not (dx or dy or dz):
+            raise ValueError("zero ray direction")
+        k = self.s - 1
+        F = 1 + k * oz
+        e = k * dz
+        A = dx * dx + dy * dy - e * e
+        B = ox * dx + oy * dy - F * e
+        C = ox * ox + oy * oy - F * F
+        # the slab 0 <= z <= 1 along the line
+        if dz:
+            t0, t1 = -oz / dz, (1 - oz) / dz
+            zlo, zhi, s_zlo, s_zhi = (t0, t1, 1, 2) if dz > 0 else (t1, t0, 2, 1)
+        elif 0 <= oz <= 1:
+            zlo, zhi, s_zlo, s_zhi = -_INF, _INF, None, None
+        else:
+            L.margin = -_f2f(-oz if oz < 0 else oz - 1)
+            L.pieces = None if self.open else []
+            if self.open:
+                L.cross = []
+            return L
+        qset, roots = _quad_set(A, B, C)
+        L.margin = self._margin(A, B, C, zlo, zhi, oz, dz, k)
+        if self.open:
+            L.pieces = None
+            L.cross = [(r, (L, 0, False)) for r in roots if zlo <= r <= zhi]
+            return L
+        pieces = []
+        for qlo, qhi, fin_lo, fin_hi in qset:
+            # lower end: the larger of the two; a tie goes to the disc
+            if qlo > zlo:
+                lo, s_lo = qlo, (L, 0, False) if fin_lo else None
+            else:
+                lo, s_lo = zlo, (L, s_zlo, False) if s_zlo is not None else None
+            if qhi < zhi:
+                hi, s_hi = qhi, (L, 0, False) if fin_hi else None
+            else:
+                hi, s_hi = zhi, (L, s_zhi, False) if s_zhi is not None else None
+            if lo < hi:
+                pieces.append((lo, hi, s_lo, s_hi))
+        L.pieces = pieces
+        return L
+
+    @staticmethod
+    def _margin(A, B, C, zlo, zhi, oz, dz, k):
+        # -q(t*) / radius(t*)^2 where q(t*) is the least value of the side
+        # quadratic over the slab: 1 - rho^2 for a cylinder, like the sphere's.
+        cands = []
+        if A > 0:
+            tv = -B / A
+            if tv < zlo:
+                tv = zlo
+            elif tv > zhi:
+                tv = zhi
+            cands = [tv]
+        else:
+            cands = [t for t in (zlo, zhi) if not isinstance(t, float)]
+            if not cands:
+                cands = [_MPF(0)]
+        best = None
+        for tv in cands:
+            qv = (A * tv + 2 * B) * tv + C
+            if best is None or qv < best[0]:
+                best = (qv, tv)
+        qv, tv = best
+        rad = 1 + k * (oz + tv * dz)
+        r2 = rad * rad
+        if r2 > 0:
+            return _f2f(-qv / r2)
+        return 0.0 if qv == 0 else _f2f(-qv)
+
+    def normal_obj(self, line, tag, t):
+        if tag == 1:
+            return (0, 0, -1)
+        if tag == 2:
+            return (0, 0, 1)
+        ox, oy, oz, dx, dy, dz = line.obj
+        k = self.s - 1
+        x, y, z = ox + t * dx, oy + t * dy, oz + t * dz
+        nz = -k * (1 + k * z)
+        if not (x or y or nz):
+            return (0, 0, 1)  # the cone apex: the axis
+        return [x, y, nz]
+
+
+def _newton_float(fn, lo, hi, flo):
+    """Bracketed Newton in float64: a starting point for the 50-digit polish."""
+    neg_lo = flo < 0
+    x = 0.5 * (lo + hi)
+    for _ in range(200):
+        fx, dfx = fn(x)
+        if fx == 0.0:
+            return x
+        if (fx < 0) == neg_lo:
+            lo = x
+        else:
+            hi = x
+        xn = x - fx / dfx if dfx else 0.5 * (lo + hi)
+        if not (lo < xn < hi):
+            xn = 0.5 * (lo + hi)
+        if xn == x or hi - lo <= 4e-16 * (abs(x) + 1e-300):
+            return xn
+        x = xn
+    return x
+
+
+def _solve_monotone(fn, lo, hi, flo, fhi, scale, fn_float=None):
+    """The root of fn (value, derivative) on [lo, hi] where flo, fhi have opposite signs.
+
+    A float64 bracketed Newton (``fn_float``) gives the start; the 50-digit
+    safeguarded Newton keeps the exact bracket, so the float phase only saves time.
+    """
+    x = None
+    if fn_float is not None:
+        xf = _newton_float(fn_float, _f2f(lo), _f2f(hi), _f2f(flo))
+        x = _MPF(xf)
+    if x is None or not (lo < x < hi):
+        x = lo - flo * (hi - lo) / (fhi - flo)
+        if not (lo < x < hi):
+            x = (lo + hi) / 2
+    neg_lo = flo < 0
+    for _ in range(400):
+        fx, dfx = fn(x)
+        if not fx:
+            return x
+        if (fx < 0) == neg_lo:
+            lo = x
+        else:
+            hi = x
+        tol = _TOL * (abs(x) + scale)
+        if dfx:
+            step = fx / dfx
+            if abs(step) <= tol:
+                return x  # converged to the working precision
+            xn = x - step
+            if not (lo < xn < hi):
+                xn = (lo + hi) / 2
+        else:
+            xn = (lo + hi) / 2
+        if hi - lo <= tol:
+            return xn
+        x = xn
+    return x
+
+
+class _Torus(_Prim):
+    kind = "torus"
+
+    def __init__(self, shape, m, params, leaf):
+        super().__init__(shape, m, params, leaf)
+        self.R = _MPF(float(params.get("major_radius", 1.0)))
+        self.r = _MPF(float(params.get("minor_radius", 0.25)))
+        if not (0 < self.r < self.R):
+            raise ValueError("expected 0 < minor_radius < major_radius")
+
+    def line(self, o, d, t_min):
+        (ox, oy, oz), (dx, dy, dz) = self.x.obj_mp(o, d)
+        L = _Line(self, (ox, oy, oz, dx, dy, dz))
+        a = dx * dx + dy * dy + dz * dz
+        if not a:
+            raise ValueError("zero ray direction")
+        R, r = self.R, self.r
+        sa = mp.sqrt(a)
+        t0 = -(ox * dx + oy * dy + oz * dz) / a
+        # origin moved to the closest approach to the centre, unit direction (R2)
+        px, py, pz = ox + t0 * dx, oy + t0 * dy, oz + t0 * dz
+        ux, uy, uz = dx / sa, dy / sa, dz / sa
+        c2 = px * px + py * py + pz * pz
+        outer = R + r
+        if c2 >= outer * outer:
+            L.margin = _f2f(-(mp.sqrt(c2) - outer))
+            return L
+        R2 = R * R
+        K = c2 + R2 - r * r
+        alpha = ux * ux + uz * uz
+        beta = px * ux + pz * uz
+        gamma = px * px + pz * pz
+        q2 = 2 * K - 4 * R2 * alpha
+        q1 = -8 * R2 * beta
+        q0 = K * K - 4 * R2 * gamma
+
+        def f(u):
+            u2 = u * u
+            return (u2 + q2) * u2 + q1 * u + q0, (4 * u2 + 2 * q2) * u + q1
+
+        def df(u):
+            return (4 * u * u + 2 * q2) * u + q1, 12 * u * u + 2 * q2
+
+        g2, g1, g0 = _f2f(q2), _f2f(q1), _f2f(q0)
+
+        def f_float(u):
+            u2 = u * u
+            return (u2 + g2) * u2 + g1 * u + g0, (4 * u2 + 2 * g2) * u + g1
+
+        def df_float(u):
+            return (4 * u * u + 2 * g2) * u + g1, 12 * u * u + 2 * g2
+
+        U = mp.sqrt(outer * outer - c2) * (1 + _TOL * 1024) + outer * _TOL * 1024
+        # critical points of f: roots of the cubic f', split at the roots of f''
+        br = [-U]
+        if q2 < 0:
+            w = mp.sqrt(-q2 / 6)
+            if w < U:
+                br += [-w, w]
+        br.append(U)
+        crit = []
+        for a_, b_ in zip(br[:-1], br[1:]):
+            fa, fb = df(a_)[0], df(b_)[0]
+            if not fa:
+                crit.append(a_)
+            elif fa * fb < 0:
+                crit.append(_solve_monotone(df, a_, b_, fa, fb, outer, df_float))
+        crit = sorted(set(c for c in crit if -U < c < U))
+        # real roots of f: one on each monotone piece with a sign change; a zero
+        # exactly at a critical point is a root only where the sign changes there
+        pts = [-U] + crit + [U]
+        vals = [f(p)[0] for p in pts]
+        roots = []
+        for i in range(len(pts) - 1):
+            fa, fb = vals[i], vals[i + 1]
+            if fa * fb < 0:
+                roots.append(_solve_monotone(f, pts[i], pts[i + 1], fa, fb, outer, f_float))
+            elif not fb and i + 2 < len(pts) and fa * vals[i + 2] < 0:
+                roots.append(pts[i + 1])
+        ts = [t0 + u / sa for u in roots]
+        if len(ts) % 2:
+            raise ArithmeticError("torus oracle: odd root count")  # cannot happen: f > 0 at +-U
+        L.pieces = [(ts[i], ts[i + 1], (L, 0, False), (L, 0, False)) for i in range(0, len(ts), 2)]
+        if L.pieces:
+            # margin: object-space chord of the first interval the ray reaches
+            chosen = None
+            for i in range(0, len(roots), 2):
+                if ts[i + 1] > t_min:
+                    chosen = i
+                    break
+            if chosen is None:
+                chosen = len(roots) - 2
+            L.margin = _f2f(roots[chosen + 1] - roots[chosen])
+        else:
+            # margin: minus the gap between the line and the tube, at the quartic's minima
+            best = None
+            for c in crit:
+                x, y, z = px + c * ux, py + c * uy, pz + c * uz
+                rho = mp.sqrt(x * x + z * z)
+                gap = mp.sqrt((rho - R) ** 2 + y * y) - r
+                if best is None or gap < best:
+                    best = gap
+            L.margin = -_f2f(best) if best is not None else 0.0
+        return L
+
+    def normal_obj(self, line, tag, t):
+        ox, oy, oz, dx, dy, dz = line.obj
+        x, y, z = ox + t * dx, oy + t * dy, oz + t * dz
+        R2 = self.R * self.R
+        s = x * x + y * y + z * z + R2 - self.r * self.r
+        return [s * x - 2 * R2 * x, s * y, s * z - 2 * R2 * z]
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+class _Mesh(_Prim):
+    """Triangles, tested exactly in world space (affine maps keep incidence and t).
+
+    Edge signs are Pluecker side products computed once per undirected edge,
+    so the two triangles sharing an edge see exact negatives (watertight).
+    """
+
+    kind = "mesh"
+
+    def __init__(self, shape, m, params, leaf):
+        super().__init__(shape, m, params, leaf)
+        V = np.asarray(params["vertices"], dtype=float).reshape(-1, 3)
+        F = np.asarray(params["faces"], dtype=np.int64).reshape(-1, 3)
+        if len(F) and (F.min() < 0 or F.max() >= len(V)):
+            raise ValueError("mesh face index out of range")
+        A, T = self.x.Af, self.x.Tf
+        W = []
+        for v in V:
+            vf = [Fraction(float(c)) for c in v]
+            W.append(tuple(A[i][0] * vf[0] + A[i][1] * vf[1] + A[i][2] * vf[2] + T[i] for i in range(3)))
+        self.W = W
+        self.F = F
+        self.edges = {}  # (i, j) with i < j -> (v_j - v_i, v_i x v_j)
+        use = {}  # (i, j) with i < j -> [uses i->j, uses j->i]
+        for f in F:
+            for u, v in ((f[0], f[1]), (f[1], f[2]), (f[2], f[0])):
+                u, v = int(u), int(v)
+                key = (u, v) if u < v else (v, u)
+                use.setdefault(key, [0, 0])[0 if u < v else 1] += 1
+                if key not in self.edges:
+                    a, b = W[key[0]], W[key[1]]
+                    self.edges[key] = ((b[0] - a[0], b[1] - a[1], b[2] - a[2]), _cross(a, b))
+        # closed and consistently oriented: every edge used once each way
+        self.closed = len(F) > 0 and all(c == [1, 1] for c in use.values())
+        self.solid = self.closed
+        self.n = []
+        self.an = []
+        for f in F:
+            a, b, c = W[f[0]], W[f[1]], W[f[2]]
+            n = _cross((b[0] - a[0], b[1] - a[1], b[2] - a[2]), (c[0] - a[0], c[1] - a[1], c[2] - a[2]))
+            self.n.append(n)
+            self.an.append(_dot(a, n))
+        Wf = np.array([[float(c) for c in w] for w in W]).reshape(-1, 3)
+        self.Wf = Wf
+        if len(F):
+            tri = Wf[F]
+            self.cen = tri.mean(axis=1)
+            self.rad = np.max(np.linalg.norm(tri - self.cen[:, None, :], axis=2), axis=1)
+        else:
+            self.cen = np.zeros((0, 3))
+            self.rad = np.zeros(0)
+        self._Wmp = None
+
+    def _candidates(self, o, d):
+        of = np.array([float(x) for x in o])
+        df = np.array([float(x) for x in d])
+        dn = np.linalg.norm(df)
+        if dn == 0:
+            raise ValueError("zero ray direction")
+        rel = self.cen - of
+        dist = np.linalg.norm(np.cross(rel, df), axis=1) / dn
+        slack = 1e-9 * (np.linalg.norm(rel, axis=1) + self.rad) + 1e-300
+        return np.nonzero(dist <= self.rad * (1 + 1e-9) + slack)[0]
+
+    def line(self, o, d, t_min):
+        L = _Line(self)
+        cand = self._candidates(o, d)
+        O = tuple(Fraction(x) for x in o)
+        D = tuple(Fraction(x) for x in d)
+        mom = _cross(O, D)
+        side_cache = {}
+
+        def side(u, v):
+            key = (u, v) if u < v else (v, u)
+            s = side_cache.get(key)
+            if s is None:
+                U, Vm = self.edges[key]
+                s = _dot(D, Vm) + _dot(U, mom)
+                side_cache[key] = s
+            return s if u < v else -s
+
+        hits = []
+        best_miss = None
+        on_edge = False
+        for j in cand:
+            a, b, c = (int(x) for x in self.F[j])
+            s_ab, s_bc, s_ca = side(a, b), side(b, c), side(c, a)
+            det = s_ab + s_bc + s_ca  # = d . ((b - a) x (c - a))
+            if det == 0:
+                continue  # parallel to the plane, or a degenerate triangle
+            lam = min(s_bc / det, s_ca / det, s_ab / det)
+            if lam < 0:
+                if best_miss is None or lam > best_miss:
+                    best_miss = lam
+                continue
+            if lam == 0:
+                on_edge = True
+            t = (self.an[j] - _dot(O, self.n[j])) / det
+            hits.append((t, j, lam))
+        hits.sort(key=lambda h: h[0])
+        dedup = []
+        for h in hits:
+            if dedup and dedup[-1][0] == h[0]:
+                continue
+            dedup.append(h)
+        if hits:
+            L.margin = float(min(h[2] for h in hits))
+        else:
+            L.margin = float(best_miss) if best_miss is not None else -1.0
+        cross = [(t, (L, j, False)) for t, j, _ in dedup]
+        if not self.closed:
+            L.pieces = None
+            L.cross = cross
+            return L
+        if not on_edge and len(dedup) == len(hits) and len(cross) % 2 == 0:
+            L.pieces = [(cross[i][0], cross[i + 1][0], cross[i][1], cross[i + 1][1])
+                        for i in range(0, len(cross), 2)]
+            return L
+        # A crossing on an edge or vertex (or coinciding crossings): decide
+        # inside/outside between crossings by an exact parity count from the
+        # midpoint (falling back to the winding number).
+        inside = []
+        for i in range(len(cross) - 1):
+            tm = (Fraction(cross[i][0]) + Fraction(cross[i + 1][0])) / 2
+            inside.append(self._inside(tuple(O[k] + tm * D[k] for k in range(3))))
+        pieces = []
+        i = 0
+        while i < len(inside):
+            if inside[i]:
+                j = i
+                while j + 1 < len(inside) and inside[j + 1]:
+                    j += 1
+                pieces.append((cross[i][0], cross[j + 1][0], cross[i][1], cross[j + 1][1]))
+                i = j + 1
+            else:
+                i += 1
+        L.pieces = pieces
+        return L
+
+    _PROBES = ((0.5773502691896258, 0.4082482904638631, 0.7071067811865476),
+               (-0.26726124191242440, 0.8017837257372732, 0.5345224838248488),
+               (0.8164965809277261, -0.4082482904638631, -0.4082482904638631),
+               (-0.6324555320336759, -0.3162277660168379, 0.7071067811865476),
+               (0.1543033499620919, -0.9258200997725514, 0.3450327796711771))
+
+    def _inside(self, P):
+        """Exact point-in-closed-mesh test by the parity of a probe ray (P: Fractions, off the surface)."""
+        for r in self._PROBES:
+            R = tuple(Fraction(x) for x in r)
+            mom = _cross(P, R)
+            count = 0
+            clean = True
+            for j in self._candidates(P, r):
+                a, b, c = (int(x) for x in self.F[j])
+                s = []
+                for u, v in ((a, b), (b, c), (c, a)):
+                    key = (u, v) if u < v else (v, u)
+                    U, Vm = self.edges[key]
+                    x = _dot(R, Vm) + _dot(U, mom)
+                    s.append(x if u < v else -x)
+                det = s[0] + s[1] + s[2]
+                if det == 0:
+                    if not any(s):
+                        continue  # a degenerate triangle
+                    clean = False  # the probe runs in a triangle's plane: try another
+                    break
+                lam = min(x / det for x in s)
+                if lam < 0:
+                    continue
+                if lam == 0:
+                    clean = False  # the probe grazes an edge: try another
+                    break
+                if (self.an[j] - _dot(P, self.n[j])) / det > 0:
+                    count += 1
+            if clean:
+                return count % 2 == 1
+        return abs(self._winding([_MPF(x) for x in P])) > 0.5
+
+    def _winding(self, p):
+        if self._Wmp is None:
+            self._Wmp = [[_MPF(c) for c in w] for w in self.W]
+        W = self._Wmp
+        total = _MPF(0)
+        for f in self.F:
+            a = [W[f[0]][k] - p[k] for k in range(3)]
+            b = [W[f[1]][k] - p[k] for k in range(3)]
+            c = [W[f[2]][k] - p[k] for k in range(3)]
+            la, lb, lc = mp.sqrt(_dot(a, a)), mp.sqrt(_dot(b, b)), mp.sqrt(_dot(c, c))
+            num = _dot(a, _cross(b, c))
+            den = la * lb * lc + _dot(a, b) * lc + _dot(a, c) * lb + _dot(b, c) * la
+            total += 2 * mp.atan2(num, den)
+        return total / (4 * mp.pi)
+
+    def normal_world(self, line, tag, t):
+        n = self.n[tag]
+        w = [_MPF(x) * self.x.det_sign for x in n]
+        s = mp.sqrt(_dot(w, w))
+        if not s:
+            return [mp.nan, mp.nan, mp.nan]
+        return [x / s for x in w]
