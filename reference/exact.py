@@ -57,7 +57,7 @@ import numpy as np
 
 from .exact_prims import (  # re-exported: DPS, mp, exact_inverse
     DPS, _INF, _MPF, _Cube, _dot, _f2f, _Line, _Mesh, _Plane, _Prim, _Sphere, _src_normal, _TaperedCylinder,
-    _to_mp, _Torus, exact_inverse, mp,
+    _to_mp, _Torus, _true_runs, exact_inverse, mp,
 )
 
 __all__ = [
@@ -165,19 +165,10 @@ def _combine(op, lists):
         return fallback
 
     pieces = []
-    j = 0
-    while j < len(res):
-        if res[j]:
-            k = j
-            while k + 1 < len(res) and res[k + 1]:
-                k += 1
-            lo, hi = B[j], B[k + 1]
-            s_lo = source(j) if j > 0 else None
-            s_hi = source(k + 1) if k + 1 < len(B) - 1 else None
-            pieces.append((lo if j > 0 else -_INF, hi if k + 1 < len(B) - 1 else _INF, s_lo, s_hi))
-            j = k + 1
-        else:
-            j += 1
+    for j, e in _true_runs(res):
+        s_lo = source(j) if j > 0 else None
+        s_hi = source(e) if e < len(B) - 1 else None
+        pieces.append((B[j] if j > 0 else -_INF, B[e] if e < len(B) - 1 else _INF, s_lo, s_hi))
     return pieces
 
 

@@ -110,23 +110,18 @@ class _Xform:
             px, py, pz = _MPF(o[0]), _MPF(o[1]), _MPF(o[2])
         else:
             px, py, pz = _MPF(o[0]) - T[0], _MPF(o[1]) - T[1], _MPF(o[2]) - T[2]
-        qx, qy, qz = _MPF(d[0]), _MPF(d[1]), _MPF(d[2])
-        M = self.Ainv
-        if self.diag:
-            a, b, c = M[0][0], M[1][1], M[2][2]
-            return (a * px, b * py, c * pz), (a * qx, b * qy, c * qz)
-        r0, r1, r2 = M
-        return ((r0[0] * px + r0[1] * py + r0[2] * pz, r1[0] * px + r1[1] * py + r1[2] * pz,
-                 r2[0] * px + r2[1] * py + r2[2] * pz),
-                (r0[0] * qx + r0[1] * qy + r0[2] * qz, r1[0] * qx + r1[1] * qy + r1[2] * qz,
-                 r2[0] * qx + r2[1] * qy + r2[2] * qz))
+        return self._map(self.Ainv, (px, py, pz), (_MPF(d[0]), _MPF(d[1]), _MPF(d[2])))
 
     def obj_frac(self, o, d):
         """Object-space origin and direction, exact (6 Fractions)."""
         T = self.Tf
         px, py, pz = Fraction(o[0]) - T[0], Fraction(o[1]) - T[1], Fraction(o[2]) - T[2]
-        qx, qy, qz = Fraction(d[0]), Fraction(d[1]), Fraction(d[2])
-        M = self.Ainv_f
+        return self._map(self.Ainv_f, (px, py, pz), (Fraction(d[0]), Fraction(d[1]), Fraction(d[2])))
+
+    def _map(self, M, p, q):
+        # The inverse linear part M (mpf or Fraction entries) applied to the shifted origin p and the
+        # direction q, in M's arithmetic: one product per entry on a diagonal M.
+        (px, py, pz), (qx, qy, qz) = p, q
         if self.diag:
             a, b, c = M[0][0], M[1][1], M[2][2]
             return (a * px, b * py, c * pz), (a * qx, b * qy, c * qz)
@@ -180,6 +175,23 @@ class _Line:
             if s_hi is not None:
                 out.append((hi, s_hi))
         return out
+
+
+def _true_runs(flags) -> list[tuple[int, int]]:
+    """``(first, last + 1)`` of each maximal run of true ``flags``: flag k covers the span between
+    boundaries k and k + 1, so a run is one piece from boundary ``first`` to boundary ``last + 1``."""
+    runs = []
+    j = 0
+    while j < len(flags):
+        if flags[j]:
+            k = j
+            while k + 1 < len(flags) and flags[k + 1]:
+                k += 1
+            runs.append((j, k + 1))
+            j = k + 1
+        else:
+            j += 1
+    return runs
 
 
 def _src_normal(src, t):
@@ -723,18 +735,7 @@ class _Mesh(_Prim):
         for i in range(len(cross) - 1):
             tm = (Fraction(cross[i][0]) + Fraction(cross[i + 1][0])) / 2
             inside.append(self._inside(tuple(O[k] + tm * D[k] for k in range(3))))
-        pieces = []
-        i = 0
-        while i < len(inside):
-            if inside[i]:
-                j = i
-                while j + 1 < len(inside) and inside[j + 1]:
-                    j += 1
-                pieces.append((cross[i][0], cross[j + 1][0], cross[i][1], cross[j + 1][1]))
-                i = j + 1
-            else:
-                i += 1
-        L.pieces = pieces
+        L.pieces = [(cross[i][0], cross[e][0], cross[i][1], cross[e][1]) for i, e in _true_runs(inside)]
         return L
 
     _PROBES = ((0.5773502691896258, 0.4082482904638631, 0.7071067811865476),
