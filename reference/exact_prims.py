@@ -220,16 +220,23 @@ class _Prim:
     def leaves(self):
         return [self]
 
-
-class _Sphere(_Prim):
-    kind = "sphere"
-
-    def line(self, o, d, t_min):
+    def _mp_line(self, o, d):
+        # The curved primitives' first stage: the object-space ray in 50 digits (kept on the _Line for the
+        # normals) and a = |d|^2, which must not vanish.
         (ox, oy, oz), (dx, dy, dz) = self.x.obj_mp(o, d)
         L = _Line(self, (ox, oy, oz, dx, dy, dz))
         a = dx * dx + dy * dy + dz * dz
         if not a:
             raise ValueError("zero ray direction")
+        return L, a
+
+
+class _Sphere(_Prim):
+    kind = "sphere"
+
+    def line(self, o, d, t_min):
+        L, a = self._mp_line(o, d)
+        ox, oy, oz, dx, dy, dz = L.obj
         k = (ox * dx + oy * dy + oz * dz) / a
         fx, fy, fz = ox - k * dx, oy - k * dy, oz - k * dz
         m = 1 - (fx * fx + fy * fy + fz * fz)  # 1 - p^2/r^2, p = distance of the line from the centre
@@ -500,11 +507,8 @@ class _Torus(_Prim):
             raise ValueError("expected 0 < minor_radius < major_radius")
 
     def line(self, o, d, t_min):
-        (ox, oy, oz), (dx, dy, dz) = self.x.obj_mp(o, d)
-        L = _Line(self, (ox, oy, oz, dx, dy, dz))
-        a = dx * dx + dy * dy + dz * dz
-        if not a:
-            raise ValueError("zero ray direction")
+        L, a = self._mp_line(o, d)
+        ox, oy, oz, dx, dy, dz = L.obj
         R, r = self.R, self.r
         sa = mp.sqrt(a)
         t0 = -(ox * dx + oy * dy + oz * dz) / a
