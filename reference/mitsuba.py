@@ -44,6 +44,7 @@ from raycheck.tracer.errors import ReferenceFailed, ReferenceMissing
 from raycheck.tracer.scene import Scene
 
 from . import cache
+from .render_result import RenderResult
 
 __all__ = [
     "ReferenceRender",
@@ -70,9 +71,9 @@ _LIB_DIRS = ("/usr/lib/x86_64-linux-gnu", "/usr/lib/aarch64-linux-gnu", "/usr/li
 _VARIANTS: dict = {}  # per-process decision, by (libLLVM path probed, RAYCHECK_MITSUBA_VARIANT)
 
 
-@dataclass
-class ReferenceRender:
-    """A shaded reference image and how it was made.
+@dataclass(kw_only=True)
+class ReferenceRender(RenderResult):
+    """A shaded reference image and how it was made (the shared fields: :class:`reference.render_result.RenderResult`).
 
     Attributes
     ----------
@@ -90,20 +91,21 @@ class ReferenceRender:
     mismatches : list of str
         What the export cannot express (the falloff note is dropped where the
         per-pixel correction made it exact).
+    cached : bool
+        Whether it came from the reference cache (also readable as ``cache_hit``).
     """
 
-    frame: dict
     variant: str
-    version: str
     spp: int
-    wall_time: float
-    trace_time: float
     load_time: float = 0.0
     light_times: list = field(default_factory=list)
-    mismatches: list = field(default_factory=list)
     notes: list = field(default_factory=list)
-    cache_hit: bool = False
     renderer: str = "mitsuba"
+
+    @property
+    def cache_hit(self) -> bool:
+        """``cached`` under its earlier Mitsuba name."""
+        return self.cached
 
 
 # ---- Variant ---------------------------------------------------------------------
@@ -494,7 +496,7 @@ def render_direct(scene: Scene, *, spp: int = 1, timeout: float = DEFAULT_TIMEOU
     return ReferenceRender(frame=frame, variant=variant, version=version(), spp=spp,
                            wall_time=float(res["wall_s"]), trace_time=float(res["render_s"]),
                            load_time=float(res["load_s"]), light_times=[float(x) for x in np.atleast_1d(res["light_s"])],
-                           mismatches=mismatches, notes=notes, cache_hit=hit)
+                           mismatches=mismatches, notes=notes, cached=hit)
 
 
 WHITTED_OFFSET = 1e-6  # secondary-ray offset, times (1 + max|p|), along the geometric normal
@@ -556,7 +558,7 @@ def render_whitted(scene: Scene, *, timeout: float = DEFAULT_TIMEOUT, variant: s
                            wall_time=float(res["wall_s"]), trace_time=float(res["trace_s"]),
                            load_time=float(res["load_s"]), mismatches=mismatches,
                            notes=[f"{int(res['rays'])} rays in {int(res['generations'])} generations of the tree"],
-                           cache_hit=hit, renderer="mitsuba-whitted")
+                           cached=hit, renderer="mitsuba-whitted")
 
 
 # ---- Oracles ---------------------------------------------------------------------

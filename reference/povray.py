@@ -71,6 +71,7 @@ from raycheck.tracer import procs
 from raycheck.tracer.errors import ReferenceFailed, UsageError
 
 from . import cache
+from .render_result import RenderResult
 from .povray_sandbox import (  # re-exported: callers use raycheck.reference.povray.run_sdl etc.
     DEFAULT_MEMORY, DEFAULT_TIMEOUT, INSTALL_HINT, RunResult, _finish, _Job, _mode, _pov_args, _probe_mode, _start,
     available, run_sdl, sandbox_status, version,
@@ -101,9 +102,9 @@ _SCALE_EXP = 60
 # ---- Renders -----------------------------------------------------------------------
 
 
-@dataclass
-class ReferenceRender:
-    """A POV-Ray render of a scene.
+@dataclass(kw_only=True)
+class ReferenceRender(RenderResult):
+    """A POV-Ray render of a scene (the shared fields: :class:`reference.render_result.RenderResult`).
 
     Attributes
     ----------
@@ -135,20 +136,14 @@ class ReferenceRender:
     cached : bool
     """
 
-    frame: dict
     parse_time: float
-    trace_time: float
-    wall_time: float
-    version: str
     command: str
     samples: int = 1
     encoding: str = "png16"
     exceeds_one: bool = False
     half_float_samples: int = 0
-    mismatches: list = field(default_factory=list)
     sandbox: str = ""
     warnings: list = field(default_factory=list)
-    cached: bool = False
 
 
 def _read_png16(data: bytes) -> np.ndarray:
