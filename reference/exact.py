@@ -43,8 +43,8 @@ Conventions (shared by every function here)
 
 The oracle is deliberately slow and simple: one Python loop over rays. See
 :func:`benchmark` for rays per second. The arithmetic, the transforms and the
-primitives live in :mod:`raycheck.reference.exact_prims`; CSG, the scene
-build and the public functions here.
+primitives live in :mod:`raycheck.reference.exact_prims` (meshes in
+``exact_mesh``); CSG, the scene build and the public functions here.
 """
 
 from __future__ import annotations
@@ -55,8 +55,9 @@ from fractions import Fraction
 
 import numpy as np
 
+from .exact_mesh import _dot, _Mesh
 from .exact_prims import (  # re-exported: DPS, mp, exact_inverse
-    DPS, _INF, _MPF, _Cube, _dot, _f2f, _Line, _Mesh, _Plane, _Prim, _Sphere, _src_normal, _TaperedCylinder,
+    DPS, _INF, _MPF, _Cube, _f2f, _Line, _Plane, _Prim, _Sphere, _src_normal, _TaperedCylinder,
     _to_mp, _Torus, _true_runs, exact_inverse, mp,
 )
 
