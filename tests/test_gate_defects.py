@@ -119,6 +119,9 @@ def test_half_pixel_camera_shift_fails_positions():
     # By design the hits gate does not see it: half a pixel moves silhouettes
     # only within the one-pixel band, where hit/miss changes are reported, not gated.
     assert _status(rec, "hits", "povray") == "pass"
+    # The shift moves P and Z alike: the depth gate must not blame the Z convention.
+    depth = [g for g in rec["gates"] if g["name"] == "depth" and g["status"] == "fail"]
+    assert depth and not any("Z must be the distance" in g["why"] for g in depth)
 
 
 def test_too_small_extent_fails_hits(monkeypatch):

@@ -151,8 +151,13 @@ class _Depth(Gate):
         why = ""
         if n and inp.ours is not None:
             ratio = float(np.median(c.Z_ours[finite] / np.maximum(c.Z_ref[finite], 1e-300)))
-            if abs(ratio - 1.0) > 1e-3:
-                why = f"ours / reference Z has median {ratio:.4g}: Z must be the distance along the unit ray"
+            # Only a Z convention error when the hit points themselves agree: a shifted or zoomed
+            # camera moves P and Z alike, and the hint would then point the wrong way.
+            p_err = (np.median(np.linalg.norm(c.P_ours[finite] - c.P_ref[finite], axis=-1))
+                     if c.P_ours is not None and c.P_ref is not None else np.inf)
+            if abs(ratio - 1.0) > 1e-3 and p_err < 0.1 * float(np.median(err[finite])):
+                why = f"ours / reference Z has median {ratio:.4g} while the hit points agree: " \
+                      "Z must be the distance along the unit ray"
         return self.result(inp, f"max |Z_ours - Z_ref| / {c.scale_label} (interior)",
                            float(excess.max()) if n else 0.0, pixels=n, why=why, allowance=_allowance(inp),
                            worst_pixels=worst_pixels(excess, finite & (excess > 0)),
