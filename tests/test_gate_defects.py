@@ -106,6 +106,11 @@ class _ShiftedCamera(Camera):
         return super().directions(cols + 0.5, rows)
 
 
+class _CornerCamera(Camera):
+    def directions(self, cols, rows):
+        return super().directions(cols - 0.5, rows - 0.5)
+
+
 def test_half_pixel_camera_shift_fails_positions():
     assert _run("04_cube")["status"] == "pass"
 
@@ -119,7 +124,13 @@ def test_half_pixel_camera_shift_fails_positions():
     # By design the hits gate does not see it: half a pixel moves silhouettes
     # only within the one-pixel band, where hit/miss changes are reported, not gated.
     assert _status(rec, "hits", "povray") == "pass"
-    # The shift moves P and Z alike: the depth gate must not blame the Z convention.
+    # The shift moves P and Z alike: the depth gate must not blame the Z convention
+    # (on 09_shadow's grazing floor the median Z ratio is 1.01, which once did).
+    def corners(scene):  # rays through pixel corners (c, r): the classic pixel-centre bug
+        cam = _CornerCamera(**{f.name: getattr(scene.camera, f.name) for f in dataclasses.fields(Camera)})
+        return render(dataclasses.replace(scene, camera=cam), aovs="all")
+
+    rec = _run("09_shadow", tracer=corners)
     depth = [g for g in rec["gates"] if g["name"] == "depth" and g["status"] == "fail"]
     assert depth and not any("Z must be the distance" in g["why"] for g in depth)
 
