@@ -97,6 +97,48 @@ def test_large_mesh_matches_numpy(rng):
         assert np.array_equal(a[k], b[k]), k
 
 
+@pytest.mark.parametrize("name", ["17_csg_union", "18_csg_lens", "19_csg_drilled_cube", "20_csg_nested",
+                                  "21_csg_half_sphere", "34_csg_difference_many", "35_csg_difference_cavities"])
+def test_compiled_csg_matches_numpy_tlists(name, rng):
+    # CSG runs in the kernels (tracer/kernels/csgk.py): rays from outside and from inside the
+    # objects' boxes, and at shallow and grazing angles, must find the same first endpoint
+    # (t, leaf, face, and its sign in N) as csg.combine / _regularise / first_hit.
+    scene = load_scene(BUILTIN_SUITE / f"{name}.yaml")
+    eng = Engine(scene, backend="numpy")
+    lo = np.min([ob.lo for ob in eng.objects if ob.bounded], 0) + eng.shift
+    hi = np.max([ob.hi for ob in eng.objects if ob.bounded], 0) + eng.shift
+    n = 3000
+    o = np.concatenate([rng.uniform(lo, hi, (n, 3)), lo + (hi - lo) * rng.uniform(-1.0, 2.0, (n, 3))])
+    target = rng.uniform(lo, hi, (2 * n, 3))
+    d = target - o
+    a = intersect_rays(scene, o, d, backend="numpy")
+    b = intersect_rays(scene, o, d, backend="numba")
+    assert a["hit"].mean() > 0.3
+    assert np.any(np.einsum("ij,ij->i", a["N"], d) > 0)  # some rays leave through a surface from inside
+    for k in ("t", "id", "leaf", "N", "P", "err"):
+        assert np.array_equal(a[k], b[k]), k
+
+
+def test_compiled_csg_regularises_touching_faces(rng):
+    # Two unit cubes touching at x = 1: their intersection is a face, not a solid (catalogue R9),
+    # and their union has no gap there. Both backends must see that, along rays across the face.
+    objs = [{"shape": "cube"}, {"shape": "cube", "transform": [{"translate": [2, 0, 0]}]}]
+
+    def scene(op):
+        return scene_from_dict({"camera": {"eye": [0, 0, 8], "look_at": [0, 0, 0], "fov": 40, "resolution": [8, 8]},
+                                "lights": [{"position": [3, 3, 3]}], "materials": {"m": {"color": [1, 1, 1]}},
+                                "objects": [{"shape": op, "material": "m", "children": objs}]})
+
+    n = 500
+    o = np.c_[np.full(n, -5.0), rng.uniform(-0.9, 0.9, (n, 2))]
+    d = np.broadcast_to([1.0, 0.0, 0.0], (n, 3))
+    for backend in ("numpy", "numba"):
+        assert not intersect_rays(scene("intersection"), o, d, backend=backend)["hit"].any(), backend
+        inside = intersect_rays(scene("union"), o + [5.5, 0, 0], d, backend=backend)  # from x = 0.5
+        np.testing.assert_allclose(inside["P"][:, 0], 3.0, rtol=1e-12)
+        assert np.all(inside["N"][:, 0] == 1.0), backend
+
+
 def test_float32_backends_agree_on_hits():
     scene = _small(load_scene(BUILTIN_SUITE / "27_many_objects.yaml"), 64)
     a = render(scene, aovs="id,Z", precision="float32", backend="numpy")

@@ -3,8 +3,12 @@
 The kernels are compiled with ``cache=True``. Their cache lives in
 ``<raycheck cache>/numba`` (the same folder rule as reference.cache:
 ``$RAYCHECK_CACHE_DIR``, else ``$XDG_CACHE_HOME/raycheck``, else
-``~/.cache/raycheck``), unless ``NUMBA_CACHE_DIR`` is set already. The first
-use in a fresh cache compiles (seconds) and says so in one line on stderr.
+``~/.cache/raycheck``), in a subfolder named by a hash of the kernels'
+sources, unless ``NUMBA_CACHE_DIR`` is set already. Why the hash: numba
+checks only the timestamp of the file that holds a cached function, so a
+kernel that inlines a changed function of another module (trace -> csgk,
+prims) would be loaded stale. The first use in a fresh cache compiles
+(seconds) and says so in one line on stderr.
 """
 
 from __future__ import annotations
@@ -17,6 +21,22 @@ from pathlib import Path
 __all__ = ["njit", "numba_cache_dir", "announce_compile", "KERNEL_OPTIONS"]
 
 
+def _source_hash() -> str:
+    import hashlib
+
+    here = Path(__file__).parent
+    h = hashlib.sha256()
+    for src in sorted([here / "bvh.py", here / "_jit.py", *(here / "kernels").glob("*.py")]):
+        try:
+            h.update(src.read_bytes())
+        except OSError:
+            pass
+    return h.hexdigest()[:16]
+
+
+SOURCE_HASH = _source_hash()
+
+
 def numba_cache_dir() -> Path:
     if os.environ.get("NUMBA_CACHE_DIR"):
         return Path(os.environ["NUMBA_CACHE_DIR"])
@@ -25,7 +45,7 @@ def numba_cache_dir() -> Path:
     else:
         root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
         base = Path(root) / "raycheck"
-    return base / "numba"
+    return base / "numba" / SOURCE_HASH
 
 
 # Before numba is imported: it reads NUMBA_CACHE_DIR once.
@@ -56,13 +76,7 @@ def announce_compile(tag: str):
             return
         _done[0] = True
         # One marker per version of the kernels' source: numba recompiles when it changes.
-        import hashlib
-
-        here = Path(__file__).parent
-        h = hashlib.sha256()
-        for src in sorted([here / "bvh.py", here / "_jit.py", *(here / "kernels").glob("*.py")]):
-            h.update(src.read_bytes())
-        marker = numba_cache_dir() / f"raycheck-{tag}-{h.hexdigest()[:16]}-numba{numba.__version__}.ok"
+        marker = numba_cache_dir() / f"raycheck-{tag}-{SOURCE_HASH}-numba{numba.__version__}.ok"
         if marker.exists():
             return
         print(f"raycheck: compiling the numba kernels once (cached in {numba_cache_dir()})", file=sys.stderr)

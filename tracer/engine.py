@@ -364,9 +364,9 @@ class Engine:
         counts = getattr(self._local, "counts", None)
         if counts is None:
             counts = _NO_COUNTS
-        trace(o, d, tmn, tmx, any_hit, bool(self.extents), cs.S, cs.O, cs.T, cs.M, cs.K, t, obj, leaf, part,
-              counts)
-        sign = np.ones(n, np.int8)
+        sign = np.empty(n, np.int8)
+        trace(o, d, tmn, tmx, any_hit, bool(self.extents), cs.S, cs.O, cs.T, cs.M, cs.K, cs.C, t, obj, leaf, part,
+              sign, counts)
         if not cs.deferred:
             if any_hit:
                 t = np.where(obj >= 0, 0.0, INF).astype(dt)
@@ -376,7 +376,7 @@ class Engine:
         q = _Query(self, o, d, tmn, tmx, any_hit)
         hit = obj >= 0
         q.best = np.where(hit, (-INF if any_hit else t), q.best).astype(dt)
-        q.obj, q.leaf, q.part = obj, leaf, part
+        q.obj, q.leaf, q.part, q.sign = obj, leaf, part, sign
         idx = np.nonzero(~hit)[0] if any_hit else np.arange(n)
         for ob in cs.deferred:
             if len(idx):

@@ -4,7 +4,8 @@
 the tables of tracer/kernels/trace.py (see its docstring), builds the
 top-level BVH over the bounded objects the kernels handle and one BVH per
 mesh over its triangles (tracer.bvh, binned SAH). Objects it does not
-compile -- CSG trees and tori -- are listed in ``deferred``: the engine tests
+compile -- tori, and CSG trees over tori, meshes or open
+cylinders (or in float32) -- are listed in ``deferred``: the engine tests
 them with the numpy reference code, for the rays that reach their bounds.
 """
 
@@ -13,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..bvh import build_bvh
+from .csgk import csg_program
 from .trace import CUBE, CYLINDER, MESH, PLANE, SPHERE, TORUS
 
 __all__ = ["CompiledScene", "KIND_CODES", "compiled_kinds"]
@@ -91,16 +93,30 @@ class CompiledScene:
                   cat(ncount, (0,), np.int64), cat(norder, (0,), np.int64))
         self.M_fn = cat(mfn, (0, 3), dt)
         # Top level: the objects the kernels handle; the rest is deferred to numpy.
-        o_leaf, o_index, o_lo, o_hi, unb, bnd = [], [], [], [], [], []
+        o_leaf, o_index, o_lo, o_hi, unb, bnd, o_csg = [], [], [], [], [], [], []
+        c_prog, c_start, c_count = [], [], []
+        slots = maxe = 1
         self.deferred = []
         for ob in eng.objects:
             tree = ob.tree
-            simple = not hasattr(tree, "op") and tree.shape.kind in compiled_kinds
-            if not simple:
+            csg = hasattr(tree, "op")
+            simple = not csg and tree.shape.kind in compiled_kinds
+            prog = csg_program(tree) if (csg and dt == np.float64 and len(ob.leaves) <= 64) else None
+            if not simple and prog is None:
                 self.deferred.append(ob)
                 continue
             u = len(o_leaf)
-            o_leaf.append(tree.index)
+            if prog is not None:
+                o_csg.append(len(c_start))
+                c_start.append(sum(c_count))
+                c_count.append(len(prog))
+                c_prog.extend(prog)
+                slots = max(slots, len(ob.leaves) + 1)
+                maxe = max(maxe, 2 * len(ob.leaves))
+                o_leaf.append(ob.leaves[0].index)
+            else:
+                o_csg.append(-1)
+                o_leaf.append(tree.index)
             o_index.append(ob.index)
             o_lo.append(ob.lo)
             o_hi.append(ob.hi)
@@ -108,7 +124,9 @@ class CompiledScene:
         k = len(o_leaf)
         self.O = (np.array(o_leaf, np.int64), np.array(o_index, np.int64),
                   np.array(o_lo, dt).reshape(k, 3), np.array(o_hi, dt).reshape(k, 3),
-                  np.array(unb, np.int64), np.array(bnd, np.int64))
+                  np.array(unb, np.int64), np.array(bnd, np.int64), np.array(o_csg, np.int64))
+        self.C = (np.array(c_prog, np.int64).reshape(-1, 2), np.array(c_start, np.int64),
+                  np.array(c_count, np.int64), np.array([slots, maxe], np.int64))
         b = np.array(bnd, np.int64)
         top = None
         if len(b):

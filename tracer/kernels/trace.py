@@ -11,12 +11,15 @@ The same query as Engine.intersect's numpy path, one ray at a time:
 
 Ties (equal t) go to the lower object index and, inside a mesh, the lower
 triangle index, on both backends, so the visiting order never shows.
-Objects the kernels do not compile (CSG, torus) are left to the numpy path.
+CSG objects over spheres, cubes, closed cylinders and planes run tracer/kernels/csgk.py
+(float64); the rest (tori, CSG over them, meshes or open cylinders) is left to the numpy path.
 
 Scene tables (built by tracer.kernels.CompiledScene):
     L_kind (L,) int64, L_xf (L, 3, 4) working dtype (object_from_world),
     L_par (L, 3) float64 (s, open, z slack | R, r), L_mesh (L,) int64
-    O_leaf (k,) int64, O_index (k,) int64, O_lo, O_hi (k, 3) working dtype
+    O_leaf (k,) int64, O_index (k,) int64, O_lo, O_hi (k, 3) working dtype, O_csg (k,) int64 (-1, or a program)
+    CSG programs: C_prog (P, 2) int64 (csgk.csg_program rows), C_start, C_count (per program),
+                  C_dims (2,) int64: t-list stack rows and endpoints per row
     U (u,) int64: kernel objects without bounds; B (b,) int64: bounded ones
     top BVH: T_lo, T_hi (m, 3) float64, T_first, T_count (m,), T_order (b,) into B
     meshes: M_v (T, 9) working dtype, M_node (per mesh, first node), M_tri (per mesh, first triangle),
@@ -30,6 +33,7 @@ import math
 import numpy as np
 
 from .._jit import njit
+from .csgk import csg_hit
 from .prims import (cube_hit, cylinder_hit, fmax, fmin, plane_hit, ray_space, sphere_hit, to_object, to_object_vec,
                     triangle_t)
 
@@ -127,7 +131,8 @@ def _mesh_hit(mesh, ow, dw, X, l, tmin, best, any_hit, M, K, stack):
 
 
 @njit
-def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, out_t, out_obj, out_leaf, out_part, counts):
+def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, C, out_t, out_obj, out_leaf, out_part, out_sign,
+          counts):
     """Nearest (or any) hit of rays o + t d (n, 3) with tmin < t < tmax against the compiled objects.
 
     Fills out_t (inf on a miss), out_obj / out_leaf / out_part (-1 on a miss); with
@@ -136,13 +141,22 @@ def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, out_t, out_obj, out
     hierarchy's leaves (or, extents off, every bounded object) -- so that the
     primitive tests are written once, inline, with no per-call array passing.
     """
-    O_leaf, O_index, O_lo, O_hi, U, B = O
+    O_leaf, O_index, O_lo, O_hi, U, B, O_csg = O
+    C_prog, C_start, C_count, C_dims = C
     T_lo, T_hi, T_first, T_count, T_order = T
     L_kind, L_xf, L_par, L_mesh = S
     stats = counts.shape[0] > 0
     scratch = np.empty(1, out_t.dtype)
     stack = np.empty(STACK, np.int64)
     mstack = np.empty(STACK, np.int64)
+    # CSG objects (tracer/kernels/csgk.py): a stack of t-list rows and the merge's work rows.
+    slots, maxe = C_dims[0], C_dims[1]
+    ST = (np.empty((slots, maxe), out_t.dtype), np.empty((slots, maxe), np.int64), np.empty((slots, maxe), np.int64),
+          np.empty((slots, maxe), np.int64), np.empty(slots, np.int64))
+    W = (np.empty(maxe, out_t.dtype), np.empty(maxe, np.int64), np.empty(maxe, np.int64), np.empty(maxe, np.int64),
+         np.empty(maxe, np.int64), np.empty(maxe, np.int64))
+    cc = np.empty(4, out_t.dtype)
+    cp = np.empty(4, np.int64)
     nU = len(U)
     nB = len(B)
     INF = K[2]
@@ -157,6 +171,7 @@ def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, out_t, out_obj, out
         bobj = -1
         bleaf = -1
         bpart = -1
+        bsign = 1
         done = False
         ui = 0
         bi = 0
@@ -232,8 +247,13 @@ def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, out_t, out_obj, out
                 counts[ob, 2] += 1
             # Stage 3: the primitive, in object space.
             leaf = O_leaf[u]
-            kind = L_kind[leaf]
-            if kind == PLANE:
+            sign = 1
+            cs = O_csg[u]
+            kind = L_kind[leaf] if cs < 0 else -1
+            if cs >= 0:
+                t, leaf, part, sign = csg_hit(C_prog, C_start[cs], C_count[cs], ow, dw, tmn, L_kind, L_xf, L_par, K,
+                                              ST, W, cc, cp)
+            elif kind == PLANE:
                 t, part = plane_hit(ow[0], ow[1], ow[2], dw[0], dw[1], dw[2], L_xf, leaf, tmn, K)
             elif kind == MESH:
                 t, part = _mesh_hit(L_mesh[leaf], ow, dw, L_xf, leaf, tmn, best, any_hit, M, K, mstack)
@@ -250,7 +270,7 @@ def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, out_t, out_obj, out
                 else:
                     t, part = INF, -1
             if t < best or (t == best and ob < bobj):
-                best, bobj, bleaf, bpart = t, ob, leaf, part
+                best, bobj, bleaf, bpart, bsign = t, ob, leaf, part, sign
                 if any_hit:
                     done = True
                     sp = 0
@@ -263,3 +283,4 @@ def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, out_t, out_obj, out
         out_obj[i] = bobj
         out_leaf[i] = bleaf
         out_part[i] = bpart
+        out_sign[i] = bsign
