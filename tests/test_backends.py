@@ -220,3 +220,15 @@ def test_cli_backend_and_threads(tmp_path, capsys):
         assert np.array_equal(fa[k], fb[k]), k
     assert main(["render", str(scene), "-o", str(a), "--threads", "0"]) == 2
     assert "--threads 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["02_sphere", "25_nonsquare_pixels"])
+def test_compiled_primary_rays_match_pixel_rays(name):
+    from raycheck.tracer.kernels.camera import pixel_rays as compiled_rays
+    from raycheck.tracer.render import pixel_rays
+
+    scene = load_scene(BUILTIN_SUITE / f"{name}.yaml")
+    for k in (1, 2, 3):
+        o, d = pixel_rays(scene, 5, 700, samples=k)
+        oc, dc = compiled_rays(scene, 5, 700, samples=k)
+        assert np.array_equal(o, oc) and np.array_equal(d, dc), k

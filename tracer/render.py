@@ -289,8 +289,11 @@ class _TileJob:
         integ = Integrator(eng, self.plan)
         sink = [ObjectStats() for _ in eng.objects] if self.count else None
         eng.stats_sink(sink)
+        rays = pixel_rays
+        if eng.backend == "numba":
+            from .kernels.camera import pixel_rays as rays
         try:
-            o, d = pixel_rays(scene, p0, p1, samples=k)
+            o, d = rays(scene, p0, p1, samples=k)
             info = PrimaryInfo(len(o), self.n_lights, eng.dtype) if (self.aov_groups and k == 1) else None
             col = integ.radiance(eng.to_local(o), d.astype(eng.dtype), 1, primary=info)
             col = col.reshape(p1 - p0, k * k, 3).mean(axis=1)
@@ -299,7 +302,7 @@ class _TileJob:
                 if info is None:
                     # The AOVs belong to the pixel-centre ray, which a k x k grid
                     # with even k does not contain: trace it separately.
-                    oc, d = pixel_rays(scene, p0, p1, samples=1)
+                    oc, d = rays(scene, p0, p1, samples=1)
                     info = PrimaryInfo(len(oc), self.n_lights, eng.dtype)
                     integ.radiance(eng.to_local(oc), d.astype(eng.dtype), 1, primary=info, kind="aov")
                 aov = _aovs(p1 - p0, info, eng, d)
