@@ -232,3 +232,18 @@ def test_compiled_primary_rays_match_pixel_rays(name):
         o, d = pixel_rays(scene, 5, 700, samples=k)
         oc, dc = compiled_rays(scene, 5, 700, samples=k)
         assert np.array_equal(o, oc) and np.array_equal(d, dc), k
+
+
+@pytest.mark.parametrize("name", ["09_shadow", "10_two_lights", "19_csg_drilled_cube"])
+def test_direct_light_pass_counts_the_same_rays(name):
+    # tracer/kernels/tile.py traces primary rays and feelers in one pass: the same ray counts
+    # and extent counts (extents off: every ray meets every object) as the staged numpy path.
+    scene = _small(load_scene(BUILTIN_SUITE / f"{name}.yaml"))
+    scene = dataclasses.replace(scene, render=dataclasses.replace(scene.render, extents=False))
+    got = {}
+    for backend in ("numpy", "numba"):
+        st = RenderStats()
+        render(scene, stats=st, backend=backend, threads=1)
+        got[backend] = (st.rays, [(s["N"], s["extent_hits"], s["primitive_tests"]) for s in st.objects])
+    assert got["numpy"][0]["shadow"] > 0
+    assert got["numpy"] == got["numba"]

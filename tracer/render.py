@@ -290,12 +290,19 @@ class _TileJob:
         sink = [ObjectStats() for _ in eng.objects] if self.count else None
         eng.stats_sink(sink)
         rays = pixel_rays
+        radiance = integ.radiance
         if eng.backend == "numba":
             from .kernels.camera import pixel_rays as rays
+            from .kernels.tile import direct_ok, direct_radiance
+
+            if direct_ok(integ):
+                # Direct light only: stages 1-4 in one compiled pass (tracer/kernels/tile.py).
+                def radiance(o, d, depth, **kw):
+                    return direct_radiance(integ, o, d, **kw)
         try:
             o, d = rays(scene, p0, p1, samples=k)
             info = PrimaryInfo(len(o), self.n_lights, eng.dtype) if (self.aov_groups and k == 1) else None
-            col = integ.radiance(eng.to_local(o), d.astype(eng.dtype), 1, primary=info)
+            col = radiance(eng.to_local(o), d.astype(eng.dtype), 1, primary=info)
             col = col.reshape(p1 - p0, k * k, 3).mean(axis=1)
             aov = None
             if self.aov_groups:
@@ -304,7 +311,7 @@ class _TileJob:
                     # with even k does not contain: trace it separately.
                     oc, d = rays(scene, p0, p1, samples=1)
                     info = PrimaryInfo(len(oc), self.n_lights, eng.dtype)
-                    integ.radiance(eng.to_local(oc), d.astype(eng.dtype), 1, primary=info, kind="aov")
+                    radiance(eng.to_local(oc), d.astype(eng.dtype), 1, primary=info, kind="aov")
                 aov = _aovs(p1 - p0, info, eng, d)
         finally:
             eng.stats_sink(None)

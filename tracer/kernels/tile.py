@@ -1,0 +1,199 @@
+"""One compiled pass per tile for direct lighting only: primary hit to local shading.
+
+Where a scene needs no second generation of rays (no reflection, no
+refraction, binary shadows, float64, every object compiled), the light tree
+is one level deep and Integrator.radiance reduces to its stages 1-4. This
+module runs them without the numpy glue between the stages:
+
+1. :func:`direct_a` -- the nearest hits (trace), the hit records of the
+   winners (surface), stage 3 and the feeler set-up (shade.prepare), every
+   light's shadow feelers as one any-hit batch (trace), and the highlights'
+   cosines;
+2. the highlights' powers in numpy (its SIMD pow differs from libm's in the
+   last bit, as in shade.local_shading);
+3. :func:`direct_b` -- stage 4 (shade.finish) and the background for misses.
+
+The same kernels as the staged path, on the same values in the same order:
+the image is bit-identical (tests/test_backends.py renders both).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._jit import njit
+from .shade import finish, highlight_cos, prepare
+from .surface import surface
+from .trace import trace
+
+__all__ = ["direct_ok", "direct_radiance"]
+
+
+@njit
+def direct_a(o, d, S, O, T, M, K, C, extents, counts, L_stretch, M_fn, mat_table, amb, lq, need_rule, eps, tiny,
+             ftmax, h_t, h_obj, h_leaf, h_part, h_sign):
+    n = o.shape[0]
+    nl_ = lq.shape[0]
+    tmn = np.zeros(n)
+    tmx = np.full(n, np.inf)
+    # Stage 1: nearest hits.
+    trace(o, d, tmn, tmx, False, extents, S, O, T, M, K, C, h_t, h_obj, h_leaf, h_part, h_sign, counts)
+    m = 0
+    for i in range(n):
+        if h_obj[i] >= 0:
+            m += 1
+    idx = np.empty(m, np.int64)
+    j = 0
+    for i in range(n):
+        if h_obj[i] >= 0:
+            idx[j] = i
+            j += 1
+    oo = np.empty((m, 3))
+    dd = np.empty((m, 3))
+    t = np.empty(m)
+    leaf = np.empty(m, np.int64)
+    part = np.empty(m, np.int64)
+    sign = np.empty(m, np.int8)
+    mat = np.empty((m, mat_table.shape[1]))
+    for a in range(m):
+        i = idx[a]
+        for q in range(3):
+            oo[a, q] = o[i, q]
+            dd[a, q] = d[i, q]
+        t[a] = h_t[i]
+        leaf[a] = h_leaf[i]
+        part[a] = h_part[i]
+        sign[a] = h_sign[i]
+        for q in range(mat_table.shape[1]):
+            mat[a, q] = mat_table[leaf[a], q]
+    # Stage 2: hit records of the winners.
+    p = np.zeros((m, 3))
+    n_out = np.zeros((m, 3))
+    err = np.zeros(m)
+    L_kind, L_xf, L_par, L_mesh = S
+    surface(oo, dd, t, leaf, part, sign, L_kind, L_xf, L_par, L_stretch, L_mesh, M_fn, M[2], p, n_out, err, True)
+    # Stage 3 and the feelers' rays.
+    D = np.empty((m, 3))
+    N = np.empty((m, 3))
+    cos_out = np.empty(m)
+    Dn = np.empty((m, 3))
+    delta = np.empty(m)
+    I = np.empty((m, 3))
+    Lh = np.empty((m, nl_, 3))
+    dist = np.empty((m, nl_))
+    nl = np.empty((m, nl_))
+    facing = np.empty((m, nl_), np.bool_)
+    need = np.empty((m, nl_), np.bool_)
+    f_org = np.empty((m, nl_, 3))
+    f_dir = np.empty((m, nl_, 3))
+    prepare(dd, p, n_out, t, err, mat, amb, lq, need_rule, eps, tiny, D, N, cos_out, Dn, delta, I, Lh, dist, nl,
+            facing, need, f_org, f_dir)
+    # Stage 4a: every light's feelers, one any-hit batch (each ray's answer is its own).
+    nf = 0
+    for a in range(m):
+        for k in range(nl_):
+            if need[a, k]:
+                nf += 1
+    fo = np.empty((nf, 3))
+    fd = np.empty((nf, 3))
+    f = 0
+    for a in range(m):
+        for k in range(nl_):
+            if need[a, k]:
+                for q in range(3):
+                    fo[f, q] = f_org[a, k, q]
+                    fd[f, q] = f_dir[a, k, q]
+                f += 1
+    f_t = np.empty(nf)
+    f_obj = np.empty(nf, np.int64)
+    f_leaf = np.empty(nf, np.int64)
+    f_part = np.empty(nf, np.int64)
+    f_sign = np.empty(nf, np.int8)
+    trace(fo, fd, np.zeros(nf), np.full(nf, ftmax), True, extents, S, O, T, M, K, C, f_t, f_obj, f_leaf, f_part,
+          f_sign, counts)
+    s = np.empty((m, nl_))
+    f = 0
+    for a in range(m):
+        for k in range(nl_):
+            s[a, k] = 1.0 if facing[a, k] else 0.0
+            if need[a, k]:
+                s[a, k] = 0.0 if f_obj[f] >= 0 else 1.0
+                f += 1
+    c = np.empty((m, nl_))
+    highlight_cos(Dn, Lh, c)
+    return idx, mat, p, n_out, I, dist, nl, facing, s, c, nf
+
+
+@njit
+def direct_b(idx, mat, lc, inv_sq, sw, dist, nl, facing, s, I, lit, background, color):
+    finish(mat, lc, inv_sq, sw, dist, nl, facing, s, I, lit)
+    for i in range(color.shape[0]):
+        for q in range(3):
+            color[i, q] = background[q]
+    for a in range(idx.shape[0]):
+        for q in range(3):
+            color[idx[a], q] = I[a, q]
+
+
+def direct_ok(integ, record=None) -> bool:
+    """Whether Integrator.radiance at depth 1 is stages 1-4 only, all compiled."""
+    eng = integ.engine
+    plan = integ.plan
+    return (record is None and eng.backend == "numba" and eng.dtype == np.float64 and integ.max_depth >= 1
+            and not plan.reflection and not plan.refraction and not integ.transparent_shadows
+            and not eng.compiled().deferred)
+
+
+def direct_radiance(integ, o, d, *, kind: str = "primary", primary=None) -> np.ndarray:
+    """Integrator.radiance(o, d, 1) for scenes where :func:`direct_ok`: colour (n, 3) float64."""
+    from ..engine import Hits
+    from ..offsets import feeler_t_max
+
+    eng = integ.engine
+    cs = eng.compiled()
+    n = len(o)
+    color = np.zeros((n, 3))
+    if n == 0:
+        return color
+    integ.rays[kind] += n
+    integ._check_limits(n)
+    plan = integ.plan
+    lights = integ.lights
+    nlights = len(lights)
+    lit_aov = primary is not None and "lit" in plan.aovs
+    need_rule = np.array([(1 if (lit_aov or not plan.shade_only_lit_terms) else 0) if plan.feel_lights[k] else -1
+                          for k in range(nlights)], np.int64)
+    lq = np.array([q.astype(float) for q, _, _ in lights], float).reshape(nlights, 3)
+    lc = np.array([c for _, c, _ in lights], float).reshape(nlights, 3)
+    inv_sq = np.array([b for _, _, b in lights], np.bool_)
+    counts = getattr(eng._local, "counts", None)
+    if counts is None:
+        counts = np.zeros((0, 3), np.int64)
+    h_t = np.empty(n)
+    h_obj = np.empty(n, np.int64)
+    h_leaf = np.empty(n, np.int64)
+    h_part = np.empty(n, np.int64)
+    h_sign = np.empty(n, np.int8)
+    fi = np.finfo(np.float64)
+    idx, mat, p, n_out, I, dist, nl, facing, s, c, nf = direct_a(
+        np.ascontiguousarray(o, float), np.ascontiguousarray(d, float), cs.S, cs.O, cs.T, cs.M, cs.K, cs.C,
+        bool(eng.extents), counts, cs.stretch, cs.M_fn, np.ascontiguousarray(eng.mat_table),
+        np.asarray(integ.ambient_light, float), lq, need_rule, float(fi.eps), float(fi.tiny),
+        float(feeler_t_max(np.float64)), h_t, h_obj, h_leaf, h_part, h_sign)
+    if nf:
+        integ.rays["shadow"] += int(nf)
+    # The highlight's power in numpy (its pow is not libm's), only where a highlight can be.
+    ks, shin = mat[:, 5], mat[:, 6]
+    sw = np.zeros(c.shape)
+    for k in range(nlights):
+        j = np.nonzero(facing[:, k] & (c[:, k] > 0) & (ks > 0))[0]
+        with np.errstate(over="ignore", under="ignore"):
+            sw[j, k] = ks[j] * np.power(c[j, k], shin[j])
+    lit = np.empty(s.shape)
+    direct_b(idx, mat, lc, inv_sq, sw, dist, nl, facing, s, I, lit, np.asarray(integ.background, float), color)
+    if primary is not None:
+        primary.hits = Hits(h_t, h_obj, h_leaf, h_part, h_sign)
+        primary.p[idx] = p
+        primary.n_out[idx] = n_out
+        primary.lit[idx] = lit
+    return color
