@@ -108,7 +108,8 @@ def cmd_render(a) -> int:
     from raycheck.tracer.limits import check_render
 
     check_render(scene, samples=a.samples, aovs=aovs)
-    frame = render(scene, samples=a.samples, aovs=aovs, stats=stats, progress=not a.quiet, **_speed_kwargs(a))
+    frame = render(scene, samples=a.samples, aovs=aovs, stats=stats, progress=not a.quiet,
+                   **_render_speed_kwargs(a, scene))
     if out.suffix.lower() == ".npyd":
         from raycheck.tracer.imageio import write_npyd
 
@@ -310,6 +311,16 @@ def _speed_kwargs(a) -> dict:
     if a.threads is not None and a.threads < 1:
         raise UsageError(f"--threads {a.threads}: pass a thread count of at least 1")
     return {"backend": a.backend, "threads": a.threads}
+
+
+def _render_speed_kwargs(a, scene) -> dict:
+    # Without --backend, a small render skips numba's ~1 s set-up (tracer.render.auto_backend).
+    kw = _speed_kwargs(a)
+    if kw["backend"] is None:
+        from raycheck.tracer.render import auto_backend
+
+        kw["backend"] = auto_backend(scene, samples=a.samples)
+    return kw
 
 
 # ---- raycheck cache ------------------------------------------------------------------

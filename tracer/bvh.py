@@ -25,13 +25,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._jit import njit
-
-__all__ = ["Bvh", "build_bvh", "BINS", "LEAF_MAX"]
+__all__ = ["Bvh", "build_bvh", "BINS", "LEAF_MAX", "SMALL_BUILD", "pad_boxes"]
 
 BINS = 16
 LEAF_MAX = 4
 TRAVERSE_COST = 1.0  # one box test, in units of one primitive test
+# Up to this many boxes the builder runs as plain Python (the same code, the same tree):
+# a small scene then needs no numba at all on the numpy path (start-up, issue 11).
+SMALL_BUILD = 64
+
+
+def pad_boxes(lo, hi, dtype):
+    """Node boxes in float64 around working-dtype boxes, padded by a few ulps of the dtype,
+    so that a box hit in the dtype is never a miss in float64."""
+    tol = 64 * float(np.finfo(dtype).eps)
+    mag = np.abs(lo) + np.abs(hi) + 1e-300
+    return lo - tol * mag, hi + tol * mag
 
 
 @dataclass
@@ -64,19 +73,38 @@ def build_bvh(lo: np.ndarray, hi: np.ndarray, *, leaf_max: int = LEAF_MAX) -> Bv
     hi = np.ascontiguousarray(hi, np.float64).reshape(-1, 3)
     if len(lo) == 0:
         return None
-    from ._jit import announce_compile
+    if len(lo) <= SMALL_BUILD:
+        build = _build
+    else:
+        from ._jit import announce_compile
 
-    announce_compile("kernels")
-    nlo, nhi, first, count, order = _build(lo, hi, leaf_max, BINS)
+        announce_compile("kernels")
+        build = _compiled()
+    nlo, nhi, first, count, order = build(lo, hi, leaf_max, BINS)
     return Bvh(nlo, nhi, first, count, order)
 
 
-@njit(cache=True)
+_jitted: list = []
+
+
+def _compiled():
+    """_build compiled with numba (imported only now: it costs ~0.3 s to import and ~1 s to set up)."""
+    if not _jitted:
+        from ._jit import njit
+
+        area = njit(cache=True)(_area)
+        g = dict(_build.__globals__, _area=area)
+        import types
+
+        fn = types.FunctionType(_build.__code__, g, "_build_jit")
+        _jitted.append(njit(cache=True)(fn))
+    return _jitted[0]
+
+
 def _area(ex, ey, ez):
     return ex * ey + ey * ez + ez * ex
 
 
-@njit(cache=True)
 def _build(lo, hi, leaf_max, bins):
     n = lo.shape[0]
     cen = (lo + hi) * 0.5

@@ -501,7 +501,7 @@ def _build_bvh(objs: list) -> _ObjectBvh | None:
     """The numpy path's hierarchy of the objects' extents (node boxes padded by a few ulps of the dtype)."""
     if not objs:
         return None
-    from .kernels import _pad
+    from .bvh import pad_boxes as _pad
 
     lo = np.array([o.lo for o in objs], float).reshape(-1, 3)
     hi = np.array([o.hi for o in objs], float).reshape(-1, 3)

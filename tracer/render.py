@@ -18,7 +18,7 @@ from .scene import Scene
 from .shading import Integrator, PrimaryInfo
 
 __all__ = ["render", "primary_rays", "pixel_rays", "RenderStats", "CHUNK_RAYS", "extent_report", "default_threads",
-           "limit_threads"]
+           "limit_threads", "auto_backend", "SMALL_RENDER_RAYS"]
 
 # Rays traced together. Large enough to amortise numpy's per-call overhead,
 # small enough that 1920x1080 at 4x4 samples stays far below 2 GB.
@@ -109,6 +109,30 @@ def pixel_rays(scene: Scene, start: int, stop: int, *, samples: int = 1):
     d = cam.directions(x.ravel().astype(float), y.ravel().astype(float))
     o = np.broadcast_to(np.asarray(cam.eye, float), d.shape)
     return o, d
+
+
+# A render this small is over before numba has set itself up (~1 s per process, even with
+# every kernel cached): the CLI renders it on the numpy path, which gives the same bits.
+SMALL_RENDER_RAYS = 2 * CHUNK_RAYS
+
+
+def auto_backend(scene: Scene, *, samples: int | None = None) -> str:
+    """The backend for one render in a fresh process (the CLI): ``$RAYCHECK_BACKEND`` if set,
+    else numpy for a small render (at most SMALL_RENDER_RAYS camera rays, at most
+    tracer.bvh.SMALL_BUILD objects, no mesh over that many faces), else numba.
+    Both backends give the same image (tests/test_backends.py)."""
+    from .bvh import SMALL_BUILD
+    from .engine import default_backend
+
+    if os.environ.get("RAYCHECK_BACKEND"):
+        return default_backend()
+    nc, nr = scene.camera.resolution
+    k = int(samples or scene.render.samples)
+    big_mesh = any(n.shape == "mesh" and len(n.params.get("faces", ())) > SMALL_BUILD
+                   for ob in scene.objects for n in ob.leaves())
+    if nc * nr * k * k <= SMALL_RENDER_RAYS and len(scene.objects) <= SMALL_BUILD and not big_mesh:
+        return "numpy"
+    return "numba"
 
 
 def default_threads() -> int:

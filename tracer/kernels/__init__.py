@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..bvh import build_bvh
+from ..bvh import build_bvh, pad_boxes
 from .csgk import csg_program
 from .trace import CUBE, CYLINDER, MESH, PLANE, SPHERE, TORUS
 
@@ -24,12 +24,7 @@ KIND_CODES = {"sphere": SPHERE, "cube": CUBE, "tapered_cylinder": CYLINDER, "tor
 compiled_kinds = frozenset({"sphere", "cube", "tapered_cylinder", "plane", "mesh"})
 
 
-def _pad(lo, hi, dtype):
-    # Node boxes in float64 around working-dtype boxes: pad by a few ulps of the dtype so
-    # that a box hit in the dtype is never a miss in float64.
-    tol = 64 * float(np.finfo(dtype).eps)
-    mag = np.abs(lo) + np.abs(hi) + 1e-300
-    return lo - tol * mag, hi + tol * mag
+_pad = pad_boxes  # node boxes around working-dtype boxes (tracer.bvh.pad_boxes)
 
 
 class CompiledScene:
