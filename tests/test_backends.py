@@ -247,3 +247,26 @@ def test_direct_light_pass_counts_the_same_rays(name):
         got[backend] = (st.rays, [(s["N"], s["extent_hits"], s["primitive_tests"]) for s in st.objects])
     assert got["numpy"][0]["shadow"] > 0
     assert got["numpy"] == got["numba"]
+
+
+def test_small_bvh_built_in_python_is_the_compiled_tree(rng):
+    from raycheck.tracer import bvh
+
+    for n in (1, 7, bvh.SMALL_BUILD):
+        c = rng.uniform(-5, 5, (n, 3))
+        r = rng.uniform(0.01, 0.5, (n, 3))
+        a = bvh._build(c - r, c + r, bvh.LEAF_MAX, bvh.BINS)
+        b = bvh._compiled()(c - r, c + r, bvh.LEAF_MAX, bvh.BINS)
+        assert all(np.array_equal(x, y) for x, y in zip(a, b)), n
+
+
+def test_cli_picks_numpy_only_for_small_renders(monkeypatch):
+    from raycheck.tracer.render import auto_backend
+
+    monkeypatch.delenv("RAYCHECK_BACKEND", raising=False)
+    small = load_scene(BUILTIN_SUITE / "02_sphere.yaml")
+    assert auto_backend(small) == "numpy"
+    assert auto_backend(_small(small, 512)) == "numba"
+    assert auto_backend(load_scene(BUILTIN_SUITE / "27_many_objects.yaml")) == "numba"  # 301 objects
+    monkeypatch.setenv("RAYCHECK_BACKEND", "numba")
+    assert auto_backend(small) == "numba"
