@@ -11,7 +11,11 @@ module runs them without the numpy glue between the stages:
    cosines;
 2. the highlights' powers in numpy (its SIMD pow differs from libm's in the
    last bit, as in shade.local_shading);
-3. :func:`direct_b` -- stage 4 (shade.finish) and the background for misses.
+3. stage 4 (shade.finish), and the background for misses.
+
+Integrator.radiance takes its stages 1-4 from :func:`direct_stages` at every
+depth wherever the kernels can (reflection and refraction then follow in
+numpy); :func:`direct_radiance` is the whole of a one-level light tree.
 
 The same kernels as the staged path, on the same values in the same order:
 the image is bit-identical (tests/test_backends.py renders both).
@@ -26,7 +30,7 @@ from .shade import finish, highlight_cos, prepare
 from .surface import surface
 from .trace import trace
 
-__all__ = ["direct_ok", "direct_radiance"]
+__all__ = ["direct_ok", "direct_radiance", "direct_stages", "stages_ok"]
 
 
 @njit
@@ -121,18 +125,7 @@ def direct_a(o, d, S, O, T, M, K, C, extents, counts, L_stretch, M_fn, mat_table
                 f += 1
     c = np.empty((m, nl_))
     highlight_cos(Dn, Lh, c)
-    return idx, mat, p, n_out, I, dist, nl, facing, s, c, nf
-
-
-@njit
-def direct_b(idx, mat, lc, inv_sq, sw, dist, nl, facing, s, I, lit, background, color):
-    finish(mat, lc, inv_sq, sw, dist, nl, facing, s, I, lit)
-    for i in range(color.shape[0]):
-        for q in range(3):
-            color[i, q] = background[q]
-    for a in range(idx.shape[0]):
-        for q in range(3):
-            color[idx[a], q] = I[a, q]
+    return idx, mat, p, n_out, I, dist, nl, facing, s, c, nf, D, N, cos_out, Dn, delta
 
 
 def direct_ok(integ, record=None) -> bool:
@@ -146,17 +139,39 @@ def direct_ok(integ, record=None) -> bool:
 
 def direct_radiance(integ, o, d, *, kind: str = "primary", primary=None) -> np.ndarray:
     """Integrator.radiance(o, d, 1) for scenes where :func:`direct_ok`: colour (n, 3) float64."""
-    from ..engine import Hits
-    from ..offsets import feeler_t_max
-
-    eng = integ.engine
-    cs = eng.compiled()
     n = len(o)
     color = np.zeros((n, 3))
     if n == 0:
         return color
     integ.rays[kind] += n
     integ._check_limits(n)
+    hits, idx, p, n_out, mat, D, N, cos_out, Dn, delta, I = direct_stages(integ, o, d, primary=primary)
+    color[:] = np.asarray(integ.background, float)
+    color[idx] = I
+    return color
+
+
+def stages_ok(integ, record=None) -> bool:
+    """Whether Integrator.radiance may take its stages 1-4 from :func:`direct_stages`."""
+    eng = integ.engine
+    return (record is None and eng.backend == "numba" and eng.dtype == np.float64
+            and not integ.transparent_shadows and not eng.compiled().deferred)
+
+
+def direct_stages(integ, o, d, *, primary=None):
+    """Integrator.radiance's stages 1-4 in one compiled pass (rays already counted).
+
+    Returns
+    -------
+    hits : Hits of all n rays; idx (m,) the rays that hit; p, n_out (m, 3); mat (m, 10);
+    D, N (m, 3), cos_out (m,), Dn (m, 3), delta (m,), I (m, 3): as Integrator._local.
+    """
+    from ..engine import Hits
+    from ..offsets import feeler_t_max
+
+    eng = integ.engine
+    cs = eng.compiled()
+    n = len(o)
     plan = integ.plan
     lights = integ.lights
     nlights = len(lights)
@@ -175,7 +190,7 @@ def direct_radiance(integ, o, d, *, kind: str = "primary", primary=None) -> np.n
     h_part = np.empty(n, np.int64)
     h_sign = np.empty(n, np.int8)
     fi = np.finfo(np.float64)
-    idx, mat, p, n_out, I, dist, nl, facing, s, c, nf = direct_a(
+    idx, mat, p, n_out, I, dist, nl, facing, s, c, nf, D, N, cos_out, Dn, delta = direct_a(
         np.ascontiguousarray(o, float), np.ascontiguousarray(d, float), cs.S, cs.O, cs.T, cs.M, cs.K, cs.C,
         bool(eng.extents), counts, cs.stretch, cs.M_fn, np.ascontiguousarray(eng.mat_table),
         np.asarray(integ.ambient_light, float), lq, need_rule, float(fi.eps), float(fi.tiny),
@@ -190,10 +205,11 @@ def direct_radiance(integ, o, d, *, kind: str = "primary", primary=None) -> np.n
         with np.errstate(over="ignore", under="ignore"):
             sw[j, k] = ks[j] * np.power(c[j, k], shin[j])
     lit = np.empty(s.shape)
-    direct_b(idx, mat, lc, inv_sq, sw, dist, nl, facing, s, I, lit, np.asarray(integ.background, float), color)
+    finish(mat, lc, inv_sq, sw, dist, nl, facing, s, I, lit)
+    hits = Hits(h_t, h_obj, h_leaf, h_part, h_sign)
     if primary is not None:
-        primary.hits = Hits(h_t, h_obj, h_leaf, h_part, h_sign)
+        primary.hits = hits
         primary.p[idx] = p
         primary.n_out[idx] = n_out
         primary.lit[idx] = lit
-    return color
+    return hits, idx, p, n_out, mat, D, N, cos_out, Dn, delta, I
