@@ -30,7 +30,9 @@ import math
 import numpy as np
 
 from .._jit import njit
-from .prims import roots_from_disc, sphere_roots, to_object, to_object_vec, _slab_axis, _face
+from .prims import _face, _slab_axis, roots_from_disc, sphere_roots, to_object, to_object_vec
+
+__all__ = ["csg_hit", "csg_program"]
 
 SPHERE, CUBE, CYLINDER, TORUS, PLANE, MESH = 0, 1, 2, 3, 4, 5
 PUSH, UNION, INTERSECTION, DIFFERENCE = 0, 1, 2, 3
