@@ -383,8 +383,9 @@ class Engine:
                 q.test(ob, idx, cull=self.extents and ob.bounded)
         return q.result()
 
-    def stats_sink(self, sink: list | None):
-        """Count extent statistics of this thread's queries into ``sink`` (one ObjectStats per object).
+    def stats_sink(self, sink):
+        """Count extent statistics of this thread's queries into ``sink``: ObjectStats by object
+        index (a list, or a defaultdict that makes them on first use).
 
         ``None`` ends the count (and folds the kernels' counts into the previous sink).
         """

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from collections import Counter
+from collections import Counter, defaultdict
 
 from .engine import Engine, ObjectStats
 from .errors import RenderError, UsageError
@@ -217,10 +217,15 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
     # and the cut does not depend on the thread count.
     per_tile = max(1, CHUNK_RAYS // (k * k))
     tiles = [(p0, min(nr * nc, p0 + per_tile)) for p0 in range(0, nr * nc, per_tile)]
+    job = _TileJob(scene, eng, plan, k, aov_groups, n_lights, count=stats is not None)
+    if eng.backend == "numba" and tiles:
+        # The kernels' tables are part of building the engine (not of the render time), once,
+        # before the threads start (the first call may compile).
+        eng.compiled()
     t0 = time.perf_counter()
     progress_state = [t0, 0]
     rays_total: Counter = Counter()
-    obj_stats = [ObjectStats() for _ in eng.objects]
+    obj_stats: defaultdict = defaultdict(ObjectStats)  # by object index, made on first use
 
     def collect(res):
         (p0, p1), col, aov, rays, ostats = res
@@ -229,14 +234,11 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
             for key, arr in aov.items():
                 flat_aov[key][p0:p1] = arr
         rays_total.update(rays)
-        for acc, st in zip(obj_stats, ostats or ()):
-            acc.add(st)
+        for i, st in (ostats or {}).items():
+            obj_stats[i].add(st)
         progress_state[1] += (p1 - p0) / nc
         _progress(progress, progress_state, nr, t0)
 
-    job = _TileJob(scene, eng, plan, k, aov_groups, n_lights, count=stats is not None)
-    if eng.backend == "numba" and tiles:
-        eng.compiled()  # once, before the threads start (the first call may compile)
     n_workers = max(1, min(n_threads, len(tiles)))
     if n_workers > 1:
         from concurrent.futures import ThreadPoolExecutor
@@ -270,8 +272,9 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
                               "nothing was written (please report this scene)")
     if stats is not None:
         stats.rays = dict(rays_total)
-        stats.objects = [{"object": ob.index, "name": ob.node.name, "bounded": ob.bounded, **acc.summary()}
-                         for ob, acc in zip(eng.objects, obj_stats)]
+        none = ObjectStats()
+        stats.objects = [{"object": ob.index, "name": ob.node.name, "bounded": ob.bounded,
+                          **obj_stats.get(ob.index, none).summary()} for ob in eng.objects]
         stats.seconds = elapsed
         stats.pixels = nc * nr
         stats.samples = k
@@ -311,7 +314,8 @@ class _TileJob:
         scene, eng, k = self.scene, self.eng, self.k
         p0, p1 = tile
         integ = Integrator(eng, self.plan)
-        sink = [ObjectStats() for _ in eng.objects] if self.count else None
+        # One ObjectStats per object this tile's rays reach (made on first use: 10^5 objects).
+        sink = defaultdict(ObjectStats) if self.count else None
         eng.stats_sink(sink)
         rays = pixel_rays
         radiance = integ.radiance
