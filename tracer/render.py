@@ -14,7 +14,7 @@ from collections import Counter, defaultdict
 from .engine import Engine, ObjectStats
 from .errors import RenderError, UsageError
 from .plan import AOV_GROUPS, Plan, make_plan
-from .scene import Scene
+from .scene import Camera, Scene
 from .shading import Integrator, PrimaryInfo
 
 __all__ = ["render", "primary_rays", "pixel_rays", "RenderStats", "CHUNK_RAYS", "extent_report", "default_threads",
@@ -320,8 +320,11 @@ class _TileJob:
         rays = pixel_rays
         radiance = integ.radiance
         if eng.backend == "numba":
-            from .kernels.camera import pixel_rays as rays
             from .kernels.tile import direct_ok, direct_radiance
+
+            if type(scene.camera).directions is Camera.directions:
+                # Camera.directions compiled (a camera that brings its own keeps it).
+                from .kernels.camera import pixel_rays as rays
 
             if direct_ok(integ):
                 # Direct light only: stages 1-4 in one compiled pass (tracer/kernels/tile.py).
