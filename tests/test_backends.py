@@ -97,6 +97,48 @@ def test_large_mesh_matches_numpy(rng):
         assert np.array_equal(a[k], b[k]), k
 
 
+@pytest.mark.parametrize("name", ["17_csg_union", "18_csg_lens", "19_csg_drilled_cube", "20_csg_nested",
+                                  "21_csg_half_sphere", "34_csg_difference_many", "35_csg_difference_cavities"])
+def test_compiled_csg_matches_numpy_tlists(name, rng):
+    # CSG runs in the kernels (tracer/kernels/csgk.py): rays from outside and from inside the
+    # objects' boxes, and at shallow and grazing angles, must find the same first endpoint
+    # (t, leaf, face, and its sign in N) as csg.combine / _regularise / first_hit.
+    scene = load_scene(BUILTIN_SUITE / f"{name}.yaml")
+    eng = Engine(scene, backend="numpy")
+    lo = np.min([ob.lo for ob in eng.objects if ob.bounded], 0) + eng.shift
+    hi = np.max([ob.hi for ob in eng.objects if ob.bounded], 0) + eng.shift
+    n = 3000
+    o = np.concatenate([rng.uniform(lo, hi, (n, 3)), lo + (hi - lo) * rng.uniform(-1.0, 2.0, (n, 3))])
+    target = rng.uniform(lo, hi, (2 * n, 3))
+    d = target - o
+    a = intersect_rays(scene, o, d, backend="numpy")
+    b = intersect_rays(scene, o, d, backend="numba")
+    assert a["hit"].mean() > 0.3
+    assert np.any(np.einsum("ij,ij->i", a["N"], d) > 0)  # some rays leave through a surface from inside
+    for k in ("t", "id", "leaf", "N", "P", "err"):
+        assert np.array_equal(a[k], b[k]), k
+
+
+def test_compiled_csg_regularises_touching_faces(rng):
+    # Two unit cubes touching at x = 1: their intersection is a face, not a solid (catalogue R9),
+    # and their union has no gap there. Both backends must see that, along rays across the face.
+    objs = [{"shape": "cube"}, {"shape": "cube", "transform": [{"translate": [2, 0, 0]}]}]
+
+    def scene(op):
+        return scene_from_dict({"camera": {"eye": [0, 0, 8], "look_at": [0, 0, 0], "fov": 40, "resolution": [8, 8]},
+                                "lights": [{"position": [3, 3, 3]}], "materials": {"m": {"color": [1, 1, 1]}},
+                                "objects": [{"shape": op, "material": "m", "children": objs}]})
+
+    n = 500
+    o = np.c_[np.full(n, -5.0), rng.uniform(-0.9, 0.9, (n, 2))]
+    d = np.broadcast_to([1.0, 0.0, 0.0], (n, 3))
+    for backend in ("numpy", "numba"):
+        assert not intersect_rays(scene("intersection"), o, d, backend=backend)["hit"].any(), backend
+        inside = intersect_rays(scene("union"), o + [5.5, 0, 0], d, backend=backend)  # from x = 0.5
+        np.testing.assert_allclose(inside["P"][:, 0], 3.0, rtol=1e-12)
+        assert np.all(inside["N"][:, 0] == 1.0), backend
+
+
 def test_float32_backends_agree_on_hits():
     scene = _small(load_scene(BUILTIN_SUITE / "27_many_objects.yaml"), 64)
     a = render(scene, aovs="id,Z", precision="float32", backend="numpy")
@@ -178,3 +220,53 @@ def test_cli_backend_and_threads(tmp_path, capsys):
         assert np.array_equal(fa[k], fb[k]), k
     assert main(["render", str(scene), "-o", str(a), "--threads", "0"]) == 2
     assert "--threads 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["02_sphere", "25_nonsquare_pixels"])
+def test_compiled_primary_rays_match_pixel_rays(name):
+    from raycheck.tracer.kernels.camera import pixel_rays as compiled_rays
+    from raycheck.tracer.render import pixel_rays
+
+    scene = load_scene(BUILTIN_SUITE / f"{name}.yaml")
+    for k in (1, 2, 3):
+        o, d = pixel_rays(scene, 5, 700, samples=k)
+        oc, dc = compiled_rays(scene, 5, 700, samples=k)
+        assert np.array_equal(o, oc) and np.array_equal(d, dc), k
+
+
+@pytest.mark.parametrize("name", ["09_shadow", "10_two_lights", "19_csg_drilled_cube"])
+def test_direct_light_pass_counts_the_same_rays(name):
+    # tracer/kernels/tile.py traces primary rays and feelers in one pass: the same ray counts
+    # and extent counts (extents off: every ray meets every object) as the staged numpy path.
+    scene = _small(load_scene(BUILTIN_SUITE / f"{name}.yaml"))
+    scene = dataclasses.replace(scene, render=dataclasses.replace(scene.render, extents=False))
+    got = {}
+    for backend in ("numpy", "numba"):
+        st = RenderStats()
+        render(scene, stats=st, backend=backend, threads=1)
+        got[backend] = (st.rays, [(s["N"], s["extent_hits"], s["primitive_tests"]) for s in st.objects])
+    assert got["numpy"][0]["shadow"] > 0
+    assert got["numpy"] == got["numba"]
+
+
+def test_small_bvh_built_in_python_is_the_compiled_tree(rng):
+    from raycheck.tracer import bvh
+
+    for n in (1, 7, bvh.SMALL_BUILD):
+        c = rng.uniform(-5, 5, (n, 3))
+        r = rng.uniform(0.01, 0.5, (n, 3))
+        a = bvh._build(c - r, c + r, bvh.LEAF_MAX, bvh.BINS)
+        b = bvh._compiled()(c - r, c + r, bvh.LEAF_MAX, bvh.BINS)
+        assert all(np.array_equal(x, y) for x, y in zip(a, b)), n
+
+
+def test_cli_picks_numpy_only_for_small_renders(monkeypatch):
+    from raycheck.tracer.render import auto_backend
+
+    monkeypatch.delenv("RAYCHECK_BACKEND", raising=False)
+    small = load_scene(BUILTIN_SUITE / "02_sphere.yaml")
+    assert auto_backend(small) == "numpy"
+    assert auto_backend(_small(small, 512)) == "numba"
+    assert auto_backend(load_scene(BUILTIN_SUITE / "27_many_objects.yaml")) == "numba"  # 301 objects
+    monkeypatch.setenv("RAYCHECK_BACKEND", "numba")
+    assert auto_backend(small) == "numba"

@@ -364,9 +364,9 @@ class Engine:
         counts = getattr(self._local, "counts", None)
         if counts is None:
             counts = _NO_COUNTS
-        trace(o, d, tmn, tmx, any_hit, bool(self.extents), cs.S, cs.O, cs.T, cs.M, cs.K, t, obj, leaf, part,
-              counts)
-        sign = np.ones(n, np.int8)
+        sign = np.empty(n, np.int8)
+        trace(o, d, tmn, tmx, any_hit, bool(self.extents), cs.S, cs.O, cs.T, cs.M, cs.K, cs.C, t, obj, leaf, part,
+              sign, counts)
         if not cs.deferred:
             if any_hit:
                 t = np.where(obj >= 0, 0.0, INF).astype(dt)
@@ -376,15 +376,16 @@ class Engine:
         q = _Query(self, o, d, tmn, tmx, any_hit)
         hit = obj >= 0
         q.best = np.where(hit, (-INF if any_hit else t), q.best).astype(dt)
-        q.obj, q.leaf, q.part = obj, leaf, part
+        q.obj, q.leaf, q.part, q.sign = obj, leaf, part, sign
         idx = np.nonzero(~hit)[0] if any_hit else np.arange(n)
         for ob in cs.deferred:
             if len(idx):
                 q.test(ob, idx, cull=self.extents and ob.bounded)
         return q.result()
 
-    def stats_sink(self, sink: list | None):
-        """Count extent statistics of this thread's queries into ``sink`` (one ObjectStats per object).
+    def stats_sink(self, sink):
+        """Count extent statistics of this thread's queries into ``sink``: ObjectStats by object
+        index (a list, or a defaultdict that makes them on first use).
 
         ``None`` ends the count (and folds the kernels' counts into the previous sink).
         """
@@ -501,7 +502,7 @@ def _build_bvh(objs: list) -> _ObjectBvh | None:
     """The numpy path's hierarchy of the objects' extents (node boxes padded by a few ulps of the dtype)."""
     if not objs:
         return None
-    from .kernels import _pad
+    from .bvh import pad_boxes as _pad
 
     lo = np.array([o.lo for o in objs], float).reshape(-1, 3)
     hi = np.array([o.hi for o in objs], float).reshape(-1, 3)

@@ -9,16 +9,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from collections import Counter
+from collections import Counter, defaultdict
 
 from .engine import Engine, ObjectStats
 from .errors import RenderError, UsageError
 from .plan import AOV_GROUPS, Plan, make_plan
-from .scene import Scene
+from .scene import Camera, Scene
 from .shading import Integrator, PrimaryInfo
 
 __all__ = ["render", "primary_rays", "pixel_rays", "RenderStats", "CHUNK_RAYS", "extent_report", "default_threads",
-           "limit_threads"]
+           "limit_threads", "auto_backend", "SMALL_RENDER_RAYS"]
 
 # Rays traced together. Large enough to amortise numpy's per-call overhead,
 # small enough that 1920x1080 at 4x4 samples stays far below 2 GB.
@@ -111,6 +111,30 @@ def pixel_rays(scene: Scene, start: int, stop: int, *, samples: int = 1):
     return o, d
 
 
+# A render this small is over before numba has set itself up (~1 s per process, even with
+# every kernel cached): the CLI renders it on the numpy path, which gives the same bits.
+SMALL_RENDER_RAYS = 2 * CHUNK_RAYS
+
+
+def auto_backend(scene: Scene, *, samples: int | None = None) -> str:
+    """The backend for one render in a fresh process (the CLI): ``$RAYCHECK_BACKEND`` if set,
+    else numpy for a small render (at most SMALL_RENDER_RAYS camera rays, at most
+    tracer.bvh.SMALL_BUILD objects, no mesh over that many faces), else numba.
+    Both backends give the same image (tests/test_backends.py)."""
+    from .bvh import SMALL_BUILD
+    from .engine import default_backend
+
+    if os.environ.get("RAYCHECK_BACKEND"):
+        return default_backend()
+    nc, nr = scene.camera.resolution
+    k = int(samples or scene.render.samples)
+    big_mesh = any(n.shape == "mesh" and len(n.params.get("faces", ())) > SMALL_BUILD
+                   for ob in scene.objects for n in ob.leaves())
+    if nc * nr * k * k <= SMALL_RENDER_RAYS and len(scene.objects) <= SMALL_BUILD and not big_mesh:
+        return "numpy"
+    return "numba"
+
+
 def default_threads() -> int:
     """Render threads: ``$RAYCHECK_THREADS``, else every core of this process."""
     env = os.environ.get("RAYCHECK_THREADS")
@@ -193,10 +217,15 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
     # and the cut does not depend on the thread count.
     per_tile = max(1, CHUNK_RAYS // (k * k))
     tiles = [(p0, min(nr * nc, p0 + per_tile)) for p0 in range(0, nr * nc, per_tile)]
+    job = _TileJob(scene, eng, plan, k, aov_groups, n_lights, count=stats is not None)
+    if eng.backend == "numba" and tiles:
+        # The kernels' tables are part of building the engine (not of the render time), once,
+        # before the threads start (the first call may compile).
+        eng.compiled()
     t0 = time.perf_counter()
     progress_state = [t0, 0]
     rays_total: Counter = Counter()
-    obj_stats = [ObjectStats() for _ in eng.objects]
+    obj_stats: defaultdict = defaultdict(ObjectStats)  # by object index, made on first use
 
     def collect(res):
         (p0, p1), col, aov, rays, ostats = res
@@ -205,14 +234,11 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
             for key, arr in aov.items():
                 flat_aov[key][p0:p1] = arr
         rays_total.update(rays)
-        for acc, st in zip(obj_stats, ostats or ()):
-            acc.add(st)
+        for i, st in (ostats or {}).items():
+            obj_stats[i].add(st)
         progress_state[1] += (p1 - p0) / nc
         _progress(progress, progress_state, nr, t0)
 
-    job = _TileJob(scene, eng, plan, k, aov_groups, n_lights, count=stats is not None)
-    if eng.backend == "numba" and tiles:
-        eng.compiled()  # once, before the threads start (the first call may compile)
     n_workers = max(1, min(n_threads, len(tiles)))
     if n_workers > 1:
         from concurrent.futures import ThreadPoolExecutor
@@ -246,8 +272,9 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
                               "nothing was written (please report this scene)")
     if stats is not None:
         stats.rays = dict(rays_total)
-        stats.objects = [{"object": ob.index, "name": ob.node.name, "bounded": ob.bounded, **acc.summary()}
-                         for ob, acc in zip(eng.objects, obj_stats)]
+        none = ObjectStats()
+        stats.objects = [{"object": ob.index, "name": ob.node.name, "bounded": ob.bounded,
+                          **obj_stats.get(ob.index, none).summary()} for ob in eng.objects]
         stats.seconds = elapsed
         stats.pixels = nc * nr
         stats.samples = k
@@ -287,21 +314,35 @@ class _TileJob:
         scene, eng, k = self.scene, self.eng, self.k
         p0, p1 = tile
         integ = Integrator(eng, self.plan)
-        sink = [ObjectStats() for _ in eng.objects] if self.count else None
+        # One ObjectStats per object this tile's rays reach (made on first use: 10^5 objects).
+        sink = defaultdict(ObjectStats) if self.count else None
         eng.stats_sink(sink)
+        rays = pixel_rays
+        radiance = integ.radiance
+        if eng.backend == "numba":
+            from .kernels.tile import direct_ok, direct_radiance
+
+            if type(scene.camera).directions is Camera.directions:
+                # Camera.directions compiled (a camera that brings its own keeps it).
+                from .kernels.camera import pixel_rays as rays
+
+            if direct_ok(integ):
+                # Direct light only: stages 1-4 in one compiled pass (tracer/kernels/tile.py).
+                def radiance(o, d, depth, **kw):
+                    return direct_radiance(integ, o, d, **kw)
         try:
-            o, d = pixel_rays(scene, p0, p1, samples=k)
+            o, d = rays(scene, p0, p1, samples=k)
             info = PrimaryInfo(len(o), self.n_lights, eng.dtype) if (self.aov_groups and k == 1) else None
-            col = integ.radiance(eng.to_local(o), d.astype(eng.dtype), 1, primary=info)
+            col = radiance(eng.to_local(o), d.astype(eng.dtype), 1, primary=info)
             col = col.reshape(p1 - p0, k * k, 3).mean(axis=1)
             aov = None
             if self.aov_groups:
                 if info is None:
                     # The AOVs belong to the pixel-centre ray, which a k x k grid
                     # with even k does not contain: trace it separately.
-                    oc, d = pixel_rays(scene, p0, p1, samples=1)
+                    oc, d = rays(scene, p0, p1, samples=1)
                     info = PrimaryInfo(len(oc), self.n_lights, eng.dtype)
-                    integ.radiance(eng.to_local(oc), d.astype(eng.dtype), 1, primary=info, kind="aov")
+                    radiance(eng.to_local(oc), d.astype(eng.dtype), 1, primary=info, kind="aov")
                 aov = _aovs(p1 - p0, info, eng, d)
         finally:
             eng.stats_sink(None)
