@@ -158,10 +158,25 @@ def run_suite_cli(a) -> int:
     with runextras.running(a, len(paths)) as executor:  # -j / --dask, and the progress display
         result = run_suite(paths, options, executor=executor, caps=caps)
     results = runextras.before_outputs(result, paths, a)  # as_dict(), after --baseline / --history
+    if int(getattr(a, "verbose", 0) or 0) >= 1:  # -v: every gate of every scene, passing ones too
+        for sc in results["scenes"]:
+            print(f"\n{sc['name']}: {sc['verdict']}")
+            _print_gate_table(sc)
+        print()
     print_summary(results)
     _finish_outputs(results, a)
     runextras.after_outputs(results, paths, a)  # --save-baseline, the report's history section
     return results["summary"]["exit_status"]
+
+
+def _print_gate_table(sc: dict) -> None:
+    """Every gate of one scene record, passing ones too: value, threshold, metric (compare, suite -v)."""
+    print(f"{'gate':<14} {'reference':<9} {'status':<13} {'value':>12} {'threshold':>12}  metric")
+    for g in sc["gates"]:
+        v = "" if g.get("value") is None else f"{g['value']:.4g}"
+        t = "" if g.get("threshold") is None else f"{g['threshold']:.4g}"
+        print(f"{g['name']:<14} {g['reference']:<9} {g['status']:<13} {v:>12} {t:>12}  "
+              f"{g.get('metric') or g.get('why', '')}")
 
 
 def run_compare_cli(a) -> int:
@@ -172,12 +187,7 @@ def run_compare_cli(a) -> int:
     results = result.as_dict()
     sc = results["scenes"][0]
     print(f"{sc['name']}: {sc['verdict']}" + (f" (outlier: {sc['outlier']})" if sc.get("outlier") else ""))
-    print(f"{'gate':<14} {'reference':<9} {'status':<13} {'value':>12} {'threshold':>12}  metric")
-    for g in sc["gates"]:
-        v = "" if g.get("value") is None else f"{g['value']:.4g}"
-        t = "" if g.get("threshold") is None else f"{g['threshold']:.4g}"
-        print(f"{g['name']:<14} {g['reference']:<9} {g['status']:<13} {v:>12} {t:>12}  "
-              f"{g.get('metric') or g.get('why', '')}")
+    _print_gate_table(sc)
     for item in sc["left_out"]:
         print(f"left out: {item['what']}: {item['why']}")
     for ref, info in sc["references"].items():

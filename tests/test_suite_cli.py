@@ -129,6 +129,16 @@ def test_external_tracer_contract(tmp_path, capsys, povray_present):
     assert "FAIL 09_shadow: hits[povray]" in out and "lacks channels id" in out
 
 
+def test_verbose_suite_lists_every_gate_and_default_lists_only_failures(tmp_path, capsys, povray_present):
+    scene = _scene(tmp_path, references=["povray"])
+    assert main(["suite", str(scene)]) == 0
+    assert "\npositions      povray    pass" not in capsys.readouterr().out
+    assert main(["suite", str(scene), "-v"]) == 0
+    out = capsys.readouterr().out
+    for gate in ("hits", "objects", "positions", "depth", "normals", "shadows", "shading"):
+        assert f"\n{gate:<14} povray    pass" in out
+
+
 def test_compare_prints_the_metric_table(tmp_path, capsys, povray_present):
     scene = _scene(tmp_path, "19_csg_drilled_cube", references=["povray"])
     assert main(["compare", str(scene)]) == 0
