@@ -75,8 +75,13 @@ def test_client_matches_raycheck_on_every_supported_scene(rc_tracer, tmp_path):
         assert np.max(np.abs(f["Z"][hit] - ours["Z"][hit]), initial=0) <= 1e-9 * size
         for k in range(len(scene.lights)):
             np.testing.assert_array_equal(f[f"lit.{k}"], ours[f"lit.{k}"], err_msg=path.stem)
+        # Secondary rays start from offset points, and the contract lets each tracer choose its own
+        # offset (the client: 1e-10 (1 + max|P|)); after several mirror bounces (36: three, reflect 0.9)
+        # that moves colours by up to ~2e-9. Primary-hit channels above stay exact to 1e-9.
+        reflective = any(m.reflect > 0 or m.transmit > 0 for m in scene.materials.values())
+        colour_tol = 1e-8 if reflective else 1e-9
         for c in "RGB":
-            assert np.max(np.abs(f[c] - ours[c])) <= 1e-9, (path.stem, c)
+            assert np.max(np.abs(f[c] - ours[c])) <= colour_tol, (path.stem, c)
 
 
 def test_client_passes_the_suite(rc_tracer, tmp_path):
