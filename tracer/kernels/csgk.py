@@ -30,7 +30,7 @@ import math
 import numpy as np
 
 from .._jit import njit
-from .prims import _face, _slab_axis, roots_from_disc, sphere_roots, to_object, to_object_vec
+from .prims import _face, cube_slabs, roots_from_disc, sphere_roots, to_object, to_object_vec
 
 __all__ = ["csg_hit", "csg_program"]
 
@@ -82,19 +82,7 @@ def _leaf_pair(leaf, ow, dw, L_kind, L_xf, L_par, K, c, p):
         return _convex_pair(c, p, 2, eps4)
     if kind == CUBE:
         # Cube._faces
-        l0, h0 = _slab_axis(ox, dx, -1.0, 1.0, K)
-        l1, h1 = _slab_axis(oy, dy, -1.0, 1.0, K)
-        l2, h2 = _slab_axis(oz, dz, -1.0, 1.0, K)
-        an, tn, dn = 0, l0, dx
-        if l1 > tn:
-            an, tn, dn = 1, l1, dy
-        if l2 > tn:
-            an, tn, dn = 2, l2, dz
-        af, tf, df = 0, h0, dx
-        if h1 < tf:
-            af, tf, df = 1, h1, dy
-        if h2 < tf:
-            af, tf, df = 2, h2, dz
+        an, tn, dn, af, tf, df = cube_slabs(ox, oy, oz, dx, dy, dz, -1.0, 1.0, K)
         sg = 1.0 if tf > 0 else (-1.0 if tf < 0 else (0.0 if tf == 0 else tf))
         tf = tf * (1.0 + eps4 * sg)
         hit = (tn <= tf) and math.isfinite(tn) and math.isfinite(tf)

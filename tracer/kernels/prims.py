@@ -109,6 +109,29 @@ def _slab_axis(o, d, lo, hi, K):
 
 # _AXIS_SIDE_TO_FACE of shapes.py: [axis][side (0 low, 1 high)]
 @njit
+def cube_slabs(ox, oy, oz, dx, dy, dz, lo, hi, K):
+    """The cube's entry and exit: (axis, t, d along it) of the latest entry and the earliest exit.
+
+    argmax / argmin over the three slabs, the first axis winning ties (Cube._faces);
+    shared by the closest-hit test and the CSG t-lists.
+    """
+    l0, h0 = _slab_axis(ox, dx, lo, hi, K)
+    l1, h1 = _slab_axis(oy, dy, lo, hi, K)
+    l2, h2 = _slab_axis(oz, dz, lo, hi, K)
+    an, tn, dn = 0, l0, dx
+    if l1 > tn:
+        an, tn, dn = 1, l1, dy
+    if l2 > tn:
+        an, tn, dn = 2, l2, dz
+    af, tf, df = 0, h0, dx
+    if h1 < tf:
+        af, tf, df = 1, h1, dy
+    if h2 < tf:
+        af, tf, df = 2, h2, dz
+    return an, tn, dn, af, tf, df
+
+
+@njit
 def _face(axis, high):
     if axis == 0:
         return 2 if high else 3
@@ -123,20 +146,7 @@ def cube_hit(ox, oy, oz, dx, dy, dz, tmin, K):
     INF = K[2]
     lo = -one
     hi = one
-    l0, h0 = _slab_axis(ox, dx, lo, hi, K)
-    l1, h1 = _slab_axis(oy, dy, lo, hi, K)
-    l2, h2 = _slab_axis(oz, dz, lo, hi, K)
-    # argmax / argmin: the first axis wins ties.
-    an, tn, dn = 0, l0, dx
-    if l1 > tn:
-        an, tn, dn = 1, l1, dy
-    if l2 > tn:
-        an, tn, dn = 2, l2, dz
-    af, tf, df = 0, h0, dx
-    if h1 < tf:
-        af, tf, df = 1, h1, dy
-    if h2 < tf:
-        af, tf, df = 2, h2, dz
+    an, tn, dn, af, tf, df = cube_slabs(ox, oy, oz, dx, dy, dz, lo, hi, K)
     sg = one if tf > 0 else (-one if tf < 0 else (K[0] if tf == 0 else tf))
     tf = tf * (one + K[3] * sg)
     face_n = _face(an, dn < 0)
