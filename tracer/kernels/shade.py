@@ -87,6 +87,17 @@ def prepare(dd, p, n_out, t, err, mat, amb, lq, need_rule, eps, tiny,
 
 
 @njit
+def prepare_outputs(n, nlights):
+    """The arrays :func:`prepare` fills, for ``n`` hits and ``nlights`` lights, in its argument order:
+    D, N (n, 3), cos_out (n,), Dn (n, 3), delta (n,), I (n, 3), Lh (n, L, 3), dist, nl (n, L),
+    facing, need (n, L) bool, f_org, f_dir (n, L, 3)."""
+    return (np.empty((n, 3)), np.empty((n, 3)), np.empty(n), np.empty((n, 3)), np.empty(n), np.empty((n, 3)),
+            np.empty((n, nlights, 3)), np.empty((n, nlights)), np.empty((n, nlights)),
+            np.empty((n, nlights), np.bool_), np.empty((n, nlights), np.bool_),
+            np.empty((n, nlights, 3)), np.empty((n, nlights, 3)))
+
+
+@njit
 def highlight_cos(Dn, Lh, out):
     for i in range(Dn.shape[0]):
         for k in range(Lh.shape[1]):
@@ -125,19 +136,7 @@ def local_shading(integ, h, oo, dd, p, n_out, err, mat, primary, idx):
     lq = np.array([q.astype(float) for q, _, _ in lights], float).reshape(nlights, 3)
     lc = np.array([c for _, c, _ in lights], float).reshape(nlights, 3)
     inv_sq = np.array([b for _, _, b in lights], np.bool_)
-    D = np.empty((n, 3))
-    N = np.empty((n, 3))
-    cos_out = np.empty(n)
-    Dn = np.empty((n, 3))
-    delta = np.empty(n)
-    I = np.empty((n, 3))
-    Lh = np.empty((n, nlights, 3))
-    dist = np.empty((n, nlights))
-    nl = np.empty((n, nlights))
-    facing = np.empty((n, nlights), np.bool_)
-    need = np.empty((n, nlights), np.bool_)
-    f_org = np.empty((n, nlights, 3))
-    f_dir = np.empty((n, nlights, 3))
+    D, N, cos_out, Dn, delta, I, Lh, dist, nl, facing, need, f_org, f_dir = prepare_outputs(n, nlights)
     fi = np.finfo(np.float64)
     prepare(np.ascontiguousarray(dd, float), np.ascontiguousarray(p, float), np.ascontiguousarray(n_out, float),
             np.ascontiguousarray(h.t, float), np.ascontiguousarray(err, float), np.ascontiguousarray(mat),

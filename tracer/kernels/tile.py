@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from .._jit import njit
-from .shade import finish, highlight_cos, prepare
+from .shade import finish, highlight_cos, prepare, prepare_outputs
 from .surface import surface
 from .trace import trace
 
@@ -77,19 +77,7 @@ def direct_a(o, d, S, O, T, M, K, C, extents, counts, L_stretch, M_fn, mat_table
     L_kind, L_xf, L_par, L_mesh = S
     surface(oo, dd, t, leaf, part, sign, L_kind, L_xf, L_par, L_stretch, L_mesh, M_fn, M[2], p, n_out, err, True)
     # Stage 3 and the feelers' rays.
-    D = np.empty((m, 3))
-    N = np.empty((m, 3))
-    cos_out = np.empty(m)
-    Dn = np.empty((m, 3))
-    delta = np.empty(m)
-    I = np.empty((m, 3))
-    Lh = np.empty((m, nl_, 3))
-    dist = np.empty((m, nl_))
-    nl = np.empty((m, nl_))
-    facing = np.empty((m, nl_), np.bool_)
-    need = np.empty((m, nl_), np.bool_)
-    f_org = np.empty((m, nl_, 3))
-    f_dir = np.empty((m, nl_, 3))
+    D, N, cos_out, Dn, delta, I, Lh, dist, nl, facing, need, f_org, f_dir = prepare_outputs(m, nl_)
     prepare(dd, p, n_out, t, err, mat, amb, lq, need_rule, eps, tiny, D, N, cos_out, Dn, delta, I, Lh, dist, nl,
             facing, need, f_org, f_dir)
     # Stage 4a: every light's feelers, one any-hit batch (each ray's answer is its own).
