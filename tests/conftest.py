@@ -49,3 +49,23 @@ def make_scene(objects, **kw):
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261213)
+
+
+@pytest.fixture(scope="session")
+def povray():
+    """POV-Ray 3.7, or a skip (a failure under RAYCHECK_STRICT=1)."""
+    return require_reference("povray")
+
+
+@pytest.fixture
+def private_cache(tmp_path, monkeypatch):
+    """A reference cache of the test's own, so the real renderer runs."""
+    monkeypatch.setenv("RAYCHECK_CACHE_DIR", str(tmp_path / "cache"))
+
+
+def pov_camera(**kw) -> dict:
+    """The POV-Ray tests' camera: off-axis eye, rolled up vector, non-square window."""
+    c = {"eye": [0.4, 1.5, 6.0], "look_at": [0.0, 0.2, 0.0], "up": [0.15, 1.0, 0.0], "distance": 1.3,
+         "half_width": 0.55, "half_height": 0.4, "resolution": [48, 36]}
+    c.update(kw)
+    return c
