@@ -14,6 +14,8 @@ from conftest import pov_camera as _cam
 from raycheck.tracer.scene import scene_from_dict
 from raycheck.tracer.transforms import inverse
 
+LSB = 1.0 / 65535.0  # one step of POV-Ray's 16-bit output
+
 
 def _to_object(node, o, d):
     inv = inverse(node.world_from_object)

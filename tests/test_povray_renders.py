@@ -11,12 +11,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from povray_support import _quadratic, _to_object, analytic_hits, shading_scene
+from povray_support import LSB, _quadratic, _to_object, analytic_hits, shading_scene
 
 from raycheck.reference import povray as pv
 from raycheck.tracer.scene import scene_from_dict
-
-LSB = 1.0 / 65535.0
 
 pytestmark = pytest.mark.usefixtures("private_cache")
 

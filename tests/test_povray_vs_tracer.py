@@ -9,9 +9,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from test_povray import LSB, _private_cache, csg_scene, povray, primitives_scene, shading_scene  # noqa: F401
+from povray_support import LSB, analytic_hits, shading_scene
+from test_povray import _rays_at, csg_scene, primitives_scene
 
 pytest.importorskip("raycheck.tracer.engine")
+pytestmark = pytest.mark.usefixtures("private_cache")
 
 
 def _pixel_rays(scene):
@@ -38,7 +40,6 @@ def test_trace_hits_agree_with_our_tracer(povray, make):
 
 
 def test_primitives_agree_with_our_tracer(povray, rng):
-    from test_povray import _rays_at, analytic_hits
     from raycheck.tracer.engine import intersect_rays
 
     scene = primitives_scene()
