@@ -11,6 +11,7 @@ import numpy as np
 
 from collections import Counter, defaultdict
 
+from ._malloc import reuse_freed_memory
 from .engine import Engine, ObjectStats
 from .errors import RenderError, UsageError
 from .plan import AOV_GROUPS, Plan, make_plan
@@ -240,17 +241,19 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
         _progress(progress, progress_state, nr, t0)
 
     n_workers = max(1, min(n_threads, len(tiles)))
-    if n_workers > 1:
-        from concurrent.futures import ThreadPoolExecutor
+    # Each tile frees what the next allocates again: keep it in the heap (tracer/_malloc.py).
+    with reuse_freed_memory():
+        if n_workers > 1:
+            from concurrent.futures import ThreadPoolExecutor
 
-        # Threads, not processes: the kernels release the GIL, numpy does for its
-        # large loops, and a killed render leaves no child behind.
-        with ThreadPoolExecutor(n_workers, thread_name_prefix="raycheck-tile") as pool:
-            for res in pool.map(job.run, tiles):
-                collect(res)
-    else:
-        for tile in tiles:
-            collect(job.run(tile))
+            # Threads, not processes: the kernels release the GIL, numpy does for its
+            # large loops, and a killed render leaves no child behind.
+            with ThreadPoolExecutor(n_workers, thread_name_prefix="raycheck-tile") as pool:
+                for res in pool.map(job.run, tiles):
+                    collect(res)
+        else:
+            for tile in tiles:
+                collect(job.run(tile))
     elapsed = time.perf_counter() - t0
     frame = {"R": rgb[..., 0], "G": rgb[..., 1], "B": rgb[..., 2]}
     if aov_groups:
@@ -333,8 +336,9 @@ class _TileJob:
         try:
             o, d = rays(scene, p0, p1, samples=k)
             info = PrimaryInfo(len(o), self.n_lights, eng.dtype) if (self.aov_groups and k == 1) else None
-            col = radiance(eng.to_local(o), d.astype(eng.dtype), 1, primary=info)
-            col = col.reshape(p1 - p0, k * k, 3).mean(axis=1)
+            col = radiance(eng.to_local(o), d.astype(eng.dtype, copy=False), 1, primary=info)
+            if k > 1:
+                col = col.reshape(p1 - p0, k * k, 3).mean(axis=1)
             aov = None
             if self.aov_groups:
                 if info is None:
@@ -342,7 +346,7 @@ class _TileJob:
                     # with even k does not contain: trace it separately.
                     oc, d = rays(scene, p0, p1, samples=1)
                     info = PrimaryInfo(len(oc), self.n_lights, eng.dtype)
-                    radiance(eng.to_local(oc), d.astype(eng.dtype), 1, primary=info, kind="aov")
+                    radiance(eng.to_local(oc), d.astype(eng.dtype, copy=False), 1, primary=info, kind="aov")
                 aov = _aovs(p1 - p0, info, eng, d)
         finally:
             eng.stats_sink(None)

@@ -1,0 +1,77 @@
+"""Keep freed tile memory in the process while a render runs (glibc only).
+
+Why: every tile allocates its hit records, feeler batches and shading
+buffers afresh (tens of arrays of up to a few MB each) and frees them at
+the end of the tile. glibc serves blocks above its mmap threshold (128 KiB,
+raised dynamically up to 32 MiB) with mmap and gives them back with munmap,
+so the next tile page-faults the same memory in again: measured on
+09_shadow at 512x384, a third of the render time was page faults.
+
+:func:`reuse_freed_memory` raises glibc's mmap and trim thresholds for the
+duration of a render, so freed blocks stay in the heap and are reused by
+the next tile. The peak is unchanged (tiles bound it); what is kept after
+the render is trimmed when the thresholds go back. On exit the thresholds
+are set back to glibc's documented defaults (128 KiB); glibc's dynamic
+adjustment of the mmap threshold stays off afterwards, which is what any
+mallopt call does. Elsewhere than glibc (musl, macOS) this does nothing.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import threading
+from contextlib import contextmanager
+
+__all__ = ["reuse_freed_memory"]
+
+# mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+_DEFAULT = 128 * 1024  # both defaults (mallopt(3))
+# During a render: blocks up to 32 MiB (the largest mmap threshold glibc accepts on 64-bit)
+# come from the heap, and up to 1 GiB of free heap top is kept rather than trimmed.
+_RENDER_MMAP = 32 * 1024 * 1024
+_RENDER_TRIM = 1 << 30
+
+_lock = threading.Lock()
+_depth = [0]
+_libc = []
+
+
+def _mallopt():
+    if not _libc:
+        fn = None
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+            if hasattr(libc, "mallopt") and hasattr(libc, "gnu_get_libc_version"):
+                fn = libc.mallopt
+                fn.argtypes = [ctypes.c_int, ctypes.c_int]
+                fn.restype = ctypes.c_int
+        except OSError:
+            fn = None
+        _libc.append(fn)
+    return _libc[0]
+
+
+def _set(mmap_threshold: int, trim_threshold: int) -> None:
+    fn = _mallopt()
+    if fn is not None:
+        fn(_M_MMAP_THRESHOLD, mmap_threshold)
+        fn(_M_TRIM_THRESHOLD, trim_threshold)
+
+
+@contextmanager
+def reuse_freed_memory():
+    """While inside: freed large blocks stay in the heap (nested and thread-safe)."""
+    with _lock:
+        _depth[0] += 1
+        if _depth[0] == 1:
+            _set(_RENDER_MMAP, _RENDER_TRIM)
+    try:
+        yield
+    finally:
+        with _lock:
+            _depth[0] -= 1
+            if _depth[0] == 0:
+                _set(_DEFAULT, _DEFAULT)
