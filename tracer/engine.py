@@ -273,7 +273,13 @@ class Engine:
 
     def to_local(self, points: np.ndarray) -> np.ndarray:
         """World points (n, 3) float64 to the engine's camera-relative frame and dtype."""
-        return (np.asarray(points, float) - self.shift).astype(self.dtype)
+        p = np.asarray(points, float)
+        if p.ndim == 2 and len(p) > 1 and p.strides[0] == 0:
+            # One point broadcast to every ray (the eye): converted once, then copied out.
+            out = np.empty(p.shape, self.dtype)
+            out[:] = (p[:1] - self.shift).astype(self.dtype)
+            return out
+        return (p - self.shift).astype(self.dtype)
 
     def to_world(self, points: np.ndarray) -> np.ndarray:
         return np.asarray(points, float) + self.shift
