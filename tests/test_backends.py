@@ -119,6 +119,55 @@ def test_compiled_csg_matches_numpy_tlists(name, rng):
         assert np.array_equal(a[k], b[k]), k
 
 
+def _torus_rays(n, rng, R=1.0, r=0.25):
+    # Rays at points on the torus: along random directions, and grazing (in the tangent plane),
+    # from far outside and from inside the tube and the hole.
+    th, ph = rng.uniform(0, 2 * np.pi, (2, n))
+    p = np.c_[(R + r * np.cos(ph)) * np.cos(th), r * np.sin(ph), (R + r * np.cos(ph)) * np.sin(th)]
+    nrm = np.c_[np.cos(ph) * np.cos(th), np.sin(ph), np.cos(ph) * np.sin(th)]
+    tang = np.cross(nrm, rng.normal(size=(n, 3)))
+    tang /= np.linalg.norm(tang, axis=1, keepdims=True)
+    d = np.concatenate([rng.normal(size=(n, 3)), tang, tang + 1e-7 * nrm])
+    target = np.concatenate([p, p, p])
+    dist = rng.choice([3.0, 0.05, 40.0], len(d))[:, None]
+    return target - dist * d, d
+
+
+def test_compiled_torus_matches_numpy_roots(rng):
+    # The torus runs in the kernels (tracer/kernels/torus.py): the same crossings, bit for bit,
+    # as Torus.candidates and tracer/roots.py -- grazing rays and double roots included.
+    from raycheck.tracer.kernels.torus import torus_candidates
+    from raycheck.tracer.shapes import Torus
+
+    tor = Torus(1.0, 0.25)
+    o, d = _torus_rays(1500, rng)
+    want, _ = tor.candidates(o, d)
+    got = np.empty_like(want)
+    near2 = (tor.R + tor.r) ** 2 * (1 + 1e-9)
+    for i in range(len(o)):
+        torus_candidates(*o[i], *d[i], tor.R, tor.r, near2, got[i])
+    assert np.isfinite(want).sum() > 4000
+    assert np.array_equal(got, want)
+
+
+def test_compiled_torus_scene_hits_match_numpy(rng):
+    scene = scene_from_dict({"camera": {"eye": [0, 2, 6], "look_at": [0, 0, 0], "fov": 40, "resolution": [8, 8]},
+                             "lights": [{"position": [3, 3, 3]}], "materials": {"m": {"color": [1, 1, 1]}},
+                             "objects": [{"shape": "torus", "major_radius": 1.0, "minor_radius": 0.25,
+                                          "material": "m", "transform": [{"rotate": [70, 0, 20]},
+                                                                         {"translate": [0.3, 0.1, -0.2]}]},
+                                         {"shape": "plane", "material": "m",
+                                          "transform": [{"translate": [0, -1, 0]}]}]})
+    eng = Engine(scene, backend="numba")
+    assert not eng.compiled().deferred  # the torus is compiled
+    o, d = _torus_rays(1000, rng)
+    a = intersect_rays(scene, o, d, backend="numpy")
+    b = intersect_rays(scene, o, d, backend="numba")
+    assert a["hit"].mean() > 0.3
+    for k in ("t", "id", "leaf", "N", "P", "err"):
+        assert np.array_equal(a[k], b[k]), k
+
+
 def test_compiled_csg_regularises_touching_faces(rng):
     # Two unit cubes touching at x = 1: their intersection is a face, not a solid (catalogue R9),
     # and their union has no gap there. Both backends must see that, along rays across the face.

@@ -7,7 +7,8 @@ The kernels are compiled with ``cache=True``. Their cache lives in
 sources, unless ``NUMBA_CACHE_DIR`` is set already. Why the hash: numba
 checks only the timestamp of the file that holds a cached function, so a
 kernel that inlines a changed function of another module (trace -> csgk,
-prims) would be loaded stale. The first use in a fresh cache compiles
+prims) would be loaded stale; tracer/roots.py is hashed too, for the constants the
+torus kernel freezes. The first use in a fresh cache compiles
 (seconds) and says so in one line on stderr.
 """
 
@@ -26,7 +27,7 @@ def _source_hash() -> str:
 
     here = Path(__file__).parent
     h = hashlib.sha256()
-    for src in sorted([here / "bvh.py", here / "_jit.py", *(here / "kernels").glob("*.py")]):
+    for src in sorted([here / "bvh.py", here / "_jit.py", here / "roots.py", *(here / "kernels").glob("*.py")]):
         try:
             h.update(src.read_bytes())
         except OSError:

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .roots import BOUND_PAD, quartic_roots
+
 __all__ = ["Shape", "Sphere", "Cube", "TaperedCylinder", "Torus", "Plane", "Mesh", "make_shape",
            "solve_quadratic", "slab"]
 
@@ -424,7 +426,7 @@ class Torus(Shape):
         c2 = 4 * a * a + 2 * k - 4 * R * R * dxz
         c1 = 4 * a * k - 8 * R * R * oxz
         c0 = k * k - 4 * R * R * pxz
-        roots = _quartic_roots(c3, c2, c1, c0)
+        roots = quartic_roots(c3, c2, c1, c0, BOUND_PAD * (R + r))
         # Convert back: the shift along the unit direction, then the length of d.
         t = (roots + t_shift[idx, None].astype(np.float64)) / dl[idx, None].astype(np.float64)
         out[idx] = t.astype(o.dtype)
@@ -438,30 +440,6 @@ class Torus(Shape):
 
     def residual(self, p, part):
         return np.abs(np.hypot(np.hypot(p[:, 0], p[:, 2]) - self.R, p[:, 1]) - self.r)
-
-
-def _quartic_roots(c3, c2, c1, c0):
-    """Real roots of the monic quartic t^4 + c3 t^3 + c2 t^2 + c1 t + c0, (m, 4), inf-padded.
-
-    Eigenvalues of the companion matrix, then two Newton steps on the
-    polynomial itself to polish them (POV-Ray PR #358 polishes likewise).
-    """
-    m = len(c0)
-    comp = np.zeros((m, 4, 4))
-    comp[:, 0, :] = -np.stack([c3, c2, c1, c0], 1)
-    comp[:, 1, 0] = comp[:, 2, 1] = comp[:, 3, 2] = 1.0
-    ev = np.linalg.eigvals(comp)
-    scale = 1.0 + np.abs(ev)
-    real = np.abs(ev.imag) <= 1e-7 * scale
-    t = np.where(real, ev.real, np.nan)
-    for _ in range(2):
-        f = ((((t + c3[:, None]) * t + c2[:, None]) * t + c1[:, None]) * t) + c0[:, None]
-        df = ((4 * t + 3 * c3[:, None]) * t + 2 * c2[:, None]) * t + c1[:, None]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            step = np.where(df != 0, f / df, 0.0)
-        # Accept a Newton step only when it stays small (near a double root it may not).
-        t = np.where(np.abs(step) < 1e-3 * scale, t - step, t)
-    return np.where(np.isfinite(t), t, INF)
 
 
 class Plane(Shape):

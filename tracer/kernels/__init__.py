@@ -4,7 +4,7 @@
 the tables of tracer/kernels/trace.py (see its docstring), builds the
 top-level BVH over the bounded objects the kernels handle and one BVH per
 mesh over its triangles (tracer.bvh, binned SAH). Objects it does not
-compile -- tori, and CSG trees over tori, meshes or open
+compile -- float32 tori, and CSG trees over tori, meshes or open
 cylinders (or in float32) -- are listed in ``deferred``: the engine tests
 them with the numpy reference code, for the rays that reach their bounds.
 """
@@ -21,7 +21,7 @@ __all__ = ["CompiledScene", "KIND_CODES", "compiled_kinds"]
 
 KIND_CODES = {"sphere": SPHERE, "cube": CUBE, "tapered_cylinder": CYLINDER, "torus": TORUS, "plane": PLANE,
               "mesh": MESH}
-compiled_kinds = frozenset({"sphere", "cube", "tapered_cylinder", "plane", "mesh"})
+compiled_kinds = frozenset({"sphere", "cube", "tapered_cylinder", "torus", "plane", "mesh"})  # tori: float64
 
 
 _pad = pad_boxes  # node boxes around working-dtype boxes (tracer.bvh.pad_boxes)
@@ -53,7 +53,7 @@ class CompiledScene:
             if sh.kind == "tapered_cylinder":
                 par[j] = (sh.s, 1.0 if sh.open else 0.0, 8 * float(np.finfo(dt).eps))
             elif sh.kind == "torus":
-                par[j] = (sh.R, sh.r, 0.0)
+                par[j] = (sh.R, sh.r, (sh.R + sh.r) ** 2 * (1 + 1e-9))  # Torus.candidates' bounding sphere
             elif sh.kind == "mesh":
                 mesh_of[j] = len(mtri)
                 mtri.append(n_tri)
@@ -95,7 +95,7 @@ class CompiledScene:
         for ob in eng.objects:
             tree = ob.tree
             csg = hasattr(tree, "op")
-            simple = not csg and tree.shape.kind in compiled_kinds
+            simple = not csg and tree.shape.kind in compiled_kinds and (tree.shape.kind != "torus" or dt == np.float64)
             prog = csg_program(tree) if (csg and dt == np.float64 and len(ob.leaves) <= 64) else None
             if not simple and prog is None:
                 self.deferred.append(ob)

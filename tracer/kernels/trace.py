@@ -12,11 +12,12 @@ The same query as Engine.intersect's numpy path, one ray at a time:
 Ties (equal t) go to the lower object index and, inside a mesh, the lower
 triangle index, on both backends, so the visiting order never shows.
 CSG objects over spheres, cubes, closed cylinders and planes run tracer/kernels/csgk.py
-(float64); the rest (tori, CSG over them, meshes or open cylinders) is left to the numpy path.
+(float64), tori tracer/kernels/torus.py (float64); the rest (CSG over tori, meshes or open
+cylinders, and float32 tori) is left to the numpy path.
 
 Scene tables (built by tracer.kernels.CompiledScene):
     L_kind (L,) int64, L_xf (L, 3, 4) working dtype (object_from_world),
-    L_par (L, 3) float64 (s, open, z slack | R, r), L_mesh (L,) int64
+    L_par (L, 3) float64 (s, open, z slack | R, r, (R + r)^2 (1 + 1e-9)), L_mesh (L,) int64
     O_leaf (k,) int64, O_index (k,) int64, O_lo, O_hi (k, 3) working dtype, O_csg (k,) int64 (-1, or a program)
     CSG programs: C_prog (P, 3) int64 (csgk.csg_program rows), C_start, C_count (per program),
                   C_dims (2,) int64: t-list stack rows and endpoints per row
@@ -34,6 +35,7 @@ import numpy as np
 
 from .._jit import njit
 from .csgk import csg_hit
+from .torus import torus_hit
 from .prims import (cube_hit, cylinder_hit, fmax, fmin, plane_hit, ray_space, sphere_hit, to_object, to_object_vec,
                     triangle_t)
 
@@ -147,6 +149,7 @@ def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, C, out_t, out_obj, 
     L_kind, L_xf, L_par, L_mesh = S
     stats = counts.shape[0] > 0
     scratch = np.empty(1, out_t.dtype)
+    tbuf = np.empty(4)
     stack = np.empty(STACK, np.int64)
     mstack = np.empty(STACK, np.int64)
     # CSG objects (tracer/kernels/csgk.py): a stack of t-list rows and the merge's work rows.
@@ -267,6 +270,9 @@ def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, C, out_t, out_obj, 
                 elif kind == CYLINDER:
                     t, part = cylinder_hit(ox, oy, oz, dx, dy, dz, tmn, L_par[leaf, 0], L_par[leaf, 1] != 0,
                                            L_par[leaf, 2], scratch, K)
+                elif kind == TORUS:
+                    t, part = torus_hit(ox, oy, oz, dx, dy, dz, tmn, L_par[leaf, 0], L_par[leaf, 1], L_par[leaf, 2],
+                                        tbuf)
                 else:
                     t, part = INF, -1
             if t < best or (t == best and ob < bobj):
