@@ -377,7 +377,7 @@ _STR_TAG = "tag:yaml.org,2002:str"
 _MERGE_TAG = "tag:yaml.org,2002:merge"
 
 
-def _construct(loader, root):
+def _construct(loader, root, *, merges: bool = True):
     """The document of ``root``: plain lists, dicts and scalars built in one iterative pass.
 
     PyYAML's constructor spends most of a large scene's load time in its generic
@@ -386,6 +386,7 @@ def _construct(loader, root):
     anything else (merge keys, explicit tags such as !!set or !!timestamp) goes
     to :class:`_Constructor` for that subtree. Duplicate keys are errors in both.
     Cycles cannot occur: a recursive alias was refused by :func:`_check_nodes`.
+    ``merges=False`` (the text has no ``<<``) skips looking for merge keys.
     """
     memo: dict[int, Any] = {}
     stack = [(root, False)]
@@ -404,13 +405,15 @@ def _construct(loader, root):
                 memo[key] = loader.construct_object(node, deep=True)
             continue
         if not done:
-            plain_map = node.tag == _MAP_TAG and not any(k.tag == _MERGE_TAG for k, _ in node.value)
+            plain_map = node.tag == _MAP_TAG and not (merges and any(k.tag == _MERGE_TAG for k, _ in node.value))
             if not (plain_map or node.tag == _SEQ_TAG):
                 memo[key] = loader.construct_object(node, deep=True)
                 continue
             stack.append((node, True))
             kids = node.value if node.tag == _SEQ_TAG else [n for kv in node.value for n in kv]
-            stack.extend((c, False) for c in reversed(kids) if id(c) not in memo)
+            for c in reversed(kids):  # a loop, not a generator: 10^4-object scenes push 10^5 nodes
+                if id(c) not in memo:
+                    stack.append((c, False))
             continue
         if node.tag == _SEQ_TAG:
             memo[key] = [memo[id(c)] for c in node.value]
@@ -475,7 +478,7 @@ def _parse_text(text: str, file: str, *, is_json: bool) -> Any:
             raise SceneError(file, "", "the file is empty; expected a mapping with camera and objects")
         if "*" in text:  # without an alias there is no bomb and no recursion to find
             _check_nodes(node, file)
-        return _construct(loader, node)  # depth: check_document in scene_from_dict
+        return _construct(loader, node, merges="<<" in text)  # depth: check_document in scene_from_dict
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
         line = mark.line + 1 if mark else None
@@ -594,10 +597,19 @@ def _conditioning(m: np.ndarray) -> tuple[float, float]:
     """
     if not np.all(np.isfinite(m)):
         return math.inf, math.inf
-    try:
-        sv = np.linalg.svd(m[:3, :3], compute_uv=False)
-    except (np.linalg.LinAlgError, ValueError, FloatingPointError):
-        return math.inf, math.inf
+    (a, b, c, _), (d, e, f, _), (g, h, i, _) = m[:3].tolist()
+    # Fast path (scenes of 10^4 objects call this per node): a rotation times a scale has
+    # orthogonal columns, and its singular values are their lengths.
+    n0, n1, n2 = a * a + d * d + g * g, b * b + e * e + h * h, c * c + f * f + i * i
+    d01, d02, d12 = a * b + d * e + g * h, a * c + d * f + g * i, b * c + e * f + h * i
+    if (n0 > 0 and n1 > 0 and n2 > 0 and math.isfinite(n0 + n1 + n2)
+            and d01 * d01 <= 1e-24 * n0 * n1 and d02 * d02 <= 1e-24 * n0 * n2 and d12 * d12 <= 1e-24 * n1 * n2):
+        sv = sorted((math.sqrt(n0), math.sqrt(n1), math.sqrt(n2)), reverse=True)
+    else:
+        try:
+            sv = np.linalg.svd(m[:3, :3], compute_uv=False)
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+            return math.inf, math.inf
     smax, smin = float(sv[0]), float(sv[-1])
     if not (smin > 0.0 and math.isfinite(smax)):
         return math.inf, math.inf
