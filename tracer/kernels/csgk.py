@@ -1,12 +1,8 @@
 """Compiled CSG: tracer/csg.py's t-lists, one ray at a time, float64.
 
 A CSG object is a postfix program over its leaves (``prog`` rows
-``(code, arg, skip)``: code 0 pushes the t-list of leaf ``arg``; 1, 2, 3 pop
-two lists and push their union, intersection or difference). ``skip`` marks
-the first row of the right operand of an intersection or a difference: the
-row of that operation, relative to the program's start (else -1). Where the
-left operand is already empty there, so is the result, and the right
-operand is never evaluated (exact: combine gives the empty list there too). combine_all's
+``(code, arg)``: code 0 pushes the t-list of leaf ``arg``; 1, 2, 3 pop two
+lists and push their union, intersection or difference). combine_all's
 n-ary fold becomes ``c0 c1 op c2 op ...``. The lists live in a small stack of
 fixed-size rows (``2 * leaves`` endpoints at most: an operation never keeps
 more endpoints than its operands have).
@@ -131,65 +127,51 @@ def _combine(op, st_t, st_l, st_p, st_s, st_n, a, b, out, W, eps16):
     nb = st_n[b]
     m = na + nb
     wt, wl, wp, ws, wstep, wwhich = W
-    a_empty = na == 0 or st_t[a, 0] == np.inf
-    b_empty = nb == 0 or st_t[b, 0] == np.inf
-    if (a_empty and op != UNION) or (b_empty and op == INTERSECTION):
-        st_n[out] = 0  # an empty operand of an intersection, or nothing to subtract from
-        return
-    if b_empty or a_empty:
-        # A union with an empty list, or a difference that subtracts one: every endpoint of
-        # the other list changes the status and is kept (the empty list's endpoints at
-        # +inf would add only a sliver, which stage 3 drops).
-        r = a if b_empty else b
-        n = st_n[r]
-        for j in range(n):
-            wt[j], wl[j], wp[j], ws[j] = st_t[r, j], st_l[r, j], st_p[r, j], st_s[r, j]
-    else:
-        # Stage 1: the two lists side by side, then a stable insertion sort by t.
-        for j in range(na):
-            wt[j] = st_t[a, j]
-            wl[j] = st_l[a, j]
-            wp[j] = st_p[a, j]
-            ws[j] = st_s[a, j]
-            wstep[j] = 1 if j % 2 == 0 else -1
-            wwhich[j] = 0
-        for j in range(nb):
-            wt[na + j] = st_t[b, j]
-            wl[na + j] = st_l[b, j]
-            wp[na + j] = st_p[b, j]
-            ws[na + j] = -st_s[b, j] if op == DIFFERENCE else st_s[b, j]
-            wstep[na + j] = 1 if j % 2 == 0 else -1
-            wwhich[na + j] = 1
-        for j in range(1, m):
-            kt, kl, kp, ks, kst, kw = wt[j], wl[j], wp[j], ws[j], wstep[j], wwhich[j]
-            i = j - 1
-            while i >= 0 and wt[i] > kt:
-                wt[i + 1], wl[i + 1], wp[i + 1], ws[i + 1], wstep[i + 1], wwhich[i + 1] = \
-                    wt[i], wl[i], wp[i], ws[i], wstep[i], wwhich[i]
-                i -= 1
-            wt[i + 1], wl[i + 1], wp[i + 1], ws[i + 1], wstep[i + 1], wwhich[i + 1] = kt, kl, kp, ks, kst, kw
-        # Stage 2: inside counting; keep the endpoints where the operation's status changes.
-        ca = 0
-        cb = 0
-        prev = False
-        n = 0
-        for j in range(m):
-            if wwhich[j] == 0:
-                ca += wstep[j]
-            else:
-                cb += wstep[j]
-            ia = ca > 0
-            ib = cb > 0
-            if op == UNION:
-                stv = ia or ib
-            elif op == INTERSECTION:
-                stv = ia and ib
-            else:
-                stv = ia and not ib
-            if stv != prev:
-                wt[n], wl[n], wp[n], ws[n] = wt[j], wl[j], wp[j], ws[j]
-                n += 1
-            prev = stv
+    # Stage 1: the two lists side by side, then a stable insertion sort by t.
+    for j in range(na):
+        wt[j] = st_t[a, j]
+        wl[j] = st_l[a, j]
+        wp[j] = st_p[a, j]
+        ws[j] = st_s[a, j]
+        wstep[j] = 1 if j % 2 == 0 else -1
+        wwhich[j] = 0
+    for j in range(nb):
+        wt[na + j] = st_t[b, j]
+        wl[na + j] = st_l[b, j]
+        wp[na + j] = st_p[b, j]
+        ws[na + j] = -st_s[b, j] if op == DIFFERENCE else st_s[b, j]
+        wstep[na + j] = 1 if j % 2 == 0 else -1
+        wwhich[na + j] = 1
+    for j in range(1, m):
+        kt, kl, kp, ks, kst, kw = wt[j], wl[j], wp[j], ws[j], wstep[j], wwhich[j]
+        i = j - 1
+        while i >= 0 and wt[i] > kt:
+            wt[i + 1], wl[i + 1], wp[i + 1], ws[i + 1], wstep[i + 1], wwhich[i + 1] = \
+                wt[i], wl[i], wp[i], ws[i], wstep[i], wwhich[i]
+            i -= 1
+        wt[i + 1], wl[i + 1], wp[i + 1], ws[i + 1], wstep[i + 1], wwhich[i + 1] = kt, kl, kp, ks, kst, kw
+    # Stage 2: inside counting; keep the endpoints where the operation's status changes.
+    ca = 0
+    cb = 0
+    prev = False
+    n = 0
+    for j in range(m):
+        if wwhich[j] == 0:
+            ca += wstep[j]
+        else:
+            cb += wstep[j]
+        ia = ca > 0
+        ib = cb > 0
+        if op == UNION:
+            stv = ia or ib
+        elif op == INTERSECTION:
+            stv = ia and ib
+        else:
+            stv = ia and not ib
+        if stv != prev:
+            wt[n], wl[n], wp[n], ws[n] = wt[j], wl[j], wp[j], ws[j]
+            n += 1
+        prev = stv
     # Stage 3: regularise -- slivers dropped, rounding-size gaps closed (csg._regularise).
     npair = n // 2
     o = 0
@@ -238,15 +220,8 @@ def csg_hit(prog, start, count, ow, dw, tmin, L_kind, L_xf, L_par, K, ST, W, c, 
     st_t, st_l, st_p, st_s, st_n = ST
     eps16 = REGULARISE_ULPS * (K[3] / 4.0)
     sp = 0
-    q = start
-    while q < start + count:
+    for q in range(start, start + count):
         code = prog[q, 0]
-        skip = prog[q, 2]
-        if skip >= 0 and sp > 0 and (st_n[sp - 1] == 0 or st_t[sp - 1, 0] == np.inf):
-            # An empty left operand of an intersection or difference: the result is empty.
-            st_n[sp - 1] = 0
-            q = start + skip + 1
-            continue
         if code == PUSH:
             leaf = prog[q, 1]
             t0, t1, p0, p1 = _leaf_pair(leaf, ow, dw, L_kind, L_xf, L_par, K, c, p)
@@ -261,7 +236,6 @@ def csg_hit(prog, start, count, ow, dw, tmin, L_kind, L_xf, L_par, K, ST, W, c, 
         else:
             _combine(code, st_t, st_l, st_p, st_s, st_n, sp - 2, sp - 1, sp - 2, W, eps16)
             sp -= 1
-        q += 1
     r = sp - 1
     for j in range(st_n[r]):
         t = st_t[r, j]
@@ -273,25 +247,22 @@ def csg_hit(prog, start, count, ow, dw, tmin, L_kind, L_xf, L_par, K, ST, W, c, 
 
 
 def csg_program(tree) -> list | None:
-    """Postfix rows (code, arg, skip) of an engine CSG tree, or None where a leaf is not compiled."""
+    """Postfix rows (code, arg) of an engine CSG tree, or None where a leaf is not compiled."""
     ops = {"union": UNION, "intersection": INTERSECTION, "difference": DIFFERENCE}
     rows: list = []
 
     def emit(node) -> bool:
         if hasattr(node, "op"):
             for i, ch in enumerate(node.children):
-                first = len(rows)
                 if not emit(ch):
                     return False
                 if i:
-                    rows.append([ops[node.op], 0, -1])
-                    if node.op != "union":
-                        rows[first][2] = len(rows) - 1
+                    rows.append((ops[node.op], 0))
             return True
         sh = node.shape
         if sh.kind not in ("sphere", "cube", "plane") and not (sh.kind == "tapered_cylinder" and not sh.open):
             return False
-        rows.append([PUSH, node.index, -1])
+        rows.append((PUSH, node.index))
         return True
 
-    return [tuple(r) for r in rows] if emit(tree) else None
+    return rows if emit(tree) else None
