@@ -102,6 +102,7 @@ from raycheck.exporters.mitsuba_mesh import (  # re-exported: MeshData, tessella
     _lin, _mat_list, _overlap_groups, _points, _primitive_size, _seam_factor, _sigma_max, _Tess, _union_operands,
     tessellate_primitive,
 )
+from raycheck.exporters.mitsuba_boolean import boolean_mesh
 from raycheck.exporters.mitsuba_xml import _comment_safe, _xml_object, ply_bytes
 from raycheck.tracer.errors import ReferenceFailed, UsageError
 from raycheck.tracer.scene import Material, Node, Scene
@@ -699,70 +700,21 @@ class _Ctx:
                        tess: dict) -> tuple[float, bool]:
         """The union of ``operands`` (CSG subtrees of ``obj``) through manifold3d: (error bound, non-empty).
 
-        ``tess`` maps ``id(leaf)`` to the leaf's tessellation (object space).
+        ``tess`` maps ``id(leaf)`` to the leaf's tessellation (object space). The
+        booleans themselves are remembered by content (exporters/mitsuba_boolean.py).
         """
-        import manifold3d as mf
-
-        origin: dict[int, Node] = {}
-        leaf_bounds: dict[int, tuple[float, float]] = {}
-
-        def boolean(op: str, parts: list):
-            if len(parts) == 1:
-                return parts[0]
-            if op == "union":
-                return mf.Manifold.batch_boolean(parts, mf.OpType.Add)
-            if op == "intersection":
-                return mf.Manifold.batch_boolean(parts, mf.OpType.Intersect)
-            rest = parts[1] if len(parts) == 2 else mf.Manifold.batch_boolean(parts[1:], mf.OpType.Add)
-            return parts[0] - rest
-
-        def build(node: Node):
-            if node.is_csg:
-                return boolean(node.shape, [build(c) for c in node.children])
-            m = np.asarray(node.world_from_object, float)
-            a = _lin(m)
-            t = tess.pop(id(node))
-            v = _points(m, t.vertices)
-            f = t.faces[:, ::-1] if np.linalg.det(a) < 0 else t.faces
-            mesh = mf.Mesh64(vert_properties=np.ascontiguousarray(v, np.float64),
-                             tri_verts=np.ascontiguousarray(f, np.uint64))
-            man = mf.Manifold(mesh)
-            if man.status() != mf.Error.NoError or man.is_empty():
-                raise ReferenceFailed(f"{self.scene.source}: {node.path}: manifold3d cannot use this CSG operand "
-                                      f"({man.status()}); CSG operands must be closed, consistently oriented meshes")
-            man = man.as_original()  # a fresh originalID, reported per triangle run after the booleans
-            origin[man.original_id()] = node
-            smax, cond = _sigma_max(a), _cond(a)
-            leaf_bounds[man.original_id()] = (smax * t.bound, min(math.pi / 2, cond * t.normal_dev))
-            return man
-
-        result = boolean("union", [build(op) for op in operands])
-        mesh = result.to_mesh64()
-        verts = np.asarray(mesh.vert_properties, float)[:, :3]
-        tris = np.asarray(mesh.tri_verts, np.int64)
-        run_index = np.asarray(mesh.run_index, np.int64) // 3  # offsets into tri_verts, 3 per triangle
-        run_ids = np.asarray(mesh.run_original_id, np.int64)
-        del result, mesh
+        res = boolean_mesh(operands, tess, where=f"{self.scene.source}: {obj.path}")
+        verts, tris, tri_leaf = res.verts, res.tris, res.tri_leaf
         if len(tris) == 0:
             return 0.0, False
-        tri_origin = np.empty(len(tris), np.int64)
-        for r in range(len(run_ids)):
-            tri_origin[run_index[r]:run_index[r + 1]] = run_ids[r]
-        bound = 0.0
-        used = sorted(set(int(x) for x in np.unique(tri_origin)))
-        ndev = 0.0
-        for oid in used:
-            if oid in leaf_bounds:
-                bound = max(bound, leaf_bounds[oid][0])
-                ndev = max(ndev, leaf_bounds[oid][1])
+        used = sorted(set(int(x) for x in np.unique(tri_leaf)))
+        bound = max((res.leaf_bounds[k][0] for k in used), default=0.0)
+        ndev = max((res.leaf_bounds[k][1] for k in used), default=0.0)
         if bound > 0.0:
-            bound *= _seam_factor(verts, tris, tri_origin, ndev)
-        for oid in used:
-            leaf = origin.get(oid)
-            if leaf is None:
-                raise ReferenceFailed(f"{self.scene.source}: {obj.path}: manifold3d returned triangles of an "
-                                      "unknown origin")
-            sel = tri_origin == oid
+            bound *= _seam_factor(verts, tris, tri_leaf, ndev)
+        for k in used:
+            leaf = res.leaves[k]
+            sel = tri_leaf == k
             smooth = leaf.shape in ("sphere", "torus", "tapered_cylinder")
             key = f"{base}_{leaf.leaf_index:04d}"
             self.add_mesh(key, _leaf_submesh(leaf, verts, tris[sel], smooth), leaf, i)

@@ -1,0 +1,151 @@
+"""Mesh booleans of tessellated CSG operands through manifold3d, remembered by content.
+
+Why remembered: a suite run exports one scene to Mitsuba several times (the
+plan, the full and the local shading, the direct-light render), with options
+that change the materials but not the geometry, and the booleans are most of
+an export's time (about 1 s for 19_csg_drilled_cube). The result depends only
+on the operands' CSG structure, their transforms and their tessellations, so
+it is keyed by a hash of exactly those: the same input gives the same mesh
+(the exporter stays a pure function), and nothing is written to disk.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from raycheck.exporters.mitsuba_mesh import _cond, _lin, _points, _sigma_max
+from raycheck.tracer.errors import ReferenceFailed
+from raycheck.tracer.scene import Node
+
+__all__ = ["BooleanMesh", "boolean_mesh"]
+
+_MEMO: "OrderedDict[str, BooleanMesh]" = OrderedDict()
+_MEMO_SIZE = 16
+
+
+@dataclass(frozen=True)
+class BooleanMesh:
+    """The union of some CSG operands as one triangle mesh.
+
+    verts : (V, 3) float64, world space; tris : (T, 3) int64
+    tri_leaf : (T,) int64, the position in ``leaves`` of the leaf each triangle comes from
+    leaves : the operands' leaves, in the order the boolean visited them
+    leaf_bounds : per leaf, (error bound in world units, normal deviation in radians)
+    """
+
+    verts: np.ndarray
+    tris: np.ndarray
+    tri_leaf: np.ndarray
+    leaves: tuple
+    leaf_bounds: tuple
+
+
+def _visit(node: Node, out: list) -> None:
+    if node.is_csg:
+        for c in node.children:
+            _visit(c, out)
+    else:
+        out.append(node)
+
+
+def _key(operands: list[Node], tess: dict) -> str:
+    h = hashlib.sha256()
+
+    def walk(node: Node):
+        h.update(node.shape.encode())
+        if node.is_csg:
+            h.update(str(len(node.children)).encode())
+            for c in node.children:
+                walk(c)
+            return
+        t = tess[id(node)]
+        h.update(np.ascontiguousarray(node.world_from_object, float).tobytes())
+        h.update(np.ascontiguousarray(t.vertices, float).tobytes())
+        h.update(np.ascontiguousarray(t.faces, np.int64).tobytes())
+        h.update(repr((float(t.bound), float(t.normal_dev))).encode())
+
+    h.update(str(len(operands)).encode())
+    for op in operands:
+        walk(op)
+    return h.hexdigest()
+
+
+def boolean_mesh(operands: list[Node], tess: dict, *, where: str) -> BooleanMesh:
+    """The union of ``operands`` (CSG subtrees) with their booleans applied, through manifold3d.
+
+    ``tess`` maps ``id(leaf)`` to the leaf's object-space tessellation; ``where``
+    names the object in error messages.
+    """
+    leaves: list[Node] = []
+    for op in operands:
+        _visit(op, leaves)
+    key = _key(operands, tess)
+    hit = _MEMO.get(key)
+    if hit is None:
+        hit = _compute(operands, tess, where=where)
+        _MEMO[key] = hit
+        while len(_MEMO) > _MEMO_SIZE:
+            _MEMO.popitem(last=False)
+    else:
+        _MEMO.move_to_end(key)
+    # The same structure visits its leaves in the same order: positions carry over.
+    return BooleanMesh(hit.verts, hit.tris, hit.tri_leaf, tuple(leaves), hit.leaf_bounds)
+
+
+def _compute(operands: list[Node], tess: dict, *, where: str) -> BooleanMesh:
+    import manifold3d as mf
+
+    leaves: list[Node] = []
+    bounds: list[tuple[float, float]] = []
+    position: dict[int, int] = {}  # manifold3d original id -> leaf position
+
+    def boolean(op: str, parts: list):
+        if len(parts) == 1:
+            return parts[0]
+        if op == "union":
+            return mf.Manifold.batch_boolean(parts, mf.OpType.Add)
+        if op == "intersection":
+            return mf.Manifold.batch_boolean(parts, mf.OpType.Intersect)
+        rest = parts[1] if len(parts) == 2 else mf.Manifold.batch_boolean(parts[1:], mf.OpType.Add)
+        return parts[0] - rest
+
+    def build(node: Node):
+        if node.is_csg:
+            return boolean(node.shape, [build(c) for c in node.children])
+        m = np.asarray(node.world_from_object, float)
+        a = _lin(m)
+        t = tess[id(node)]
+        v = _points(m, t.vertices)
+        f = t.faces[:, ::-1] if np.linalg.det(a) < 0 else t.faces
+        mesh = mf.Mesh64(vert_properties=np.ascontiguousarray(v, np.float64),
+                         tri_verts=np.ascontiguousarray(f, np.uint64))
+        man = mf.Manifold(mesh)
+        if man.status() != mf.Error.NoError or man.is_empty():
+            raise ReferenceFailed(f"{where}: {node.path}: manifold3d cannot use this CSG operand "
+                                  f"({man.status()}); CSG operands must be closed, consistently oriented meshes")
+        man = man.as_original()  # a fresh originalID, reported per triangle run after the booleans
+        position[man.original_id()] = len(leaves)
+        leaves.append(node)
+        bounds.append((_sigma_max(a) * t.bound, min(math.pi / 2, _cond(a) * t.normal_dev)))
+        return man
+
+    result = boolean("union", [build(op) for op in operands])
+    mesh = result.to_mesh64()
+    verts = np.asarray(mesh.vert_properties, float)[:, :3].copy()
+    tris = np.asarray(mesh.tri_verts, np.int64).copy()
+    run_index = np.asarray(mesh.run_index, np.int64) // 3  # offsets into tri_verts, 3 per triangle
+    run_ids = np.asarray(mesh.run_original_id, np.int64)
+    del result, mesh
+    tri_leaf = np.full(len(tris), -1, np.int64)
+    for r in range(len(run_ids)):
+        tri_leaf[run_index[r]:run_index[r + 1]] = position.get(int(run_ids[r]), -1)
+    if np.any(tri_leaf < 0):
+        raise ReferenceFailed(f"{where}: manifold3d returned triangles of an unknown origin")
+    for a in (verts, tris, tri_leaf):
+        a.setflags(write=False)
+    return BooleanMesh(verts, tris, tri_leaf, tuple(leaves), tuple(bounds))
