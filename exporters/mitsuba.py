@@ -714,10 +714,9 @@ class _Ctx:
             bound *= _seam_factor(verts, tris, tri_leaf, ndev)
         for k in used:
             leaf = res.leaves[k]
-            sel = tri_leaf == k
             smooth = leaf.shape in ("sphere", "torus", "tapered_cylinder")
             key = f"{base}_{leaf.leaf_index:04d}"
-            self.add_mesh(key, _leaf_submesh(leaf, verts, tris[sel], smooth), leaf, i)
+            self.add_mesh(key, res.part(k, lambda lf, v, t: _leaf_submesh(lf, v, t, smooth)), leaf, i)
         return bound, True
 
 

@@ -14,7 +14,8 @@ from __future__ import annotations
 import hashlib
 import math
 from collections import OrderedDict
-from dataclasses import dataclass
+import weakref
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -43,6 +44,17 @@ class BooleanMesh:
     tri_leaf: np.ndarray
     leaves: tuple
     leaf_bounds: tuple
+    _parts: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def part(self, k: int, make):
+        """``make(leaf, verts, tris of leaf k)``, made once per content (the per-leaf submesh)."""
+        if k not in self._parts:
+            mesh = make(self.leaves[k], self.verts, self.tris[self.tri_leaf == k])
+            for a in vars(mesh).values():  # shared by later exports: nobody may write to it
+                if isinstance(a, np.ndarray):
+                    a.setflags(write=False)
+            self._parts[k] = mesh
+        return self._parts[k]
 
 
 def _visit(node: Node, out: list) -> None:
@@ -51,6 +63,24 @@ def _visit(node: Node, out: list) -> None:
             _visit(c, out)
     else:
         out.append(node)
+
+
+_DIGESTS: dict = {}  # id(array) -> (weak reference, digest): tessellations are shared (mitsuba_mesh._cached_tess)
+
+
+def _digest(a: np.ndarray) -> bytes:
+    got = _DIGESTS.get(id(a))
+    if got is not None and got[0]() is a:
+        return got[1]
+    d = hashlib.sha256(np.ascontiguousarray(a).tobytes()).digest()
+    try:
+        _DIGESTS[id(a)] = (weakref.ref(a), d)
+    except TypeError:  # not weak-referenceable (a view's base may be): not remembered
+        pass
+    if len(_DIGESTS) > 4096:
+        for key in [k for k, (r, _) in _DIGESTS.items() if r() is None]:
+            del _DIGESTS[key]
+    return d
 
 
 def _key(operands: list[Node], tess: dict) -> str:
@@ -65,8 +95,8 @@ def _key(operands: list[Node], tess: dict) -> str:
             return
         t = tess[id(node)]
         h.update(np.ascontiguousarray(node.world_from_object, float).tobytes())
-        h.update(np.ascontiguousarray(t.vertices, float).tobytes())
-        h.update(np.ascontiguousarray(t.faces, np.int64).tobytes())
+        h.update(_digest(t.vertices))
+        h.update(_digest(t.faces))
         h.update(repr((float(t.bound), float(t.normal_dev))).encode())
 
     h.update(str(len(operands)).encode())
@@ -94,7 +124,7 @@ def boolean_mesh(operands: list[Node], tess: dict, *, where: str) -> BooleanMesh
     else:
         _MEMO.move_to_end(key)
     # The same structure visits its leaves in the same order: positions carry over.
-    return BooleanMesh(hit.verts, hit.tris, hit.tri_leaf, tuple(leaves), hit.leaf_bounds)
+    return BooleanMesh(hit.verts, hit.tris, hit.tri_leaf, tuple(leaves), hit.leaf_bounds, hit._parts)
 
 
 def _compute(operands: list[Node], tess: dict, *, where: str) -> BooleanMesh:
