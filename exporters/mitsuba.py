@@ -446,7 +446,8 @@ def _plane_misses(scene: Scene, m: np.ndarray, half: float, far: float, chunk: i
 
 
 def to_dict(scene: Scene, *, shading: str = "full", spp: int = 1, tolerance: float | None = None,
-            rel_tolerance: float = DEFAULT_REL_TOLERANCE, max_triangles: int = DEFAULT_MAX_TRIANGLES) -> MitsubaExport:
+            rel_tolerance: float = DEFAULT_REL_TOLERANCE, max_triangles: int = DEFAULT_MAX_TRIANGLES,
+            boolean_store=None) -> MitsubaExport:
     """Export ``scene`` as plain data for ``mi.load_dict``.
 
     Parameters
@@ -465,6 +466,10 @@ def to_dict(scene: Scene, *, shading: str = "full", spp: int = 1, tolerance: flo
         ``rel_tolerance`` times each primitive's world size.
     max_triangles : int
         Cap per tessellated primitive (the achieved bound is recorded).
+    boolean_store : callable, optional
+        ``store(key, compute) -> dict of arrays``: where CSG mesh booleans are
+        remembered across processes (exporters/mitsuba_boolean.py); the
+        reference layer passes its disk cache. The export is the same either way.
 
     Raises
     ------
@@ -511,6 +516,7 @@ def to_dict(scene: Scene, *, shading: str = "full", spp: int = 1, tolerance: flo
     materials = [l.material for l in scene.leaves() if l.material is not None]
     exp.radiance_scale = _radiance_scale(materials, shading)
     ctx = _Ctx(scene, exp, centre, radius, tolerance, rel_tolerance, max_triangles, half, far)
+    ctx.store = boolean_store
     for i, obj in enumerate(scene.objects):
         ctx.export_object(i, obj)
     exp.ambient_scale = max([1.0] + [max(a) for a in exp.ambient_albedo.values()])
@@ -538,6 +544,7 @@ class _Ctx:
         self.half = half
         self.far = far
         self.plane_h0 = half / 3.0 ** PLANE_RINGS
+        self.store = None  # CSG booleans across processes (to_dict's boolean_store)
 
     @property
     def sd(self) -> dict:
@@ -703,7 +710,7 @@ class _Ctx:
         ``tess`` maps ``id(leaf)`` to the leaf's tessellation (object space). The
         booleans themselves are remembered by content (exporters/mitsuba_boolean.py).
         """
-        res = boolean_mesh(operands, tess, where=f"{self.scene.source}: {obj.path}")
+        res = boolean_mesh(operands, tess, where=f"{self.scene.source}: {obj.path}", store=self.store)
         verts, tris, tri_leaf = res.verts, res.tris, res.tri_leaf
         if len(tris) == 0:
             return 0.0, False
@@ -714,9 +721,7 @@ class _Ctx:
             bound *= _seam_factor(verts, tris, tri_leaf, ndev)
         for k in used:
             leaf = res.leaves[k]
-            smooth = leaf.shape in ("sphere", "torus", "tapered_cylinder")
-            key = f"{base}_{leaf.leaf_index:04d}"
-            self.add_mesh(key, res.part(k, lambda lf, v, t: _leaf_submesh(lf, v, t, smooth)), leaf, i)
+            self.add_mesh(f"{base}_{leaf.leaf_index:04d}", res.parts[k], leaf, i)
         return bound, True
 
 

@@ -6,7 +6,11 @@ that change the materials but not the geometry, and the booleans are most of
 an export's time (about 1 s for 19_csg_drilled_cube). The result depends only
 on the operands' CSG structure, their transforms and their tessellations, so
 it is keyed by a hash of exactly those: the same input gives the same mesh
-(the exporter stays a pure function), and nothing is written to disk.
+(the exporter stays a pure function). In the process a small memo keeps the
+last results; across processes a caller may pass a ``store`` (the reference
+layer passes its disk cache, reference.cache), keyed also by this module's
+and mitsuba_mesh's sources and manifold3d's version. The per-leaf submeshes
+with their analytic shading normals are part of the result, stored with it.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from raycheck.exporters.mitsuba_mesh import _cond, _lin, _points, _sigma_max
+from raycheck.exporters.mitsuba_mesh import MeshData, _cond, _leaf_submesh, _lin, _points, _sigma_max
 from raycheck.tracer.errors import ReferenceFailed
 from raycheck.tracer.scene import Node
 
@@ -37,6 +41,8 @@ class BooleanMesh:
     tri_leaf : (T,) int64, the position in ``leaves`` of the leaf each triangle comes from
     leaves : the operands' leaves, in the order the boolean visited them
     leaf_bounds : per leaf, (error bound in world units, normal deviation in radians)
+    parts : leaf position -> MeshData, the leaf's triangles with analytic shading normals
+        (smooth leaves) or shared vertices (flat ones), for every leaf that has triangles
     """
 
     verts: np.ndarray
@@ -44,17 +50,10 @@ class BooleanMesh:
     tri_leaf: np.ndarray
     leaves: tuple
     leaf_bounds: tuple
-    _parts: dict = field(default_factory=dict, compare=False, repr=False)
+    parts: dict = field(default_factory=dict, compare=False, repr=False)
 
-    def part(self, k: int, make):
-        """``make(leaf, verts, tris of leaf k)``, made once per content (the per-leaf submesh)."""
-        if k not in self._parts:
-            mesh = make(self.leaves[k], self.verts, self.tris[self.tri_leaf == k])
-            for a in vars(mesh).values():  # shared by later exports: nobody may write to it
-                if isinstance(a, np.ndarray):
-                    a.setflags(write=False)
-            self._parts[k] = mesh
-        return self._parts[k]
+
+SMOOTH = ("sphere", "torus", "tapered_cylinder")
 
 
 def _visit(node: Node, out: list) -> None:
@@ -105,11 +104,28 @@ def _key(operands: list[Node], tess: dict) -> str:
     return h.hexdigest()
 
 
-def boolean_mesh(operands: list[Node], tess: dict, *, where: str) -> BooleanMesh:
+def _source_version() -> str:
+    from pathlib import Path
+
+    h = hashlib.sha256()
+    for mod in ("mitsuba_boolean.py", "mitsuba_mesh.py"):
+        h.update((Path(__file__).parent / mod).read_bytes())
+    try:
+        import manifold3d
+
+        h.update(str(getattr(manifold3d, "__version__", "")).encode())
+    except ImportError:
+        pass
+    return h.hexdigest()[:16]
+
+
+def boolean_mesh(operands: list[Node], tess: dict, *, where: str, store=None) -> BooleanMesh:
     """The union of ``operands`` (CSG subtrees) with their booleans applied, through manifold3d.
 
     ``tess`` maps ``id(leaf)`` to the leaf's object-space tessellation; ``where``
-    names the object in error messages.
+    names the object in error messages. ``store(key, compute)``, if given, returns
+    ``compute()``'s dict of arrays or a stored copy of it (reference.cache.cached's
+    contract).
     """
     leaves: list[Node] = []
     for op in operands:
@@ -117,14 +133,42 @@ def boolean_mesh(operands: list[Node], tess: dict, *, where: str) -> BooleanMesh
     key = _key(operands, tess)
     hit = _MEMO.get(key)
     if hit is None:
-        hit = _compute(operands, tess, where=where)
+        def compute():
+            return _arrays(_compute(operands, tess, where=where))
+
+        arrays = store(f"csg-boolean-{_source_version()}-{key}", compute) if store is not None else compute()
+        hit = _from_arrays(arrays, leaves)
         _MEMO[key] = hit
         while len(_MEMO) > _MEMO_SIZE:
             _MEMO.popitem(last=False)
     else:
         _MEMO.move_to_end(key)
     # The same structure visits its leaves in the same order: positions carry over.
-    return BooleanMesh(hit.verts, hit.tris, hit.tri_leaf, tuple(leaves), hit.leaf_bounds, hit._parts)
+    return BooleanMesh(hit.verts, hit.tris, hit.tri_leaf, tuple(leaves), hit.leaf_bounds, hit.parts)
+
+
+def _arrays(b: BooleanMesh) -> dict:
+    out = {"verts": b.verts, "tris": b.tris, "tri_leaf": b.tri_leaf,
+           "leaf_bounds": np.asarray(b.leaf_bounds, float).reshape(-1, 2)}
+    for k, mesh in b.parts.items():
+        out[f"part{k}_vertices"] = mesh.vertices
+        out[f"part{k}_faces"] = mesh.faces
+        if mesh.normals is not None:
+            out[f"part{k}_normals"] = mesh.normals
+    return out
+
+
+def _from_arrays(a: dict, leaves: list[Node]) -> BooleanMesh:
+    parts = {}
+    for k in range(len(leaves)):
+        if f"part{k}_vertices" in a:
+            parts[k] = MeshData(a[f"part{k}_vertices"], a[f"part{k}_faces"], a.get(f"part{k}_normals"))
+    arrays = [a["verts"], a["tris"], a["tri_leaf"], *(x for m in parts.values() for x in vars(m).values()
+                                                    if isinstance(x, np.ndarray))]
+    for x in arrays:  # shared by every later export in this process: nobody may write to them
+        x.setflags(write=False)
+    return BooleanMesh(a["verts"], a["tris"], a["tri_leaf"], tuple(leaves),
+                       tuple((float(x), float(y)) for x, y in np.asarray(a["leaf_bounds"]).reshape(-1, 2)), parts)
 
 
 def _compute(operands: list[Node], tess: dict, *, where: str) -> BooleanMesh:
@@ -176,6 +220,6 @@ def _compute(operands: list[Node], tess: dict, *, where: str) -> BooleanMesh:
         tri_leaf[run_index[r]:run_index[r + 1]] = position.get(int(run_ids[r]), -1)
     if np.any(tri_leaf < 0):
         raise ReferenceFailed(f"{where}: manifold3d returned triangles of an unknown origin")
-    for a in (verts, tris, tri_leaf):
-        a.setflags(write=False)
-    return BooleanMesh(verts, tris, tri_leaf, tuple(leaves), tuple(bounds))
+    parts = {int(k): _leaf_submesh(leaves[k], verts, tris[tri_leaf == k], leaves[k].shape in SMOOTH)
+             for k in np.unique(tri_leaf)}
+    return BooleanMesh(verts, tris, tri_leaf, tuple(leaves), tuple(bounds), parts)

@@ -350,12 +350,23 @@ def _array_hash(*arrays) -> str:
 _EXPORTS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()  # scene -> {options: export}
 
 
+def _boolean_store(key: str, compute) -> dict:
+    # CSG mesh booleans (exporters/mitsuba_boolean.py) in the disk cache: a warm run skips them.
+    from raycheck.reference.cache import cache_key, cached
+
+    return cached(cache_key(kind="csg-boolean", key=key), compute,
+                  meta={"kind": "csg-boolean", "renderer": "manifold3d"})[0]
+
+
 def export(scene: Scene, **export_options) -> mx.MitsubaExport:
-    """:func:`exporters.mitsuba.to_dict`, remembered per scene object and options (scenes are not mutated)."""
+    """:func:`exporters.mitsuba.to_dict`, remembered per scene object and options (scenes are not mutated).
+
+    CSG mesh booleans are kept in the reference cache (``boolean_store``).
+    """
     key = json.dumps(export_options, sort_keys=True, default=str)
     per_scene = _EXPORTS.setdefault(scene, {})
     if key not in per_scene:
-        per_scene[key] = mx.to_dict(scene, **export_options)
+        per_scene[key] = mx.to_dict(scene, boolean_store=_boolean_store, **export_options)
     return per_scene[key]
 
 
