@@ -326,10 +326,12 @@ def info() -> CacheInfo:
 
 
 def clear() -> tuple[int, int]:
-    """Remove every entry (and left-over temporary files); returns (files removed, bytes freed)."""
+    """Remove every entry (and left-over temporary files, remembered probes); returns (files removed, bytes freed)."""
     root = cache_dir()
     n = freed = 0
-    for path, st in _entries(root) + [(p, None) for p in _temporaries(root, older_than=0.0)]:
+    # Entries, left-over temporaries and remembered Mitsuba probes (reference.mitsuba.select_variant).
+    probes = [(p, None) for p in root.glob("mitsuba-probe-*.json")] if root.is_dir() else []
+    for path, st in _entries(root) + [(p, None) for p in _temporaries(root, older_than=0.0)] + probes:
         try:
             size = st.st_size if st is not None else path.stat().st_size
             path.unlink()

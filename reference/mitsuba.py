@@ -28,6 +28,7 @@ import importlib.util
 import json
 import math
 import os
+import platform
 import re
 import subprocess
 import sys
@@ -160,6 +161,46 @@ def _probe(variant: str, env: dict, timeout: float) -> tuple[bool, str]:
     return True, f"{variant} works (libLLVM {llvm})" if variant != SCALAR_VARIANT else f"{variant} works"
 
 
+def _probe_memo_path(llvm_path: str) -> Path | None:
+    """Where a passed llvm_ad_rgb probe is remembered: keyed by everything the probe depends on."""
+    from importlib.metadata import PackageNotFoundError, version as dist_version
+
+    from raycheck.reference.cache import cache_dir
+
+    try:
+        st = os.stat(os.path.realpath(llvm_path))
+        parts = [dist_version("mitsuba"), dist_version("drjit"), os.path.realpath(llvm_path), str(st.st_size),
+                 str(st.st_mtime_ns), sys.executable, platform.machine(), LLVM_VARIANT]
+    except (OSError, PackageNotFoundError):
+        return None
+    digest = hashlib.sha256("\0".join(parts).encode()).hexdigest()[:24]
+    return cache_dir() / f"mitsuba-probe-{digest}.json"
+
+
+def _remembered_probe(llvm_path: str) -> str | None:
+    path = _probe_memo_path(llvm_path)
+    try:
+        if path is not None and path.is_file() and path.stat().st_size < 4096:
+            why = json.loads(path.read_text()).get("reason")
+            return why if isinstance(why, str) else None
+    except (OSError, ValueError):
+        pass
+    return None
+
+
+def _remember_probe(llvm_path: str, why: str) -> None:
+    path = _probe_memo_path(llvm_path)
+    if path is None:
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".tmp{os.getpid()}")
+        tmp.write_text(json.dumps({"reason": why}))
+        os.replace(tmp, path)
+    except OSError:
+        pass
+
+
 def _mitsuba_installed() -> bool:
     return importlib.util.find_spec("mitsuba") is not None and importlib.util.find_spec("drjit") is not None
 
@@ -175,7 +216,9 @@ def select_variant(*, llvm_path: str | None = None, refresh: bool = False,
         the newest ``libLLVM*.so*`` found (which is then also put into
         ``os.environ`` for anyone importing Dr.Jit later).
     refresh : bool
-        Probe again instead of using this process's earlier decision.
+        Probe again instead of using this process's earlier decision, or a passed
+        llvm_ad_rgb probe remembered in the cache folder for the same Mitsuba,
+        Dr.Jit, libLLVM file and Python.
 
     ``RAYCHECK_MITSUBA_VARIANT`` forces a variant (``scalar_rgb`` skips the
     LLVM probe; any other name must pass the probe).
@@ -211,7 +254,14 @@ def select_variant(*, llvm_path: str | None = None, refresh: bool = False,
     else:
         if forced != SCALAR_VARIANT:
             if llvm_path:
-                ok, why = _probe(LLVM_VARIANT, env, timeout)
+                # A passed probe is remembered on disk for this exact install (the probe costs
+                # about 0.5 s per process); a failed one is probed again every time.
+                why = None if refresh else _remembered_probe(llvm_path)
+                ok = why is not None
+                if not ok:
+                    ok, why = _probe(LLVM_VARIANT, env, timeout)
+                    if ok:
+                        _remember_probe(llvm_path, why)
                 if ok:
                     decision = (LLVM_VARIANT, f"{why} at {llvm_path}")
                     _VARIANTS[key] = decision

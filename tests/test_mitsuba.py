@@ -419,3 +419,28 @@ def test10_direct_render_k_by_k_is_our_sample_grid(mitsuba):
     centre = closed_form(s)[0]
     mixed = ~safe & (np.abs(ref - centre).max(-1) > 1e-2)
     assert mixed.any() and np.median(np.abs(img - ref).max(-1)[mixed]) < np.median(np.abs(img - centre).max(-1)[mixed])
+
+
+def test03b_a_passed_probe_is_remembered_per_install(mitsuba, monkeypatch, tmp_path):
+    # The llvm_ad_rgb probe costs a subprocess; a pass is kept in the cache folder for this exact
+    # Mitsuba, Dr.Jit, libLLVM file and Python, and `raycheck cache clear` forgets it.
+    from raycheck.reference import cache
+
+    path, major = R.find_libllvm()
+    if major < 17:
+        pytest.skip("no libLLVM that llvm_ad_rgb can use")
+    monkeypatch.delenv("RAYCHECK_MITSUBA_VARIANT", raising=False)
+    monkeypatch.setenv("RAYCHECK_CACHE_DIR", str(tmp_path))
+    probes = []
+    real = R._probe
+    monkeypatch.setattr(R, "_probe", lambda *a, **k: probes.append(a[0]) or real(*a, **k))
+    assert R.select_variant(llvm_path=path, refresh=True)[0] == R.LLVM_VARIANT
+    assert probes == [R.LLVM_VARIANT] and list(tmp_path.glob("mitsuba-probe-*.json"))
+    R._VARIANTS.clear()
+    variant, reason = R.select_variant(llvm_path=path)
+    assert variant == R.LLVM_VARIANT and probes == [R.LLVM_VARIANT]  # not probed again
+    cache.clear()
+    assert not list(tmp_path.glob("mitsuba-probe-*.json"))
+    R._VARIANTS.clear()
+    R.select_variant(llvm_path=path)
+    assert probes == [R.LLVM_VARIANT, R.LLVM_VARIANT]
