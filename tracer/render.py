@@ -11,7 +11,7 @@ import numpy as np
 
 from collections import Counter, defaultdict
 
-from ._malloc import reuse_freed_memory
+from ._malloc import gc_paused, reuse_freed_memory
 from .engine import Engine, ObjectStats
 from .errors import RenderError, UsageError
 from .plan import AOV_GROUPS, Plan, make_plan
@@ -204,7 +204,8 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
     plan = plan or make_plan(scene, aovs=aov_groups)
     if aov_groups and plan.aovs != aov_groups:
         plan.aovs = aov_groups
-    eng = Engine(scene, precision=precision, extents=extents, backend=backend)
+    with gc_paused():  # 10^5 objects' records, none of them garbage
+        eng = Engine(scene, precision=precision, extents=extents, backend=backend)
     nc, nr = scene.camera.resolution
     n_lights = len(scene.lights)
     rgb = np.zeros((nr, nc, 3))

@@ -8,8 +8,6 @@ and rejects bad input with a one-line :class:`~tracer.errors.SceneError`.
 
 from __future__ import annotations
 
-import contextlib
-import gc
 import json
 import math
 import os
@@ -24,6 +22,7 @@ import yaml
 from . import transforms as tf
 from .errors import SceneError
 from .limits import check_document, check_render
+from ._malloc import gc_paused
 from .safeio import FileProblem, read_bytes
 from .spec import LIMITS, validate_document
 
@@ -524,28 +523,12 @@ def load_scene(path: str | os.PathLike) -> Scene:
         raise SceneError(file, "", f"cannot read the scene file as UTF-8 text ({e.reason} at byte {e.start})") \
             from None
     p = Path(path)
-    with _gc_paused():
+    with gc_paused():
         doc = _parse_text(text, file, is_json=p.suffix.lower() == ".json")
         scene = scene_from_dict(doc, file=file, base_dir=Path(os.path.realpath(p)).parent)
     return scene
 
 
-@contextlib.contextmanager
-def _gc_paused():
-    """No cyclic garbage collection while a document is parsed and built.
-
-    A 10^4-object scene makes about 10^6 small objects, none of them garbage; the
-    collector would scan the growing heap again and again (measured: a 10^4-sphere
-    file loads in 0.87 s without it, 1.5-1.7 s with it). Cycles made meanwhile are
-    collected after.
-    """
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was:
-            gc.enable()
 
 
 def scene_from_dict(doc: Any, *, file: str = "<dict>", base_dir: str | os.PathLike | None = None) -> Scene:
@@ -556,7 +539,7 @@ def scene_from_dict(doc: Any, *, file: str = "<dict>", base_dir: str | os.PathLi
     render's sizes against the limits table (tracer.limits.check_render, with the
     scene's own samples and no AOVs; callers check again with theirs).
     """
-    with _gc_paused():
+    with gc_paused():
         return _scene_from_dict(doc, file=file, base_dir=base_dir)
 
 
