@@ -98,11 +98,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from raycheck.exporters.mitsuba_mesh import (  # re-exported: MeshData, tessellate_primitive
-    DEFAULT_MAX_TRIANGLES, MeshData, _bounded, _cond, _is_similarity, _keeps_circular, _leaf_box, _leaf_submesh,
+    DEFAULT_MAX_TRIANGLES, MeshData, _bounded, _cond, _is_similarity, _keeps_circular, _leaf_box,
     _lin, _mat_list, _overlap_groups, _points, _primitive_size, _seam_factor, _sigma_max, _Tess, _union_operands,
     tessellate_primitive,
 )
-from raycheck.exporters.mitsuba_boolean import boolean_mesh
+from raycheck.exporters.mitsuba_boolean import boolean_mesh, smooth_mesh
 from raycheck.exporters.mitsuba_xml import _comment_safe, _xml_object, ply_bytes
 from raycheck.tracer.errors import ReferenceFailed, UsageError
 from raycheck.tracer.scene import Material, Node, Scene
@@ -627,9 +627,7 @@ class _Ctx:
             self.add_mesh(base, MeshData(v, f.astype(np.uint32), None), obj, i)
         else:
             t = tessellate_primitive(obj, delta=self.delta_for(obj), max_triangles=self.max_tri)
-            v = _points(m, t.vertices)
-            f = t.faces[:, ::-1] if det < 0 else t.faces
-            self.add_mesh(base, _leaf_submesh(obj, v, f, smooth=True), obj, i)
+            self.add_mesh(base, smooth_mesh(obj, t, flip=det < 0, store=self.store), obj, i)
             return _sigma_max(a) * t.bound
         return 0.0
 

@@ -1,4 +1,5 @@
-"""Mesh booleans of tessellated CSG operands through manifold3d, remembered by content.
+"""Mesh booleans of tessellated CSG operands through manifold3d, remembered by content,
+and likewise the smooth-shaded meshes of lone tessellated primitives.
 
 Why remembered: a suite run exports one scene to Mitsuba several times (the
 plan, the full and the local shading, the direct-light render), with options
@@ -27,10 +28,10 @@ from raycheck.exporters.mitsuba_mesh import MeshData, _cond, _leaf_submesh, _lin
 from raycheck.tracer.errors import ReferenceFailed
 from raycheck.tracer.scene import Node
 
-__all__ = ["BooleanMesh", "boolean_mesh"]
+__all__ = ["BooleanMesh", "boolean_mesh", "smooth_mesh"]
 
-_MEMO: "OrderedDict[str, BooleanMesh]" = OrderedDict()
-_MEMO_SIZE = 16
+_MEMO: OrderedDict = OrderedDict()  # key -> BooleanMesh or MeshData
+_MEMO_SIZE = 32
 
 
 @dataclass(frozen=True)
@@ -223,3 +224,37 @@ def _compute(operands: list[Node], tess: dict, *, where: str) -> BooleanMesh:
     parts = {int(k): _leaf_submesh(leaves[k], verts, tris[tri_leaf == k], leaves[k].shape in SMOOTH)
              for k in np.unique(tri_leaf)}
     return BooleanMesh(verts, tris, tri_leaf, tuple(leaves), tuple(bounds), parts)
+
+
+def smooth_mesh(leaf: Node, t, *, flip: bool, store=None) -> MeshData:
+    """A lone tessellated primitive in world space with analytic shading normals, remembered by content.
+
+    ``t`` is its object-space tessellation; ``flip`` reverses the winding (a
+    transform with a negative determinant). ``store`` as in :func:`boolean_mesh`.
+    """
+    h = hashlib.sha256()
+    h.update(leaf.shape.encode())
+    h.update(repr(sorted((k, v) for k, v in leaf.params.items() if isinstance(v, (int, float, bool, str)))).encode())
+    h.update(np.ascontiguousarray(leaf.world_from_object, float).tobytes())
+    h.update(_digest(t.vertices))
+    h.update(_digest(t.faces))
+    h.update(b"flip" if flip else b"keep")
+    key = "smooth-" + h.hexdigest()
+    hit = _MEMO.get(key)
+    if hit is None:
+        def compute():
+            m = np.asarray(leaf.world_from_object, float)
+            f = t.faces[:, ::-1] if flip else t.faces
+            mesh = _leaf_submesh(leaf, _points(m, t.vertices), f, True)
+            return {"vertices": mesh.vertices, "faces": mesh.faces, "normals": mesh.normals}
+
+        a = store(f"mesh-{_source_version()}-{key}", compute) if store is not None else compute()
+        for x in a.values():
+            x.setflags(write=False)
+        hit = MeshData(a["vertices"], a["faces"], a["normals"])
+        _MEMO[key] = hit
+        while len(_MEMO) > _MEMO_SIZE:
+            _MEMO.popitem(last=False)
+    else:
+        _MEMO.move_to_end(key)
+    return hit
