@@ -360,16 +360,31 @@ def _cache_meta(op: str, variant: str) -> dict:
     return {"kind": f"mitsuba-{op}", "version": f"{version()}, {variant}"}
 
 
+_MESH_DIGESTS: dict = {}  # id(MeshData) -> (weak reference, digest): exports share remembered meshes
+
+
+def _mesh_digest(m) -> str:
+    got = _MESH_DIGESTS.get(id(m))
+    if got is not None and got[0]() is m:
+        return got[1]
+    h = hashlib.sha256()
+    for a in (m.vertices, m.faces, m.normals):
+        if a is not None:
+            h.update(np.ascontiguousarray(a).tobytes())
+            h.update(str(a.shape).encode())
+    digest = h.hexdigest()
+    if all(a is None or not a.flags.writeable for a in (m.vertices, m.faces, m.normals)):
+        # Only meshes nobody can change are remembered (exporters/mitsuba_boolean.py makes them so).
+        _MESH_DIGESTS[id(m)] = (weakref.ref(m), digest)
+        if len(_MESH_DIGESTS) > 4096:
+            for k in [k for k, (r, _) in _MESH_DIGESTS.items() if r() is None]:
+                del _MESH_DIGESTS[k]
+    return digest
+
+
 def _canonical(exp: mx.MitsubaExport) -> str:
     """Canonical JSON of everything that determines Mitsuba's output (mesh arrays by SHA-256)."""
-    meshes = {}
-    for key, m in sorted(exp.meshes.items()):
-        h = hashlib.sha256()
-        for a in (m.vertices, m.faces, m.normals):
-            if a is not None:
-                h.update(np.ascontiguousarray(a).tobytes())
-                h.update(str(a.shape).encode())
-        meshes[key] = h.hexdigest()
+    meshes = {key: _mesh_digest(m) for key, m in sorted(exp.meshes.items())}
     doc = {"scene": exp.scene_dict, "meshes": meshes, "ambient_albedo": exp.ambient_albedo,
            "ambient_light": exp.ambient_light, "background": exp.background,
            "lights": [vars(l) for l in exp.lights], "ambient_scale": exp.ambient_scale,
