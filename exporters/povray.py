@@ -1,14 +1,14 @@
 """Export a :class:`tracer.scene.Scene` to POV-Ray 3.7 scene description language.
 
 The export is a pure function: scene in, SDL text (and a list of what cannot
-be expressed exactly) out. It follows ``shared/notes/povray-3.7.md``:
+be expressed exactly) out. It follows POV-Ray 3.7's conventions, as measured for raycheck:
 
 - Camera: ``location`` = eye, ``direction`` = -N n, ``right`` = 2W u,
   ``up`` = 2H v, written verbatim (no ``look_at``/``angle``), so that with
-  ``-A`` POV-Ray traces exactly our pixel-centre rays (notes section 1); a
+  ``-A`` POV-Ray traces exactly our pixel-centre rays; a
   k x k supersampled reference is the same camera rendered at kW x kH.
 - Every node's ``parent_from_object`` goes out as ``matrix <...>`` (the
-  transpose of the linear part, then the translation; notes section 2), with
+  transpose of the linear part, then the translation), with
   17 significant digits. Identity matrices are left out. Exception: in a
   top-level object holding standalone triangles the CSG nodes get no matrix
   and every leaf its whole ``world_from_object`` (triangle vertices are
@@ -23,7 +23,7 @@ be expressed exactly) out. It follows ``shared/notes/povray-3.7.md``:
   a mesh that is an operand of an intersection or difference needs inside
   tests, which only POV-Ray's ``mesh`` (float32 vertices) with an
   ``inside_vector`` has, and is reported in :attr:`PovExport.float32_leaves`.
-- The finish (notes section 3): ``pigment{rgbt <C, transmit>}``, ``finish{
+- The finish: ``pigment{rgbt <C, transmit>}``, ``finish{
   ambient diffuse phong phong_size reflection brilliance 1 specular 0}``,
   ``interior{ior}`` shared by every leaf of a top-level object (POV-Ray's
   ray interior stack compares interior identities, so the leaves of one CSG
@@ -37,7 +37,7 @@ be expressed exactly) out. It follows ``shared/notes/povray-3.7.md``:
   relative 1e-10/d^2). ``global_settings`` carries ``max_trace_level`` =
   ``render.max_depth`` and ``adc_bailout`` = ``render.adc_bailout``.
 - ``render.transparent_shadows: false`` is reproduced with the coincident-twin
-  trick of notes section 4: a top-level object with a transmitting leaf is
+  trick: a top-level object with a transmitting leaf is
   written ``no_shadow`` and followed by a black twin ``no_image
   no_reflection`` that only shadow rays see.
 
@@ -122,7 +122,7 @@ def _is_identity(m: np.ndarray) -> bool:
 
 
 def _matrix(m: np.ndarray) -> str:
-    """POV-Ray ``matrix`` of a column-vector affine 4x4 (notes section 2)."""
+    """POV-Ray ``matrix`` of a column-vector affine 4x4."""
     m = np.asarray(m, float)
     a = m[:3, :3]
     vals = [a[0, 0], a[1, 0], a[2, 0], a[0, 1], a[1, 1], a[2, 1], a[0, 2], a[1, 2], a[2, 2],

@@ -8,8 +8,8 @@ file" message), ``POVINI`` pointing at an empty INI, every option given
 explicitly, a wall-clock timeout and resource limits (address space, file
 size, no core files).
 
-Sandbox (``shared/notes/povray-3.7.md`` section 9: POV-Ray's own I/O
-restrictions do not work in Debian's build). The strongest mode that works is
+Sandbox (POV-Ray's own I/O
+restrictions do not work in Debian's 3.7 build). The strongest mode that works is
 used, probed once per process; :func:`sandbox_status` says which:
 
 ``namespace``
@@ -186,7 +186,7 @@ def render(scene, *, samples: int | None = 1, timeout: float = DEFAULT_TIMEOUT, 
     scene : tracer.scene.Scene
     samples : int or None
         k; None takes ``scene.render.samples``. k > 1 renders kW x kH with
-        ``-A`` and averages k x k blocks (notes section 10).
+        ``-A`` and averages k x k blocks.
     timeout : float
         Seconds for each POV-Ray process.
     no_cache : bool

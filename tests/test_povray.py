@@ -117,7 +117,7 @@ def test_sandbox_blocks_writes_and_reads_outside_the_run_folder(povray, tmp_path
         r = povray.run_sdl(_writer_sdl("inside.txt"), want=["inside.txt"])
         assert r.outputs["inside.txt"] == b"escaped" and r.sandbox == m
     assert list(outside.iterdir()) == []
-    # control: without the OS sandbox POV-Ray's own restrictions do not stop the write (notes section 9)
+    # control: without the OS sandbox POV-Ray's own restrictions do not stop the write
     monkeypatch.setenv("RAYCHECK_POVRAY_SANDBOX", "off")
     povray.run_sdl(_writer_sdl(str(outside / "unsandboxed.txt")))
     assert (outside / "unsandboxed.txt").read_text() == "escaped"

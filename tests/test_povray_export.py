@@ -126,7 +126,7 @@ def test_camera_vectors_verbatim():
 
 
 def test_matrix_is_the_transpose_plus_translation():
-    """POV-Ray applies q_j = sum_i p_i M[i][j] + M[3][j] (row vectors, notes section 2)."""
+    """POV-Ray applies q_j = sum_i p_i M[i][j] + M[3][j] (row vectors)."""
     scene = scene_from_dict(copy.deepcopy(GOLDEN_SCENES["primitives"]))
     text = to_sdl(scene).text
     for node in scene.objects:
