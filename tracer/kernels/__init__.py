@@ -120,7 +120,7 @@ class CompiledScene:
         self.O = (np.array(o_leaf, np.int64), np.array(o_index, np.int64),
                   np.array(o_lo, dt).reshape(k, 3), np.array(o_hi, dt).reshape(k, 3),
                   np.array(unb, np.int64), np.array(bnd, np.int64), np.array(o_csg, np.int64))
-        self.C = (np.array(c_prog, np.int64).reshape(-1, 2), np.array(c_start, np.int64),
+        self.C = (np.array(c_prog, np.int64).reshape(-1, 3), np.array(c_start, np.int64),
                   np.array(c_count, np.int64), np.array([slots, maxe], np.int64))
         b = np.array(bnd, np.int64)
         top = None

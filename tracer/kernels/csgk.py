@@ -1,8 +1,14 @@
 """Compiled CSG: tracer/csg.py's t-lists, one ray at a time, float64.
 
 A CSG object is a postfix program over its leaves (``prog`` rows
-``(code, arg)``: code 0 pushes the t-list of leaf ``arg``; 1, 2, 3 pop two
-lists and push their union, intersection or difference). combine_all's
+``(code, arg, skip)``: code 0 pushes the t-list of leaf ``arg``; 1, 2, 3 pop
+two lists and push their union, intersection or difference). ``skip`` marks
+the first row of the right operand of an intersection or a difference: the
+row of that operation, relative to the program's start (else -1). Where the
+left operand is empty there, the result is empty and the right operand is
+not evaluated -- exact, since combine gives the empty list there too (an
+earlier version also short-cut the combine of an empty operand; measured, its
+extra branches cost more than they saved). combine_all's
 n-ary fold becomes ``c0 c1 op c2 op ...``. The lists live in a small stack of
 fixed-size rows (``2 * leaves`` endpoints at most: an operation never keeps
 more endpoints than its operands have).
@@ -220,8 +226,14 @@ def csg_hit(prog, start, count, ow, dw, tmin, L_kind, L_xf, L_par, K, ST, W, c, 
     st_t, st_l, st_p, st_s, st_n = ST
     eps16 = REGULARISE_ULPS * (K[3] / 4.0)
     sp = 0
-    for q in range(start, start + count):
+    q = start
+    while q < start + count:
         code = prog[q, 0]
+        if prog[q, 2] >= 0 and (st_n[sp - 1] == 0 or st_t[sp - 1, 0] == np.inf):
+            # An empty left operand of an intersection or difference: so is the result.
+            st_n[sp - 1] = 0
+            q = start + prog[q, 2] + 1
+            continue
         if code == PUSH:
             leaf = prog[q, 1]
             t0, t1, p0, p1 = _leaf_pair(leaf, ow, dw, L_kind, L_xf, L_par, K, c, p)
@@ -236,6 +248,7 @@ def csg_hit(prog, start, count, ow, dw, tmin, L_kind, L_xf, L_par, K, ST, W, c, 
         else:
             _combine(code, st_t, st_l, st_p, st_s, st_n, sp - 2, sp - 1, sp - 2, W, eps16)
             sp -= 1
+        q += 1
     r = sp - 1
     for j in range(st_n[r]):
         t = st_t[r, j]
@@ -247,22 +260,25 @@ def csg_hit(prog, start, count, ow, dw, tmin, L_kind, L_xf, L_par, K, ST, W, c, 
 
 
 def csg_program(tree) -> list | None:
-    """Postfix rows (code, arg) of an engine CSG tree, or None where a leaf is not compiled."""
+    """Postfix rows (code, arg, skip) of an engine CSG tree, or None where a leaf is not compiled."""
     ops = {"union": UNION, "intersection": INTERSECTION, "difference": DIFFERENCE}
     rows: list = []
 
     def emit(node) -> bool:
         if hasattr(node, "op"):
             for i, ch in enumerate(node.children):
+                first = len(rows)
                 if not emit(ch):
                     return False
                 if i:
-                    rows.append((ops[node.op], 0))
+                    rows.append([ops[node.op], 0, -1])
+                    if node.op != "union":
+                        rows[first][2] = len(rows) - 1
             return True
         sh = node.shape
         if sh.kind not in ("sphere", "cube", "plane") and not (sh.kind == "tapered_cylinder" and not sh.open):
             return False
-        rows.append((PUSH, node.index))
+        rows.append([PUSH, node.index, -1])
         return True
 
-    return rows if emit(tree) else None
+    return [tuple(r) for r in rows] if emit(tree) else None

@@ -19,7 +19,7 @@ Scene tables (built by tracer.kernels.CompiledScene):
     L_kind (L,) int64, L_xf (L, 3, 4) working dtype (object_from_world),
     L_par (L, 3) float64 (s, open, z slack | R, r, (R + r)^2 (1 + 1e-9)), L_mesh (L,) int64
     O_leaf (k,) int64, O_index (k,) int64, O_lo, O_hi (k, 3) working dtype, O_csg (k,) int64 (-1, or a program)
-    CSG programs: C_prog (P, 2) int64 (csgk.csg_program rows), C_start, C_count (per program),
+    CSG programs: C_prog (P, 3) int64 (csgk.csg_program rows), C_start, C_count (per program),
                   C_dims (2,) int64: t-list stack rows and endpoints per row
     U (u,) int64: kernel objects without bounds; B (b,) int64: bounded ones
     top BVH: T_lo, T_hi (m, 3) float64, T_first, T_count (m,), T_order (b,) into B
