@@ -41,3 +41,18 @@ def test_thresholds_go_back_after_nested_use():
         _faults_of_second_allocation(n)
         assert _faults_of_second_allocation(n) < (n // resource.getpagesize()) // 20  # still inside the outer one
     assert _faults_of_second_allocation(n) > (n // resource.getpagesize()) // 8
+
+
+def _rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize()
+
+
+def test_memory_kept_during_a_render_is_given_back_after():
+    blocks = 40  # 40 x 4 MiB: freed inside, kept in the heap, returned on exit
+    with reuse_freed_memory():
+        arrays = [np.ones(4 << 17) for _ in range(blocks)]
+        del arrays
+        kept = _rss_bytes()
+    after = _rss_bytes()
+    assert kept - after > (blocks * 4 << 20) // 2, f"RSS {kept >> 20} MiB inside, {after >> 20} MiB after"

@@ -9,9 +9,9 @@ so the next tile page-faults the same memory in again: measured on
 
 :func:`reuse_freed_memory` raises glibc's mmap and trim thresholds for the
 duration of a render, so freed blocks stay in the heap and are reused by
-the next tile. The peak is unchanged (tiles bound it); what is kept after
-the render is trimmed when the thresholds go back. On exit the thresholds
-are set back to glibc's documented defaults (128 KiB); glibc's dynamic
+the next tile. The peak is unchanged (tiles bound it). On exit the thresholds
+are set back to glibc's documented defaults (128 KiB) and ``malloc_trim(0)``
+gives the kept free memory back to the system; glibc's dynamic
 adjustment of the mmap threshold stays off afterwards, which is what any
 mallopt call does. Elsewhere than glibc (musl, macOS) this does nothing.
 """
@@ -42,24 +42,33 @@ _libc = []
 
 def _mallopt():
     if not _libc:
-        fn = None
+        fn, libc = None, None
         try:
             libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-            if hasattr(libc, "mallopt") and hasattr(libc, "gnu_get_libc_version"):
+            if hasattr(libc, "mallopt") and hasattr(libc, "malloc_trim") and hasattr(libc, "gnu_get_libc_version"):
                 fn = libc.mallopt
                 fn.argtypes = [ctypes.c_int, ctypes.c_int]
                 fn.restype = ctypes.c_int
+                libc.malloc_trim.argtypes = [ctypes.c_size_t]
+                libc.malloc_trim.restype = ctypes.c_int
         except OSError:
             fn = None
-        _libc.append(fn)
+        _libc.extend([fn, libc])
     return _libc[0]
 
 
-def _set(mmap_threshold: int, trim_threshold: int) -> None:
+def _libc_handle():
+    _mallopt()
+    return _libc[1]
+
+
+def _set(mmap_threshold: int, trim_threshold: int, *, trim: bool = False) -> None:
     fn = _mallopt()
     if fn is not None:
         fn(_M_MMAP_THRESHOLD, mmap_threshold)
         fn(_M_TRIM_THRESHOLD, trim_threshold)
+        if trim:
+            _libc_handle().malloc_trim(0)
 
 
 @contextmanager
@@ -75,7 +84,7 @@ def reuse_freed_memory():
         with _lock:
             _depth[0] -= 1
             if _depth[0] == 0:
-                _set(_DEFAULT, _DEFAULT)
+                _set(_DEFAULT, _DEFAULT, trim=True)
 
 
 @contextmanager
