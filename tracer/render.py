@@ -255,7 +255,8 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
         else:
             for tile in tiles:
                 collect(job.run(tile))
-    elapsed = time.perf_counter() - t0
+        # Tracing and shading only: building the engine is before t0, giving memory back after this.
+        elapsed = time.perf_counter() - t0
     frame = {"R": rgb[..., 0], "G": rgb[..., 1], "B": rgb[..., 2]}
     if aov_groups:
         if "Z" in aov_groups:
