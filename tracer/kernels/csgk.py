@@ -36,7 +36,7 @@ import math
 import numpy as np
 
 from .._jit import njit
-from .prims import _face, cube_slabs, roots_from_disc, sphere_roots, to_object, to_object_vec
+from .prims import _face, cube_slabs, cylinder_candidates, sphere_roots, to_object, to_object_vec
 
 __all__ = ["csg_hit", "csg_program"]
 
@@ -98,29 +98,7 @@ def _leaf_pair(leaf, ow, dw, L_kind, L_xf, L_par, K, c, p):
         p[1] = _face(af, df > 0) if hit else -1
         return _convex_pair(c, p, 2, eps4)
     # CYLINDER (closed): TaperedCylinder.candidates, columns side, side, base, cap.
-    s = L_par[leaf, 0]
-    zt = L_par[leaf, 2]
-    e = (s - 1.0) * dz
-    F = 1.0 + (s - 1.0) * oz
-    A = dx * dx + dy * dy - e * e
-    B = ox * dx + oy * dy - F * e
-    C = ox * ox + oy * oy - F * F
-    t0, t1 = roots_from_disc(A, B, C, B * B - A * C, K)
-    z = oz + dz * t0
-    if not ((z >= -zt) and (z <= 1 + zt) and math.isfinite(t0)):
-        t0 = INF
-    z = oz + dz * t1
-    if not ((z >= -zt) and (z <= 1 + zt) and math.isfinite(t1)):
-        t1 = INF
-    c[0], c[1] = t0, t1
-    for k in range(2):
-        zc = 0.0 if k == 0 else 1.0
-        rad = 1.0 if k == 0 else s
-        tc = (zc - oz) / dz
-        x = ox + dx * tc
-        y = oy + dy * tc
-        ok = math.isfinite(tc) and (x * x + y * y <= rad * rad) and (rad > 0)
-        c[2 + k] = tc if ok else INF
+    c[0], c[1], c[2], c[3] = cylinder_candidates(ox, oy, oz, dx, dy, dz, L_par[leaf, 0], L_par[leaf, 2])
     for k in range(4):
         p[k] = (0 if k < 2 else k - 1) if math.isfinite(c[k]) else -1
     return _convex_pair(c, p, 4, eps4)

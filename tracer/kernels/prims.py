@@ -162,45 +162,48 @@ def cube_hit(ox, oy, oz, dx, dy, dz, tmin, K):
 
 
 @njit
-def cylinder_hit(ox, oy, oz, dx, dy, dz, tmin, s, is_open, zt, scratch, K):
-    """TaperedCylinder.candidates + Shape.hit: solved in float64, t rounded to the working dtype."""
-    sx, sy, sz = float(ox), float(oy), float(oz)
-    ddx, ddy, ddz = float(dx), float(dy), float(dz)
-    e = (s - 1.0) * ddz
-    F = 1.0 + (s - 1.0) * sz
-    A = ddx * ddx + ddy * ddy - e * e
-    B = sx * ddx + sy * ddy - F * e
-    C = sx * sx + sy * sy - F * F
+def cylinder_candidates(ox, oy, oz, dx, dy, dz, s, zt):
+    """TaperedCylinder.candidates for one float64 object-space ray: t of (side, side, base, cap), inf-padded.
+
+    Shared by the closest-hit test (cylinder_hit) and the CSG t-lists (csgk._leaf_pair).
+    """
+    e = (s - 1.0) * dz
+    F = 1.0 + (s - 1.0) * oz
+    A = dx * dx + dy * dy - e * e
+    B = ox * dx + oy * dy - F * e
+    C = ox * ox + oy * oy - F * F
     t0, t1 = roots_from_disc(A, B, C, B * B - A * C, (0.0, 1.0, INF, 0.0, True))
-    z = sz + ddz * t0
+    z = oz + dz * t0
     if not ((z >= -zt) and (z <= 1 + zt) and math.isfinite(t0)):
         t0 = INF
-    z = sz + ddz * t1
+    z = oz + dz * t1
     if not ((z >= -zt) and (z <= 1 + zt) and math.isfinite(t1)):
         t1 = INF
+    return t0, t1, _disk(ox, oy, oz, dx, dy, dz, 0.0, 1.0), _disk(ox, oy, oz, dx, dy, dz, 1.0, s)
+
+
+@njit
+def _disk(ox, oy, oz, dx, dy, dz, zc, rad):
+    # The base (z = 0, radius 1) or the cap (z = 1, radius s): its t, or inf.
+    tc = (zc - oz) / dz
+    x = ox + dx * tc
+    y = oy + dy * tc
+    ok = math.isfinite(tc) and (x * x + y * y <= rad * rad) and (rad > 0)
+    return tc if ok else INF
+
+
+@njit
+def cylinder_hit(ox, oy, oz, dx, dy, dz, tmin, s, is_open, zt, scratch, K):
+    """TaperedCylinder.candidates + Shape.hit: solved in float64, t rounded to the working dtype."""
+    cand = cylinder_candidates(float(ox), float(oy), float(oz), float(dx), float(dy), float(dz), s, zt)
     best = K[2]
     part = -1
     # Columns in the numpy order (side, side, base, cap): argmin keeps the first minimum.
-    scratch[0] = t0
-    c = scratch[0]
-    if c > tmin and c < best:
-        best, part = c, 0
-    scratch[0] = t1
-    c = scratch[0]
-    if c > tmin and c < best:
-        best, part = c, 0
-    if not is_open:
-        for k in range(2):
-            zc = 0.0 if k == 0 else 1.0
-            rad = 1.0 if k == 0 else s
-            tc = (zc - sz) / ddz
-            x = sx + ddx * tc
-            y = sy + ddy * tc
-            ok = math.isfinite(tc) and (x * x + y * y <= rad * rad) and (rad > 0)
-            scratch[0] = tc if ok else INF
-            c = scratch[0]
-            if c > tmin and c < best:
-                best, part = c, k + 1
+    for k in range(2 if is_open else 4):
+        scratch[0] = cand[k]
+        c = scratch[0]
+        if c > tmin and c < best:
+            best, part = c, max(k - 1, 0)
     return best, part
 
 
