@@ -124,9 +124,9 @@ def finish(mat, lc, inv_sq, sw_all, dist, nl, facing, s, I, lit):
                 I[i, q] += (wd * mat[i, q]) * lcs + sw * lcs
 
 
-def local_shading(integ, h, oo, dd, p, n_out, err, mat, primary, idx):
-    """Integrator._local, compiled: the same (D, N, cos_out, Dn, delta, I)."""
-    n = len(h.t)
+def light_tables(integ, primary):
+    """The lights as the kernels take them: need_rule (L,) int64 (see prepare), positions lq and
+    colours lc (L, 3) float64, inverse-square flags (L,) bool."""
     lights = integ.lights
     nlights = len(lights)
     plan = integ.plan
@@ -136,6 +136,25 @@ def local_shading(integ, h, oo, dd, p, n_out, err, mat, primary, idx):
     lq = np.array([q.astype(float) for q, _, _ in lights], float).reshape(nlights, 3)
     lc = np.array([c for _, c, _ in lights], float).reshape(nlights, 3)
     inv_sq = np.array([b for _, _, b in lights], np.bool_)
+    return need_rule, lq, lc, inv_sq
+
+
+def highlight_weights(mat, facing, c):
+    """ks c^shininess (n, L) where a highlight can be, else 0: in numpy, whose SIMD pow is not libm's."""
+    ks, shin = mat[:, 5], mat[:, 6]
+    sw = np.zeros(c.shape)
+    for k in range(c.shape[1]):
+        j = np.nonzero(facing[:, k] & (c[:, k] > 0) & (ks > 0))[0]
+        with np.errstate(over="ignore", under="ignore"):
+            sw[j, k] = ks[j] * np.power(c[j, k], shin[j])
+    return sw
+
+
+def local_shading(integ, h, oo, dd, p, n_out, err, mat, primary, idx):
+    """Integrator._local, compiled: the same (D, N, cos_out, Dn, delta, I)."""
+    n = len(h.t)
+    nlights = len(integ.lights)
+    need_rule, lq, lc, inv_sq = light_tables(integ, primary)
     D, N, cos_out, Dn, delta, I, Lh, dist, nl, facing, need, f_org, f_dir = prepare_outputs(n, nlights)
     fi = np.finfo(np.float64)
     prepare(np.ascontiguousarray(dd, float), np.ascontiguousarray(p, float), np.ascontiguousarray(n_out, float),
@@ -151,12 +170,7 @@ def local_shading(integ, h, oo, dd, p, n_out, err, mat, primary, idx):
     # The highlight's power in numpy (its pow is not libm's), only where a highlight can be.
     c = np.empty((n, nlights))
     highlight_cos(Dn, Lh, c)
-    ks, shin = mat[:, 5], mat[:, 6]
-    sw = np.zeros((n, nlights))
-    for k in range(nlights):
-        j = np.nonzero(facing[:, k] & (c[:, k] > 0) & (ks > 0))[0]
-        with np.errstate(over="ignore", under="ignore"):
-            sw[j, k] = ks[j] * np.power(c[j, k], shin[j])
+    sw = highlight_weights(mat, facing, c)
     lit = np.empty((n, nlights))
     finish(np.ascontiguousarray(mat), lc, inv_sq, sw, dist, nl, facing, s, I, lit)
     if primary is not None:

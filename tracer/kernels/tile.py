@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from .._jit import njit
-from .shade import finish, highlight_cos, prepare, prepare_outputs
+from .shade import finish, highlight_cos, highlight_weights, light_tables, prepare, prepare_outputs
 from .surface import surface
 from .trace import trace
 
@@ -160,15 +160,7 @@ def direct_stages(integ, o, d, *, primary=None):
     eng = integ.engine
     cs = eng.compiled()
     n = len(o)
-    plan = integ.plan
-    lights = integ.lights
-    nlights = len(lights)
-    lit_aov = primary is not None and "lit" in plan.aovs
-    need_rule = np.array([(1 if (lit_aov or not plan.shade_only_lit_terms) else 0) if plan.feel_lights[k] else -1
-                          for k in range(nlights)], np.int64)
-    lq = np.array([q.astype(float) for q, _, _ in lights], float).reshape(nlights, 3)
-    lc = np.array([c for _, c, _ in lights], float).reshape(nlights, 3)
-    inv_sq = np.array([b for _, _, b in lights], np.bool_)
+    need_rule, lq, lc, inv_sq = light_tables(integ, primary)
     counts = getattr(eng._local, "counts", None)
     if counts is None:
         counts = np.zeros((0, 3), np.int64)
@@ -185,13 +177,7 @@ def direct_stages(integ, o, d, *, primary=None):
         float(feeler_t_max(np.float64)), h_t, h_obj, h_leaf, h_part, h_sign)
     if nf:
         integ.rays["shadow"] += int(nf)
-    # The highlight's power in numpy (its pow is not libm's), only where a highlight can be.
-    ks, shin = mat[:, 5], mat[:, 6]
-    sw = np.zeros(c.shape)
-    for k in range(nlights):
-        j = np.nonzero(facing[:, k] & (c[:, k] > 0) & (ks > 0))[0]
-        with np.errstate(over="ignore", under="ignore"):
-            sw[j, k] = ks[j] * np.power(c[j, k], shin[j])
+    sw = highlight_weights(mat, facing, c)
     lit = np.empty(s.shape)
     finish(mat, lc, inv_sq, sw, dist, nl, facing, s, I, lit)
     hits = Hits(h_t, h_obj, h_leaf, h_part, h_sign)
