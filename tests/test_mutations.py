@@ -2,10 +2,9 @@
 
 Each case runs ``raycheck suite --tracer "python tests/mutants/mutant_tracer.py BUG {scene} -o {out}"``
 on a few small scenes and requires exit status 1 with at least two scenes other than the showcase
-failing; the honest wrapper (``none``) must pass the same scenes. A bug that the suite cannot
-catch yet is marked xfail with the reason (never by weakening the check); an xfail case also runs
-every scene numbered 28 and up. Today every case is expected to pass. docs/mutation-matrix.md is the full bug x scenes
-table (tests/mutants/matrix.py).
+failing; the honest wrapper (``none``) must pass the same scenes. Every case must pass: a new bug
+the suite cannot catch yet is a gap to close, not a case to mark. docs/mutation-matrix.md is the
+full bug x scenes table (tests/mutants/matrix.py).
 
 A fast subset always runs; the whole matrix is marked slow.
 """
@@ -28,23 +27,23 @@ MUTANT = HERE / "mutants" / "mutant_tracer.py"
 SHOWCASE = "26_showcase"
 
 
-# bug -> (scenes, xfail reason or None). Scenes are small ones that the matrix shows catching the bug.
-CASES: dict[str, tuple[list[str], str | None]] = {
-    "camera_fov_vertical": (["02_sphere", "04_cube"], None),
-    "pixel_corners": (["02_sphere", "04_cube"], None),
-    "normals_inverse": (["04_cube", "10_two_lights"], None),
-    "csg_difference_normals": (["38_csg_difference_boxes", "39_csg_difference_planes"], None),
-    "blinn": (["02_sphere", "09_shadow"], None),
-    "shadow_acne": (["09_shadow", "10_two_lights"], None),
-    "feelers_past_light": (["28_occluder_beyond_light", "29_occluder_beyond_light_filtered"], None),
-    "falloff_ignored": (["30_falloff_near_light", "31_falloff_two_lights"], None),
-    "ior_inverted": (["32_refraction_lens", "33_tir_prism"], None),
-    "tir_ignored": (["15_glass_tir", "33_tir_prism"], None),
-    "lit_from_1": (["02_sphere", "04_cube"], None),
-    "z_unnormalised": (["02_sphere", "04_cube"], None),
-    "rows_flipped": (["02_sphere", "04_cube"], None),
-    "ambient_missing": (["02_sphere", "09_shadow"], None),
-    "depth_background": (["36_depth_limit_mirrors", "37_depth_limit_glass"], None),
+# bug -> scenes: small ones that the matrix shows catching the bug.
+CASES: dict[str, list[str]] = {
+    "camera_fov_vertical": ["02_sphere", "04_cube"],
+    "pixel_corners": ["02_sphere", "04_cube"],
+    "normals_inverse": ["04_cube", "10_two_lights"],
+    "csg_difference_normals": ["38_csg_difference_boxes", "39_csg_difference_planes"],
+    "blinn": ["02_sphere", "09_shadow"],
+    "shadow_acne": ["09_shadow", "10_two_lights"],
+    "feelers_past_light": ["28_occluder_beyond_light", "29_occluder_beyond_light_filtered"],
+    "falloff_ignored": ["30_falloff_near_light", "31_falloff_two_lights"],
+    "ior_inverted": ["32_refraction_lens", "33_tir_prism"],
+    "tir_ignored": ["15_glass_tir", "33_tir_prism"],
+    "lit_from_1": ["02_sphere", "04_cube"],
+    "z_unnormalised": ["02_sphere", "04_cube"],
+    "rows_flipped": ["02_sphere", "04_cube"],
+    "ambient_missing": ["02_sphere", "09_shadow"],
+    "depth_background": ["36_depth_limit_mirrors", "37_depth_limit_glass"],
 }
 # The likely cause the suite must print for the bug (reports.diagnosis through the pipeline), where the
 # references' data carry what the rule reads (geometry, shaded renders and shadow verdicts).
@@ -92,19 +91,12 @@ def references():
 
 
 def _params():
-    out = []
-    for bug, (scenes, reason) in CASES.items():
-        marks = [] if bug in FAST else [pytest.mark.slow]
-        if reason:
-            marks.append(pytest.mark.xfail(reason=reason, strict=False))
-        out.append(pytest.param(bug, scenes, reason, id=bug, marks=marks))
-    return out
+    return [pytest.param(bug, scenes, id=bug, marks=[] if bug in FAST else [pytest.mark.slow])
+            for bug, scenes in CASES.items()]
 
 
-@pytest.mark.parametrize("bug, scenes, reason", _params())
-def test_planted_bug_is_caught_by_two_non_showcase_scenes(references, tmp_path, bug, scenes, reason):
-    if reason:
-        scenes = scenes + [s for s in _new_scenes() if s not in scenes]
+@pytest.mark.parametrize("bug, scenes", _params())
+def test_planted_bug_is_caught_by_two_non_showcase_scenes(references, tmp_path, bug, scenes):
     causes: dict = {}
     rc, fails = run_suite_with(bug, scenes, tmp_path, causes)
     catching = [s for s in fails if s != SHOWCASE]
@@ -118,14 +110,14 @@ def test_planted_bug_is_caught_by_two_non_showcase_scenes(references, tmp_path, 
 
 
 def test_honest_wrapper_passes(references, tmp_path):
-    scenes = sorted({s for bug in FAST for s in CASES[bug][0]})
+    scenes = sorted({s for bug in FAST for s in CASES[bug]})
     rc, fails = run_suite_with("none", scenes, tmp_path)
     assert rc == 0 and not fails, fails
 
 
 @pytest.mark.slow
 def test_honest_wrapper_passes_every_matrix_scene(references, tmp_path):
-    scenes = sorted({s for sc, _ in CASES.values() for s in sc} | set(_new_scenes()))
+    scenes = sorted({s for sc in CASES.values() for s in sc} | set(_new_scenes()))
     rc, fails = run_suite_with("none", scenes, tmp_path)
     assert rc == 0 and not fails, fails
 

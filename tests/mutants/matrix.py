@@ -73,8 +73,7 @@ def markdown(results: dict, scenes: list[str]) -> str:
              "Each bug is planted in raycheck's own tracer by `tests/mutants/mutant_tracer.py` and run through "
              "`raycheck suite --tracer` (the path any external tracer takes, EXR output). A bug is *caught* when "
              "the suite exits 1 and at least two scenes other than the showcase fail. "
-             "`tests/test_mutations.py` asserts this for every bug (xfail, with the reason, where the gate or "
-             "scene that catches it is not in the suite yet).", "",
+             "`tests/test_mutations.py` asserts this for every bug.", "",
              "Scenes run: " + ", ".join(f"`{s}`" for s in scenes) + ".", "",
              "`rows_flipped`, `ambient_missing` and `depth_background` are planted beyond the issue's twelve, for "
              "the likely-cause rules (reports/diagnosis.py, tests/test_diagnosis.py); tests/test_mutations.py "
