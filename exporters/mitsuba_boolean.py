@@ -16,6 +16,7 @@ with their analytic shading normals are part of the result, stored with it.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 from collections import OrderedDict
@@ -105,7 +106,9 @@ def _key(operands: list[Node], tess: dict) -> str:
     return h.hexdigest()
 
 
+@functools.lru_cache(maxsize=None)
 def _source_version() -> str:
+    # Read once per process: every stored entry's key carries it.
     from pathlib import Path
 
     h = hashlib.sha256()
