@@ -1,4 +1,5 @@
-"""Real roots of the torus quartic by derivative splitting, in real arithmetic only.
+"""Real roots of polynomials: the stable quadratic formula, and the torus quartic by derivative
+splitting, in real arithmetic only.
 
 The quartic p(t) = t^4 + c3 t^3 + c2 t^2 + c1 t + c0 (monic, in the frame of
 Torus.candidates: unit direction, origin at the closest approach, so every
@@ -6,7 +7,7 @@ real hit lies in [-B, B] with B a little above R + r) is solved in three
 stages, each on intervals where the function it solves is monotone:
 
 1. p'' = 12 t^2 + 6 c3 t + 2 c2: its roots s1 <= s2 by the stable quadratic
-   formula (shapes.solve_quadratic) split [-B, B] into at most 3 pieces on
+   formula (:func:`solve_quadratic`) split [-B, B] into at most 3 pieces on
    which p' is monotone;
 2. p' has at most one root on each piece: found where p' changes sign, by
    bracketed Newton (:func:`refine_roots`) -- the critical points e1..e3 of p;
@@ -34,11 +35,49 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["quartic_roots", "refine_roots", "MAX_STEPS", "BOUND_PAD"]
+__all__ = ["solve_quadratic", "quartic_roots", "refine_roots", "MAX_STEPS", "BOUND_PAD"]
 
 MAX_STEPS = 100  # bisection alone needs about 60 steps to reach an ulp of [-B, B]
 BOUND_PAD = 1.01  # B = BOUND_PAD (R + r): real hits satisfy |t| <= R + r
 STEP_ULPS = 2.0 * np.finfo(np.float64).eps
+
+
+INF = np.inf
+
+
+def solve_quadratic(a, b, c):
+    """Roots of ``a t^2 + 2 b t + c = 0``, stable against cancellation.
+
+    Uses ``q = -(b + sign(b) sqrt(b^2 - a c))`` and the roots ``q / a`` and
+    ``c / q`` (Numerical Recipes 5.6); ``a = 0`` falls out as the linear root.
+
+    Returns
+    -------
+    t0, t1 : (n,) arrays, t0 <= t1; ``inf`` where there is no real root.
+    """
+    disc = b * b - a * c
+    return _roots_from_disc(a, b, c, disc)
+
+
+def _roots_from_disc(a, b, c, disc):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        real = disc >= 0
+        sq = np.sqrt(np.where(real, disc, 0))
+        q = -(b + np.where(b >= 0, sq, -sq))
+        r0 = q / a
+        r1 = c / q
+        # q = 0 only when b = 0 and the discriminant is 0: a double root at
+        # sqrt(-c/a) = 0 (c = 0 too) -- the ray touches the surface at t = 0.
+        r1 = np.where(q == 0, r0, r1)
+        t0 = np.fmin(r0, r1)
+        t1 = np.fmax(r0, r1)
+        bad0 = ~real | ~np.isfinite(t0)
+        bad1 = ~real | ~np.isfinite(t1)
+        t0 = np.where(bad0, INF, t0)
+        t1 = np.where(bad1, INF, t1)
+    # A linear equation (a = 0) leaves one root; keep it first.
+    swap = ~np.isfinite(t0) & np.isfinite(t1)
+    return np.where(swap, t1, t0), np.where(swap, INF, t1)
 
 
 def _p(t, c3, c2, c1, c0):
@@ -126,8 +165,6 @@ def quartic_roots(c3, c2, c1, c0, bound):
     c3, c2, c1, c0 : (m,) float64
     bound : float, B (every root that matters lies in [-B, B])
     """
-    from .shapes import solve_quadratic
-
     m = len(c0)
     B = float(bound)
     # Stage 1: p'' = 0 splits [-B, B] where p' is monotone.

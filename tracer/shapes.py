@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .roots import BOUND_PAD, quartic_roots
+from .roots import BOUND_PAD, _roots_from_disc, quartic_roots, solve_quadratic  # noqa: F401 (re-exported)
 
 __all__ = ["Shape", "Sphere", "Cube", "TaperedCylinder", "Torus", "Plane", "Mesh", "make_shape",
            "solve_quadratic", "slab"]
@@ -27,41 +27,6 @@ __all__ = ["Shape", "Sphere", "Cube", "TaperedCylinder", "Torus", "Plane", "Mesh
 INF = np.inf
 CLUSTER = 32  # triangles per cluster of a large mesh
 CLUSTER_MIN = 256  # meshes with more triangles than this are clustered
-
-
-def solve_quadratic(a, b, c):
-    """Roots of ``a t^2 + 2 b t + c = 0``, stable against cancellation.
-
-    Uses ``q = -(b + sign(b) sqrt(b^2 - a c))`` and the roots ``q / a`` and
-    ``c / q`` (Numerical Recipes 5.6); ``a = 0`` falls out as the linear root.
-
-    Returns
-    -------
-    t0, t1 : (n,) arrays, t0 <= t1; ``inf`` where there is no real root.
-    """
-    disc = b * b - a * c
-    return _roots_from_disc(a, b, c, disc)
-
-
-def _roots_from_disc(a, b, c, disc):
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        real = disc >= 0
-        sq = np.sqrt(np.where(real, disc, 0))
-        q = -(b + np.where(b >= 0, sq, -sq))
-        r0 = q / a
-        r1 = c / q
-        # q = 0 only when b = 0 and the discriminant is 0: a double root at
-        # sqrt(-c/a) = 0 (c = 0 too) -- the ray touches the surface at t = 0.
-        r1 = np.where(q == 0, r0, r1)
-        t0 = np.fmin(r0, r1)
-        t1 = np.fmax(r0, r1)
-        bad0 = ~real | ~np.isfinite(t0)
-        bad1 = ~real | ~np.isfinite(t1)
-        t0 = np.where(bad0, INF, t0)
-        t1 = np.where(bad1, INF, t1)
-    # A linear equation (a = 0) leaves one root; keep it first.
-    swap = ~np.isfinite(t0) & np.isfinite(t1)
-    return np.where(swap, t1, t0), np.where(swap, INF, t1)
 
 
 def slab(o, d, lo, hi):

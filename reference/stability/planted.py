@@ -30,12 +30,12 @@ def naive_sphere_roots(self, o, d):
 
     o, d : (n, 3) object-space origins and directions; returns what ``_roots_from_disc`` returns.
     """
-    from raycheck.tracer import shapes
+    from raycheck.tracer import roots
 
     a = np.einsum("ij,ij->i", d, d)
     b = np.einsum("ij,ij->i", o, d)
     c = np.einsum("ij,ij->i", o, o) - 1.0
-    return shapes._roots_from_disc(a, b, c, b * b - a * c)
+    return roots._roots_from_disc(a, b, c, b * b - a * c)
 
 
 def no_offset(p, t, d, err=None):

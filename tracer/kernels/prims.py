@@ -51,7 +51,7 @@ def dot3(x0, x1, x2, y0, y1, y2, pairwise):
 
 @njit
 def roots_from_disc(a, b, c, disc, K):
-    """shapes._roots_from_disc for one ray: (t0, t1), inf where no root."""
+    """roots._roots_from_disc (tracer/roots.py) for one ray: (t0, t1), inf where no root."""
     INF = K[2]
     real = disc >= 0
     sq = math.sqrt(disc if real else K[0])
