@@ -188,6 +188,27 @@ def test_compiled_csg_regularises_touching_faces(rng):
         assert np.all(inside["N"][:, 0] == 1.0), backend
 
 
+@pytest.mark.parametrize("op", ["union", "intersection", "difference"])
+def test_compiled_csg_breaks_ties_as_numpy(op, rng):
+    # A cube and the same cube stretched along z share their x faces: rays along x meet both
+    # at exactly the same t. csg.combine's stable sort puts the left operand first there, so
+    # its endpoint (its leaf) is the one kept; the compiled merge must keep the same one.
+    objs = [{"shape": "cube"}, {"shape": "cube", "transform": [{"scale": [1, 1, 2]}]}]
+    scene = scene_from_dict({"camera": {"eye": [0, 0, 8], "look_at": [0, 0, 0], "fov": 40, "resolution": [8, 8]},
+                             "lights": [{"position": [3, 3, 3]}], "materials": {"m": {"color": [1, 1, 1]}},
+                             "objects": [{"shape": op, "material": "m", "children": objs}]})
+    n = 400
+    o = np.c_[np.full(n, -5.0), rng.uniform(-0.9, 0.9, (n, 2))]
+    d = np.broadcast_to([1.0, 0.0, 0.0], (n, 3))
+    a = intersect_rays(scene, o, d, backend="numpy")
+    b = intersect_rays(scene, o, d, backend="numba")
+    if op != "difference":
+        assert a["hit"].all()
+        assert np.all(a["leaf"] == a["leaf"][0])  # one operand's face, the same on every ray
+    for k in ("t", "id", "leaf", "N", "P", "err"):
+        assert np.array_equal(a[k], b[k]), k
+
+
 def test_float32_backends_agree_on_hits():
     scene = _small(load_scene(BUILTIN_SUITE / "27_many_objects.yaml"), 64)
     a = render(scene, aovs="id,Z", precision="float32", backend="numpy")

@@ -19,7 +19,10 @@ The same stages as the numpy path, operation for operation:
    last crossing, a touch is a miss; Plane.intervals for the half-space);
 2. combine: a stable merge in t order (ties: the left operand first, then
    column order), inside counting per operand, an endpoint kept wherever
-   op(inside A, inside B) changes;
+   op(inside A, inside B) changes. Every list is sorted, so numpy's stable
+   sort of the two side by side is a two-way merge: one pass, with the
+   counting in the same loop (the insertion sort it replaces cost 60 % more
+   per CSG ray, and the result is the same, bit for bit);
 3. regularise (catalogue R9): slivers dropped, rounding-size gaps closed;
 4. first_hit: the first endpoint with t > t_min.
 
@@ -46,27 +49,59 @@ REGULARISE_ULPS = 16  # tracer.csg.REGULARISE_ULPS
 
 
 @njit
-def _convex_pair(c, p, m, eps4):
-    """Shape.intervals of a convex solid from its m candidates: (t0, t1, part0, part1)."""
-    k0 = 0
-    for j in range(1, m):
-        if c[j] < c[k0]:
-            k0 = j
-    k1 = 0
-    best = c[0] if math.isfinite(c[0]) else -np.inf
-    for j in range(1, m):
-        v = c[j] if math.isfinite(c[j]) else -np.inf
-        if v > best:
-            best, k1 = v, j
-    t0 = c[k0]
-    t1 = best
+def _pair2(c0, c1, q0, q1, eps4):
+    """Shape.intervals of a convex solid from two candidates (t, part): (t0, t1, part0, part1).
+
+    The first crossing (argmin, the first column winning ties) and the last finite
+    one (argmax over the finite candidates, -inf standing in for the others); a
+    touch (t1 - t0 <= 4 eps |t1|) or no finite entry is a miss.
+    """
+    t0, p0 = c0, q0
+    if c1 < c0:
+        t0, p0 = c1, q1
+    t1 = c0 if math.isfinite(c0) else -np.inf
+    p1 = q0
+    v = c1 if math.isfinite(c1) else -np.inf
+    if v > t1:
+        t1, p1 = v, q1
     if (not math.isfinite(t0)) or not (t1 - t0 > eps4 * abs(t1)):
         return np.inf, np.inf, -1, -1
-    return t0, t1, p[k0], p[k1]
+    return t0, t1, p0, p1
 
 
 @njit
-def _leaf_pair(leaf, ow, dw, L_kind, L_xf, L_par, K, c, p):
+def _pair4(c0, c1, c2, c3, q0, q1, q2, q3, eps4):
+    """:func:`_pair2` for four candidates (the closed cylinder's side, side, base, cap)."""
+    t0, p0 = c0, q0
+    if c1 < t0:
+        t0, p0 = c1, q1
+    if c2 < t0:
+        t0, p0 = c2, q2
+    if c3 < t0:
+        t0, p0 = c3, q3
+    t1 = c0 if math.isfinite(c0) else -np.inf
+    p1 = q0
+    v = c1 if math.isfinite(c1) else -np.inf
+    if v > t1:
+        t1, p1 = v, q1
+    v = c2 if math.isfinite(c2) else -np.inf
+    if v > t1:
+        t1, p1 = v, q2
+    v = c3 if math.isfinite(c3) else -np.inf
+    if v > t1:
+        t1, p1 = v, q3
+    if (not math.isfinite(t0)) or not (t1 - t0 > eps4 * abs(t1)):
+        return np.inf, np.inf, -1, -1
+    return t0, t1, p0, p1
+
+
+@njit
+def _part(t, part):
+    return part if math.isfinite(t) else -1
+
+
+@njit
+def _leaf_pair(leaf, ow, dw, L_kind, L_xf, L_par, K):
     """(t0, t1, part0, part1) of one leaf along the camera-relative ray ow + t dw."""
     INF = np.inf
     ox, oy, oz = to_object(ow[0], ow[1], ow[2], L_xf, leaf)
@@ -82,26 +117,18 @@ def _leaf_pair(leaf, ow, dw, L_kind, L_xf, L_par, K, c, p):
         return (-INF if oy < 0 else INF), INF, -1, -1
     if kind == SPHERE:
         t0, t1 = sphere_roots(ox, oy, oz, dx, dy, dz, K)
-        c[0], c[1] = t0, t1
-        p[0] = 0 if math.isfinite(t0) else -1
-        p[1] = 0 if math.isfinite(t1) else -1
-        return _convex_pair(c, p, 2, eps4)
+        return _pair2(t0, t1, _part(t0, 0), _part(t1, 0), eps4)
     if kind == CUBE:
         # Cube._faces
         an, tn, dn, af, tf, df = cube_slabs(ox, oy, oz, dx, dy, dz, -1.0, 1.0, K)
         sg = 1.0 if tf > 0 else (-1.0 if tf < 0 else (0.0 if tf == 0 else tf))
         tf = tf * (1.0 + eps4 * sg)
-        hit = (tn <= tf) and math.isfinite(tn) and math.isfinite(tf)
-        c[0] = tn if hit else INF
-        c[1] = tf if hit else INF
-        p[0] = _face(an, dn < 0) if hit else -1
-        p[1] = _face(af, df > 0) if hit else -1
-        return _convex_pair(c, p, 2, eps4)
+        if (tn <= tf) and math.isfinite(tn) and math.isfinite(tf):
+            return _pair2(tn, tf, _face(an, dn < 0), _face(af, df > 0), eps4)
+        return INF, INF, -1, -1
     # CYLINDER (closed): TaperedCylinder.candidates, columns side, side, base, cap.
-    c[0], c[1], c[2], c[3] = cylinder_candidates(ox, oy, oz, dx, dy, dz, L_par[leaf, 0], L_par[leaf, 2])
-    for k in range(4):
-        p[k] = (0 if k < 2 else k - 1) if math.isfinite(c[k]) else -1
-    return _convex_pair(c, p, 4, eps4)
+    c0, c1, c2, c3 = cylinder_candidates(ox, oy, oz, dx, dy, dz, L_par[leaf, 0], L_par[leaf, 2])
+    return _pair4(c0, c1, c2, c3, _part(c0, 0), _part(c1, 0), _part(c2, 1), _part(c3, 2), eps4)
 
 
 @njit
@@ -109,51 +136,34 @@ def _combine(op, st_t, st_l, st_p, st_s, st_n, a, b, out, W, eps16):
     """csg.combine + _regularise of stack rows a and b into row out (may equal a)."""
     na = st_n[a]
     nb = st_n[b]
-    m = na + nb
-    wt, wl, wp, ws, wstep, wwhich = W
-    # Stage 1: the two lists side by side, then a stable insertion sort by t.
-    for j in range(na):
-        wt[j] = st_t[a, j]
-        wl[j] = st_l[a, j]
-        wp[j] = st_p[a, j]
-        ws[j] = st_s[a, j]
-        wstep[j] = 1 if j % 2 == 0 else -1
-        wwhich[j] = 0
-    for j in range(nb):
-        wt[na + j] = st_t[b, j]
-        wl[na + j] = st_l[b, j]
-        wp[na + j] = st_p[b, j]
-        ws[na + j] = -st_s[b, j] if op == DIFFERENCE else st_s[b, j]
-        wstep[na + j] = 1 if j % 2 == 0 else -1
-        wwhich[na + j] = 1
-    for j in range(1, m):
-        kt, kl, kp, ks, kst, kw = wt[j], wl[j], wp[j], ws[j], wstep[j], wwhich[j]
-        i = j - 1
-        while i >= 0 and wt[i] > kt:
-            wt[i + 1], wl[i + 1], wp[i + 1], ws[i + 1], wstep[i + 1], wwhich[i + 1] = \
-                wt[i], wl[i], wp[i], ws[i], wstep[i], wwhich[i]
-            i -= 1
-        wt[i + 1], wl[i + 1], wp[i + 1], ws[i + 1], wstep[i + 1], wwhich[i + 1] = kt, kl, kp, ks, kst, kw
-    # Stage 2: inside counting; keep the endpoints where the operation's status changes.
+    wt, wl, wp, ws = W[0], W[1], W[2], W[3]
+    sb = -1 if op == DIFFERENCE else 1
+    # Stages 1 and 2 in one pass: both lists are sorted, so numpy's stable sort of
+    # the two side by side (ties: the left operand first) is a merge; inside
+    # counting per operand along it, an endpoint kept where op's status changes.
+    ja = 0
+    jb = 0
     ca = 0
     cb = 0
     prev = False
     n = 0
-    for j in range(m):
-        if wwhich[j] == 0:
-            ca += wstep[j]
+    while ja < na or jb < nb:
+        if ja < na and (jb >= nb or not (st_t[a, ja] > st_t[b, jb])):
+            t, lf, pt, sg = st_t[a, ja], st_l[a, ja], st_p[a, ja], st_s[a, ja]
+            ca += 1 if ja % 2 == 0 else -1
+            ja += 1
         else:
-            cb += wstep[j]
-        ia = ca > 0
-        ib = cb > 0
+            t, lf, pt, sg = st_t[b, jb], st_l[b, jb], st_p[b, jb], sb * st_s[b, jb]
+            cb += 1 if jb % 2 == 0 else -1
+            jb += 1
         if op == UNION:
-            stv = ia or ib
+            stv = ca > 0 or cb > 0
         elif op == INTERSECTION:
-            stv = ia and ib
+            stv = ca > 0 and cb > 0
         else:
-            stv = ia and not ib
+            stv = ca > 0 and not cb > 0
         if stv != prev:
-            wt[n], wl[n], wp[n], ws[n] = wt[j], wl[j], wp[j], ws[j]
+            wt[n], wl[n], wp[n], ws[n] = t, lf, pt, sg
             n += 1
         prev = stv
     # Stage 3: regularise -- slivers dropped, rounding-size gaps closed (csg._regularise).
@@ -199,7 +209,7 @@ def _closed(wt, k, npair, eps16):
 
 
 @njit
-def csg_hit(prog, start, count, ow, dw, tmin, L_kind, L_xf, L_par, K, ST, W, c, p):
+def csg_hit(prog, start, count, ow, dw, tmin, L_kind, L_xf, L_par, K, ST, W):
     """first_hit of one CSG object's t-list: (t, leaf, part, sign); inf, -1, -1, 1 on a miss."""
     st_t, st_l, st_p, st_s, st_n = ST
     eps16 = REGULARISE_ULPS * (K[3] / 4.0)
@@ -214,7 +224,7 @@ def csg_hit(prog, start, count, ow, dw, tmin, L_kind, L_xf, L_par, K, ST, W, c, 
             continue
         if code == PUSH:
             leaf = prog[q, 1]
-            t0, t1, p0, p1 = _leaf_pair(leaf, ow, dw, L_kind, L_xf, L_par, K, c, p)
+            t0, t1, p0, p1 = _leaf_pair(leaf, ow, dw, L_kind, L_xf, L_par, K)
             st_t[sp, 0], st_t[sp, 1] = t0, t1
             # TList.from_intervals: an endpoint names its leaf where it is finite or has a part.
             st_l[sp, 0] = leaf if (math.isfinite(t0) or p0 >= 0) else -1

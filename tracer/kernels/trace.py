@@ -156,10 +156,7 @@ def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, C, out_t, out_obj, 
     slots, maxe = C_dims[0], C_dims[1]
     ST = (np.empty((slots, maxe), out_t.dtype), np.empty((slots, maxe), np.int64), np.empty((slots, maxe), np.int64),
           np.empty((slots, maxe), np.int64), np.empty(slots, np.int64))
-    W = (np.empty(maxe, out_t.dtype), np.empty(maxe, np.int64), np.empty(maxe, np.int64), np.empty(maxe, np.int64),
-         np.empty(maxe, np.int64), np.empty(maxe, np.int64))
-    cc = np.empty(4, out_t.dtype)
-    cp = np.empty(4, np.int64)
+    W = (np.empty(maxe, out_t.dtype), np.empty(maxe, np.int64), np.empty(maxe, np.int64), np.empty(maxe, np.int64))
     nU = len(U)
     nB = len(B)
     INF = K[2]
@@ -255,7 +252,7 @@ def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, C, out_t, out_obj, 
             kind = L_kind[leaf] if cs < 0 else -1
             if cs >= 0:
                 t, leaf, part, sign = csg_hit(C_prog, C_start[cs], C_count[cs], ow, dw, tmn, L_kind, L_xf, L_par, K,
-                                              ST, W, cc, cp)
+                                              ST, W)
             elif kind == PLANE:
                 t, part = plane_hit(ow[0], ow[1], ow[2], dw[0], dw[1], dw[2], L_xf, leaf, tmn, K)
             elif kind == MESH:
