@@ -207,6 +207,30 @@ def test_torus_axis_plane_roots():
     assert np.allclose(iv - 1e4, [[-2.5, -1.5], [1.5, 2.5]], atol=1e-9)
 
 
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_torus_grazing_rays_at_the_tube_edges_hit(backend):
+    # Both backends skip the quartic for rays that cannot reach the tube (the slab |y| <= r, and
+    # not only the hole). The rays that graze it just inside those bounds must still hit: along
+    # the top of the tube 1e-7 below y = r, and up the hole 1e-7 outside rho = R - r. Closed
+    # forms give their entries: at that height the tube spans rho <= R + w, w = sqrt(r^2 - (r - 1e-7)^2),
+    # so the tangent ray enters sqrt((R + w)^2 - R^2) before its tangent point; the ray up the hole
+    # meets the tube's cross-section circle w below y = 0.
+    R, r, e = 1.0, 0.25, 1e-7
+    scene = make_scene([{"shape": "torus", "major_radius": R, "minor_radius": r, "material": "m"}])
+    th = np.linspace(0, 2 * np.pi, 37)[:-1]
+    radial = np.c_[np.cos(th), np.zeros_like(th), np.sin(th)]
+    along = np.c_[-np.sin(th), np.zeros_like(th), np.cos(th)]
+    top = R * radial + [0, r - e, 0]  # tangent points on the top circle, 1e-7 inside
+    o_top, d_top = top - 5 * along, along
+    inner = (R - r + e) * radial  # up through the hole, 1e-7 into the tube's inner side
+    o_in, d_in = inner - [0, 5, 0], np.broadcast_to([0.0, 1.0, 0.0], inner.shape)
+    w = np.sqrt(r * r - (r - e) ** 2)
+    res = intersect_rays(scene, np.r_[o_top, o_in], np.r_[d_top, d_in], backend=backend)
+    assert res["hit"].all()
+    np.testing.assert_allclose(res["t"][:36], 5 - np.sqrt((R + w) ** 2 - R * R), atol=1e-7)
+    np.testing.assert_allclose(res["t"][36:], 5 - w, atol=1e-9)
+
+
 def _uv_sphere(n_lat=24, n_lon=48):
     """A closed triangle mesh of the unit sphere (poles shared), counter-clockwise from outside."""
     verts = [[0, 1, 0]]

@@ -35,10 +35,13 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["solve_quadratic", "quartic_roots", "refine_roots", "MAX_STEPS", "BOUND_PAD"]
+__all__ = ["solve_quadratic", "quartic_roots", "refine_roots", "MAX_STEPS", "BOUND_PAD", "TUBE_PAD"]
 
 MAX_STEPS = 100  # bisection alone needs about 60 steps to reach an ulp of [-B, B]
 BOUND_PAD = 1.01  # B = BOUND_PAD (R + r): real hits satisfy |t| <= R + r
+# The torus's cull (shapes.Torus.candidates): the tube lies in |y| <= r and rho >= R - r;
+# padded by TUBE_PAD (R + r), far above any root's rounding (about 1e-12 of R + r).
+TUBE_PAD = 1e-6
 STEP_ULPS = 2.0 * np.finfo(np.float64).eps
 
 

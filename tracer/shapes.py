@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .roots import BOUND_PAD, _roots_from_disc, quartic_roots, solve_quadratic  # noqa: F401 (re-exported)
+from .roots import BOUND_PAD, TUBE_PAD, _roots_from_disc, quartic_roots, solve_quadratic  # noqa: F401 (re-exported)
 
 __all__ = ["Shape", "Sphere", "Cube", "TaperedCylinder", "Torus", "Plane", "Mesh", "make_shape",
            "solve_quadratic", "slab"]
@@ -351,6 +351,26 @@ class TaperedCylinder(Shape):
         return np.where(part == 1, np.abs(p[:, 2]), np.where(part == 2, np.abs(p[:, 2] - 1.0), side))
 
 
+def _tube_reached(c, n, R, r, near2):
+    """Whether rays c + s n (c the closest approach, n unit; (m, 3) float64) can meet the torus's
+    tube inside its bounding sphere |x|^2 <= near2: (m,) bool. Conservative by TUBE_PAD (R + r)."""
+    pad = TUBE_PAD * (R + r)
+    rt = r + pad
+    rin = R - r - pad
+    with np.errstate(invalid="ignore", divide="ignore"):
+        h = np.sqrt(np.maximum(near2 - np.einsum("ij,ij->i", c, c), 0.0))
+        cy, ny = c[:, 1], n[:, 1]
+        flat = ny == 0
+        sa = np.where(flat, -h, np.maximum(-h, np.minimum((-rt - cy) / ny, (rt - cy) / ny)))
+        sb = np.where(flat, h, np.minimum(h, np.maximum((-rt - cy) / ny, (rt - cy) / ny)))
+        ok = np.where(flat, np.abs(cy) <= rt, sa <= sb)
+        if rin > 0:
+            ra = (c[:, 0] + sa * n[:, 0]) ** 2 + (c[:, 2] + sa * n[:, 2]) ** 2
+            rb = (c[:, 0] + sb * n[:, 0]) ** 2 + (c[:, 2] + sb * n[:, 2]) ** 2
+            ok &= ~(np.maximum(ra, rb) < rin * rin)
+    return ok
+
+
 class Torus(Shape):
     """Around the y axis: (sqrt(x^2 + z^2) - R)^2 + y^2 = r^2."""
 
@@ -376,8 +396,13 @@ class Torus(Shape):
         # quartic (catalogue R2): coefficients stay of unit size far away.
         t_shift = -np.einsum("ij,ij->i", o, dn)
         oc = o + t_shift[:, None] * dn
-        near = np.einsum("ij,ij->i", oc, oc) <= (R + r) ** 2 * (1 + 1e-9)
+        near2 = (R + r) ** 2 * (1 + 1e-9)
+        near = np.einsum("ij,ij->i", oc, oc) <= near2
+        # ... and that meet the tube's padded shell along their chord of it: the slab
+        # |y| <= r, and not only the hole (rho < R - r) while in the slab (rho^2 is
+        # convex along a ray, so its ends decide). The rest have no root to find.
         idx = np.nonzero(near)[0]
+        idx = idx[_tube_reached(oc[idx].astype(np.float64), dn[idx].astype(np.float64), R, r, near2)]
         if len(idx) == 0:
             return out, np.full((n, 4), -1, np.int32)
         ocn = oc[idx].astype(np.float64)

@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from .._jit import njit
-from ..roots import BOUND_PAD, MAX_STEPS, STEP_ULPS  # frozen into the kernels (tracer/_jit.py hashes roots.py)
+from ..roots import BOUND_PAD, MAX_STEPS, STEP_ULPS, TUBE_PAD  # frozen into the kernels (tracer/_jit.py hashes roots.py)
 from .prims import dot3, roots_from_disc
 
 __all__ = ["torus_hit", "torus_candidates"]
@@ -98,6 +98,32 @@ def _quartic_roots(c3, c2, c1, c0, B, out):
 
 
 @njit
+def _tube_reached(cx, cy, cz, nx, ny, nz, R, r, near2):
+    """shapes._tube_reached for one ray: can it meet the tube inside the bounding sphere."""
+    pad = TUBE_PAD * (R + r)
+    rt = r + pad
+    rin = R - r - pad
+    h = math.sqrt(max(near2 - dot3(cx, cy, cz, cx, cy, cz, True), 0.0))
+    if ny == 0:
+        if not (abs(cy) <= rt):
+            return False
+        sa, sb = -h, h
+    else:
+        u = (-rt - cy) / ny
+        v = (rt - cy) / ny
+        sa = max(-h, min(u, v))
+        sb = min(h, max(u, v))
+        if not (sa <= sb):
+            return False
+    if rin > 0:
+        ra = (cx + sa * nx) ** 2 + (cz + sa * nz) ** 2
+        rb = (cx + sb * nx) ** 2 + (cz + sb * nz) ** 2
+        if max(ra, rb) < rin * rin:
+            return False
+    return True
+
+
+@njit
 def torus_candidates(ox, oy, oz, dx, dy, dz, R, r, near2, out):
     """Torus.candidates for one object-space ray (float64): out (4,) the crossings' t, inf-padded.
 
@@ -110,6 +136,8 @@ def torus_candidates(ox, oy, oz, dx, dy, dz, R, r, near2, out):
     t_shift = -dot3(ox, oy, oz, nx, ny, nz, True)
     cx, cy, cz = ox + t_shift * nx, oy + t_shift * ny, oz + t_shift * nz
     if not (dot3(cx, cy, cz, cx, cy, cz, True) <= near2):
+        return
+    if not _tube_reached(cx, cy, cz, nx, ny, nz, R, r, near2):
         return
     k = dot3(cx, cy, cz, cx, cy, cz, True) + R * R - r * r
     a = dot3(cx, cy, cz, nx, ny, nz, True)
