@@ -209,6 +209,32 @@ def test_compiled_csg_breaks_ties_as_numpy(op, rng):
         assert np.array_equal(a[k], b[k]), k
 
 
+def test_compiled_light_tree_keeps_the_continuation_and_depth_limits():
+    # 70 clear ior-1 panes over the left half of a mirror and a glass ball: each pane continues
+    # the ray straight without using depth (up to MAX_CONTINUATIONS = 64 along a path), the mirror
+    # and the ball use it up (max_depth 3), and transmit 0.99 keeps the weights above the bailout.
+    # The compiled tree (tracer/kernels/tree.py) must give the numpy path's image and ray counts.
+    panes = [{"shape": "cube", "material": "pane", "transform": [{"scale": [1.5, 3, 0.01]},
+                                                                 {"translate": [-1.5, 0, 3 - 0.04 * i]}]}
+             for i in range(70)]  # the left half of the picture: 70 panes, the limit stops the paths
+    objs = panes + [{"shape": "sphere", "material": "glass", "transform": [{"translate": [0.9, 0, -1]}]},
+                    {"shape": "cube", "material": "mirror", "transform": [{"scale": [3, 3, 0.05]},
+                                                                          {"translate": [0, 0, -3]}]}]
+    mats = {"pane": {"color": [1, 1, 1], "ambient": 0.02, "diffuse": 0.1, "transmit": 0.99, "ior": 1.0},
+            "glass": {"color": [1, 0.8, 0.8], "ambient": 0.1, "specular": 0.5, "transmit": 0.8, "ior": 1.5},
+            "mirror": {"color": [1, 1, 1], "ambient": 0.05, "diffuse": 0.2, "reflect": 0.8}}
+    scene = scene_from_dict({"camera": {"eye": [0, 0, 8], "look_at": [0, 0, 0], "fov": 30, "resolution": [12, 12]},
+                             "render": {"max_depth": 3},
+                             "lights": [{"position": [4, 4, 6]}], "materials": mats, "objects": objs})
+    a, b = RenderStats(), RenderStats()
+    ia = render(scene, backend="numpy", stats=a, aovs="all")
+    ib = render(scene, backend="numba", stats=b, aovs="all")
+    assert a.rays["continuation"] >= 64 * 60 and a.rays["reflection"] > 0 and a.rays["refraction"] > 0
+    assert a.rays == b.rays
+    for k in ia:
+        assert np.array_equal(ia[k], ib[k]), k
+
+
 def test_float32_backends_agree_on_hits():
     scene = _small(load_scene(BUILTIN_SUITE / "27_many_objects.yaml"), 64)
     a = render(scene, aovs="id,Z", precision="float32", backend="numpy")

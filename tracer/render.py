@@ -325,16 +325,16 @@ class _TileJob:
         rays = pixel_rays
         radiance = integ.radiance
         if eng.backend == "numba":
-            from .kernels.tile import direct_ok, direct_radiance
+            from .kernels.tree import tree_ok, tree_radiance
 
             if type(scene.camera).directions is Camera.directions:
                 # Camera.directions compiled (a camera that brings its own keeps it).
                 from .kernels.camera import pixel_rays as rays
 
-            if direct_ok(integ):
-                # Direct light only: stages 1-4 in one compiled pass (tracer/kernels/tile.py).
+            if tree_ok(integ):
+                # The light tree compiled, a generation at a time (tracer/kernels/tree.py).
                 def radiance(o, d, depth, **kw):
-                    return direct_radiance(integ, o, d, **kw)
+                    return tree_radiance(integ, o, d, **kw)
         try:
             o, d = rays(scene, p0, p1, samples=k)
             info = PrimaryInfo(len(o), self.n_lights, eng.dtype) if (self.aov_groups and k == 1) else None

@@ -139,14 +139,49 @@ def light_tables(integ, primary):
     return need_rule, lq, lc, inv_sq
 
 
+@njit
+def _highlight_inputs(mat, facing, c):
+    """The (hit, light) pairs whose highlight needs a power, in row-major order: their c and
+    shininess (q,), and flat positions (q,) into (n, L)."""
+    n, nl_ = c.shape
+    q = 0
+    for i in range(n):
+        if mat[i, 5] > 0:
+            for k in range(nl_):
+                if facing[i, k] and c[i, k] > 0:
+                    q += 1
+    base = np.empty(q)
+    expo = np.empty(q)
+    pos = np.empty(q, np.int64)
+    q = 0
+    for i in range(n):
+        if mat[i, 5] > 0:
+            for k in range(nl_):
+                if facing[i, k] and c[i, k] > 0:
+                    base[q] = c[i, k]
+                    expo[q] = mat[i, 6]
+                    pos[q] = i * nl_ + k
+                    q += 1
+    return base, expo, pos
+
+
+@njit
+def _highlight_scatter(mat, pw, pos, sw):
+    nl_ = sw.shape[1]
+    for q in range(pos.shape[0]):
+        i = pos[q] // nl_
+        sw[i, pos[q] - i * nl_] = mat[i, 5] * pw[q]
+
+
 def highlight_weights(mat, facing, c):
-    """ks c^shininess (n, L) where a highlight can be, else 0: in numpy, whose SIMD pow is not libm's."""
-    ks, shin = mat[:, 5], mat[:, 6]
+    """ks c^shininess (n, L) where a highlight can be, else 0: the power in numpy, whose SIMD pow
+    is not libm's (one call over every pair that needs it; elementwise, so the same bits as the
+    numpy path's per-light calls)."""
+    base, expo, pos = _highlight_inputs(mat, facing, c)
+    with np.errstate(over="ignore", under="ignore"):
+        pw = np.power(base, expo)
     sw = np.zeros(c.shape)
-    for k in range(c.shape[1]):
-        j = np.nonzero(facing[:, k] & (c[:, k] > 0) & (ks > 0))[0]
-        with np.errstate(over="ignore", under="ignore"):
-            sw[j, k] = ks[j] * np.power(c[j, k], shin[j])
+    _highlight_scatter(mat, pw, pos, sw)
     return sw
 
 
