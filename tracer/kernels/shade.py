@@ -5,15 +5,19 @@ through Engine.occluded / Integrator._transmittance exactly as on the numpy
 path (CSG and tori included, filtered shadows included):
 
 1. :func:`prepare` -- per hit: unit direction D, cos_out, N facing the ray,
-   ambient, the offset delta, the mirror direction Dn, and per light L/|L|,
-   the distance, N.L, facing, whether a feeler is needed, and its origin
-   (tracer.offsets.spawn_ray) and direction;
+   ambient, the offset delta, the mirror direction Dn, and per light the
+   distance, N.L, facing, the highlight's cosine Dn.L/|L|, whether a feeler
+   is needed, and if so its origin (tracer.offsets.spawn_ray) and direction,
+   appended to one compact batch;
 2. the feelers (numpy glue, one batched query per light);
-3. the highlights' powers (numpy: its SIMD pow differs from libm's in the last bit);
+3. the highlights' powers (numpy: its SIMD pow differs from libm's in the last
+   bit), one call over the pairs a kernel gathers (:func:`highlight_weights`);
 4. :func:`finish` -- per hit and light: diffuse and highlight from the
    feeler's transmittance, added in the numpy order.
 
 Every dot product follows np.einsum's float64 order of additions (dot3).
+The per-hit work stays in one loop per stage: a helper called per hit with
+the stage's twenty arrays (tried, inlined or not) made 09_shadow twice as slow.
 """
 
 from __future__ import annotations
@@ -30,10 +34,12 @@ NL_MIN = 1e-10  # shading.NL_MIN
 
 @njit
 def prepare(dd, p, n_out, t, err, mat, amb, lq, need_rule, eps, tiny,
-            D, N, cos_out, Dn, delta, I, Lh, dist, nl, facing, need, f_org, f_dir):
-    n = dd.shape[0]
+            D, N, cos_out, Dn, delta, I, dist, nl, facing, need, c, fo, fd):
+    """Stage 3 and the feelers' rays for n hits (rows of every argument): returns nf, the feelers
+    written to fo, fd (capacity n L, in (hit, light) row-major order, where ``need``)."""
     nlights = lq.shape[0]
-    for i in range(n):
+    nf = 0
+    for i in range(dd.shape[0]):
         dx, dy, dz = dd[i, 0], dd[i, 1], dd[i, 2]
         ln = math.sqrt(dot3(dx, dy, dz, dx, dy, dz, True))
         D0, D1, D2 = dx / ln, dy / ln, dz / ln
@@ -49,15 +55,16 @@ def prepare(dd, p, n_out, t, err, mat, amb, lq, need_rule, eps, tiny,
         kt = mat[i, 8]
         alpha = 1.0 - kt
         ka = mat[i, 3]
-        for c in range(3):
-            I[i, c] = ((alpha * ka) * mat[i, c]) * amb[c]
+        for q in range(3):
+            I[i, q] = ((alpha * ka) * mat[i, q]) * amb[q]
         # tracer.offsets.offset_distance
         mp = max(abs(p[i, 0]), abs(p[i, 1]), abs(p[i, 2]))
         md = max(abs(dx), abs(dy), abs(dz))
         de = ((64 * eps) * (mp + abs(t[i]) * md) + tiny) + 4.0 * err[i]
         delta[i] = de
         w = 2.0 * dot3(D0, D1, D2, N0, N1, N2, True)
-        Dn[i, 0], Dn[i, 1], Dn[i, 2] = D0 - w * N0, D1 - w * N1, D2 - w * N2
+        R0, R1, R2 = D0 - w * N0, D1 - w * N1, D2 - w * N2
+        Dn[i, 0], Dn[i, 1], Dn[i, 2] = R0, R1, R2
         kd = mat[i, 4]
         ks = mat[i, 5]
         for k in range(nlights):
@@ -67,9 +74,10 @@ def prepare(dd, p, n_out, t, err, mat, amb, lq, need_rule, eps, tiny,
             ds = math.sqrt(dot3(L0, L1, L2, L0, L1, L2, True))
             dist[i, k] = ds
             h0, h1, h2 = L0 / ds, L1 / ds, L2 / ds
-            Lh[i, k, 0], Lh[i, k, 1], Lh[i, k, 2] = h0, h1, h2
             v = dot3(N0, N1, N2, h0, h1, h2, True)
             nl[i, k] = v
+            # The highlight's cosine: the mirror direction against L/|L| (shading._local's R.L).
+            c[i, k] = dot3(R0, R1, R2, h0, h1, h2, True)
             fa = v >= NL_MIN
             facing[i, k] = fa
             # need_rule: 0 only where diffuse or specular, 1 wherever facing (plan flags, lit AOV)
@@ -80,28 +88,23 @@ def prepare(dd, p, n_out, t, err, mat, amb, lq, need_rule, eps, tiny,
                 sd = dot3(n0, n1, n2, h0, h1, h2, True)
                 side = 1.0 if sd > 0 else (-1.0 if sd < 0 else 1.0)
                 sdel = side * de
-                for c in range(3):
-                    oc = p[i, c] + sdel * n_out[i, c]
-                    f_org[i, k, c] = oc
-                    f_dir[i, k, c] = lq[k, c] - oc
+                for q in range(3):
+                    oc = p[i, q] + sdel * n_out[i, q]
+                    fo[nf, q] = oc
+                    fd[nf, q] = lq[k, q] - oc
+                nf += 1
+    return nf
 
 
 @njit
 def prepare_outputs(n, nlights):
     """The arrays :func:`prepare` fills, for ``n`` hits and ``nlights`` lights, in its argument order:
-    D, N (n, 3), cos_out (n,), Dn (n, 3), delta (n,), I (n, 3), Lh (n, L, 3), dist, nl (n, L),
-    facing, need (n, L) bool, f_org, f_dir (n, L, 3)."""
+    D, N (n, 3), cos_out (n,), Dn (n, 3), delta (n,), I (n, 3), dist, nl (n, L),
+    facing, need (n, L) bool, c (n, L), fo, fd (n L, 3)."""
     return (np.empty((n, 3)), np.empty((n, 3)), np.empty(n), np.empty((n, 3)), np.empty(n), np.empty((n, 3)),
-            np.empty((n, nlights, 3)), np.empty((n, nlights)), np.empty((n, nlights)),
-            np.empty((n, nlights), np.bool_), np.empty((n, nlights), np.bool_),
-            np.empty((n, nlights, 3)), np.empty((n, nlights, 3)))
-
-
-@njit
-def highlight_cos(Dn, Lh, out):
-    for i in range(Dn.shape[0]):
-        for k in range(Lh.shape[1]):
-            out[i, k] = dot3(Dn[i, 0], Dn[i, 1], Dn[i, 2], Lh[i, k, 0], Lh[i, k, 1], Lh[i, k, 2], True)
+            np.empty((n, nlights)), np.empty((n, nlights)),
+            np.empty((n, nlights), np.bool_), np.empty((n, nlights), np.bool_), np.empty((n, nlights)),
+            np.empty((n * nlights, 3)), np.empty((n * nlights, 3)))
 
 
 @njit
@@ -190,21 +193,20 @@ def local_shading(integ, h, oo, dd, p, n_out, err, mat, primary, idx):
     n = len(h.t)
     nlights = len(integ.lights)
     need_rule, lq, lc, inv_sq = light_tables(integ, primary)
-    D, N, cos_out, Dn, delta, I, Lh, dist, nl, facing, need, f_org, f_dir = prepare_outputs(n, nlights)
+    D, N, cos_out, Dn, delta, I, dist, nl, facing, need, c, fo, fd = prepare_outputs(n, nlights)
     fi = np.finfo(np.float64)
     prepare(np.ascontiguousarray(dd, float), np.ascontiguousarray(p, float), np.ascontiguousarray(n_out, float),
             np.ascontiguousarray(h.t, float), np.ascontiguousarray(err, float), np.ascontiguousarray(mat),
             np.asarray(integ.ambient_light, float), lq, need_rule, float(fi.eps), float(fi.tiny),
-            D, N, cos_out, Dn, delta, I, Lh, dist, nl, facing, need, f_org, f_dir)
-    # The feelers, as the numpy path sends them: one batch per light.
+            D, N, cos_out, Dn, delta, I, dist, nl, facing, need, c, fo, fd)
+    # The feelers, as the numpy path sends them: one batch per light (fo, fd hold them by hit, then light).
     s = facing.astype(float)
+    row = (np.cumsum(need.ravel()) - 1).reshape(need.shape)
     for k in range(nlights):
         j = np.nonzero(need[:, k])[0]
         if len(j):
-            s[j, k] = integ._transmittance(f_org[j, k], f_dir[j, k])
+            s[j, k] = integ._transmittance(fo[row[j, k]], fd[row[j, k]])
     # The highlight's power in numpy (its pow is not libm's), only where a highlight can be.
-    c = np.empty((n, nlights))
-    highlight_cos(Dn, Lh, c)
     sw = highlight_weights(mat, facing, c)
     lit = np.empty((n, nlights))
     finish(np.ascontiguousarray(mat), lc, inv_sq, sw, dist, nl, facing, s, I, lit)

@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from .._jit import njit
-from .shade import finish, highlight_cos, highlight_weights, light_tables, prepare, prepare_outputs
+from .shade import finish, highlight_weights, light_tables, prepare, prepare_outputs
 from .surface import surface
 from .trace import trace
 
@@ -76,26 +76,13 @@ def direct_a(o, d, S, O, T, M, K, C, extents, counts, L_stretch, M_fn, mat_table
     err = np.zeros(m)
     L_kind, L_xf, L_par, L_mesh = S
     surface(oo, dd, t, leaf, part, sign, L_kind, L_xf, L_par, L_stretch, L_mesh, M_fn, M[2], p, n_out, err, True)
-    # Stage 3 and the feelers' rays.
-    D, N, cos_out, Dn, delta, I, Lh, dist, nl, facing, need, f_org, f_dir = prepare_outputs(m, nl_)
-    prepare(dd, p, n_out, t, err, mat, amb, lq, need_rule, eps, tiny, D, N, cos_out, Dn, delta, I, Lh, dist, nl,
-            facing, need, f_org, f_dir)
+    # Stage 3, the feelers' rays (already in one batch) and the highlights' cosines.
+    D, N, cos_out, Dn, delta, I, dist, nl, facing, need, c, fo, fd = prepare_outputs(m, nl_)
+    nf = prepare(dd, p, n_out, t, err, mat, amb, lq, need_rule, eps, tiny, D, N, cos_out, Dn, delta, I, dist, nl,
+                 facing, need, c, fo, fd)
     # Stage 4a: every light's feelers, one any-hit batch (each ray's answer is its own).
-    nf = 0
-    for a in range(m):
-        for k in range(nl_):
-            if need[a, k]:
-                nf += 1
-    fo = np.empty((nf, 3))
-    fd = np.empty((nf, 3))
-    f = 0
-    for a in range(m):
-        for k in range(nl_):
-            if need[a, k]:
-                for q in range(3):
-                    fo[f, q] = f_org[a, k, q]
-                    fd[f, q] = f_dir[a, k, q]
-                f += 1
+    fo = fo[:nf]
+    fd = fd[:nf]
     f_t = np.empty(nf)
     f_obj = np.empty(nf, np.int64)
     f_leaf = np.empty(nf, np.int64)
@@ -111,8 +98,6 @@ def direct_a(o, d, S, O, T, M, K, C, extents, counts, L_stretch, M_fn, mat_table
             if need[a, k]:
                 s[a, k] = 0.0 if f_obj[f] >= 0 else 1.0
                 f += 1
-    c = np.empty((m, nl_))
-    highlight_cos(Dn, Lh, c)
     return idx, mat, p, n_out, I, dist, nl, facing, s, c, nf, D, N, cos_out, Dn, delta
 
 
