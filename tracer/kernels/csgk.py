@@ -48,7 +48,7 @@ PUSH, UNION, INTERSECTION, DIFFERENCE = 0, 1, 2, 3
 REGULARISE_ULPS = 16  # tracer.csg.REGULARISE_ULPS
 
 
-@njit
+@njit(inline="always")
 def _pair2(c0, c1, q0, q1, eps4):
     """Shape.intervals of a convex solid from two candidates (t, part): (t0, t1, part0, part1).
 
@@ -69,7 +69,7 @@ def _pair2(c0, c1, q0, q1, eps4):
     return t0, t1, p0, p1
 
 
-@njit
+@njit(inline="always")
 def _pair4(c0, c1, c2, c3, q0, q1, q2, q3, eps4):
     """:func:`_pair2` for four candidates (the closed cylinder's side, side, base, cap)."""
     t0, p0 = c0, q0
@@ -95,12 +95,12 @@ def _pair4(c0, c1, c2, c3, q0, q1, q2, q3, eps4):
     return t0, t1, p0, p1
 
 
-@njit
+@njit(inline="always")
 def _part(t, part):
     return part if math.isfinite(t) else -1
 
 
-@njit
+@njit(inline="always")
 def _leaf_pair(leaf, ow, dw, L_kind, L_xf, L_par, K):
     """(t0, t1, part0, part1) of one leaf along the camera-relative ray ow + t dw."""
     INF = np.inf

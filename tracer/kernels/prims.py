@@ -49,7 +49,7 @@ def dot3(x0, x1, x2, y0, y1, y2, pairwise):
     return (x0 * y0 + x1 * y1) + x2 * y2
 
 
-@njit
+@njit(inline="always")
 def roots_from_disc(a, b, c, disc, K):
     """roots._roots_from_disc (tracer/roots.py) for one ray: (t0, t1), inf where no root."""
     INF = K[2]
@@ -71,7 +71,7 @@ def roots_from_disc(a, b, c, disc, K):
     return t0, t1
 
 
-@njit
+@njit(inline="always")
 def sphere_roots(ox, oy, oz, dx, dy, dz, K):
     one = K[1]
     pw = K[4]
@@ -87,7 +87,7 @@ def sphere_roots(ox, oy, oz, dx, dy, dz, K):
     return roots_from_disc(a, b, c, disc, K)
 
 
-@njit
+@njit(inline="always")
 def sphere_hit(ox, oy, oz, dx, dy, dz, tmin, K):
     t0, t1 = sphere_roots(ox, oy, oz, dx, dy, dz, K)
     t = t0 if t0 > tmin else (t1 if t1 > tmin else K[2])
@@ -108,7 +108,7 @@ def _slab_axis(o, d, lo, hi, K):
 
 
 # _AXIS_SIDE_TO_FACE of shapes.py: [axis][side (0 low, 1 high)]
-@njit
+@njit(inline="always")
 def cube_slabs(ox, oy, oz, dx, dy, dz, lo, hi, K):
     """The cube's entry and exit: (axis, t, d along it) of the latest entry and the earliest exit.
 
@@ -140,7 +140,7 @@ def _face(axis, high):
     return 4 if high else 5
 
 
-@njit
+@njit(inline="always")
 def cube_hit(ox, oy, oz, dx, dy, dz, tmin, K):
     one = K[1]
     INF = K[2]
@@ -161,7 +161,7 @@ def cube_hit(ox, oy, oz, dx, dy, dz, tmin, K):
     return t, (face_n if first else face_f)
 
 
-@njit
+@njit(inline="always")
 def cylinder_candidates(ox, oy, oz, dx, dy, dz, s, zt):
     """TaperedCylinder.candidates for one float64 object-space ray: t of (side, side, base, cap), inf-padded.
 
@@ -241,7 +241,7 @@ def _edge_ok(e, ex, ey):
     return (e > 0) or ((e == 0) and top_left)
 
 
-@njit
+@njit(inline="always")
 def triangle_t(ax0, ay0, az0, bx0, by0, bz0, cx0, cy0, cz0, kx, ky, kz, sx, sy, sz, o, K):
     """Mesh._test for one ray and one triangle (vertices in the working dtype); inf on a miss.
 

@@ -23,7 +23,7 @@ __all__ = ["torus_hit", "torus_candidates"]
 _K64 = (0.0, 1.0, np.inf, 4 * 2.220446049250313e-16, True)
 
 
-@njit
+@njit(inline="always")
 def _poly(kind, x, c3, c2, c1, c0):
     """p (kind 0), p' (1) or p'' (2) at x, in tracer.roots' Horner order."""
     if kind == 0:
@@ -33,7 +33,7 @@ def _poly(kind, x, c3, c2, c1, c0):
     return (12.0 * x + 6.0 * c3) * x + 2.0 * c2
 
 
-@njit
+@njit(inline="always")
 def _refine(kind, a, b, fa, c3, c2, c1, c0):
     """tracer.roots.refine_roots for one bracket of p (kind 0) or p' (kind 1)."""
     neg_a = fa < 0
@@ -58,7 +58,7 @@ def _refine(kind, a, b, fa, c3, c2, c1, c0):
     return x
 
 
-@njit
+@njit(inline="always")
 def _piece_root(kind, a, b, c3, c2, c1, c0):
     """tracer.roots._pieces for one piece [a, b]: its root, or inf."""
     if not (a < b):
