@@ -131,7 +131,7 @@ def _leaf_pair(leaf, ow, dw, L_kind, L_xf, L_par, K):
     return _pair4(c0, c1, c2, c3, _part(c0, 0), _part(c1, 0), _part(c2, 1), _part(c3, 2), eps4)
 
 
-@njit
+@njit(inline="always")
 def _combine(op, st_t, st_l, st_p, st_s, st_n, a, b, out, W, eps16):
     """csg.combine + _regularise of stack rows a and b into row out (may equal a)."""
     na = st_n[a]
@@ -208,7 +208,7 @@ def _closed(wt, k, npair, eps16):
     return gap and not _sliver(s0, e0, eps16) and not _sliver(s1, e1, eps16)
 
 
-@njit
+@njit(inline="always")
 def csg_hit(prog, start, count, ow, dw, tmin, L_kind, L_xf, L_par, K, ST, W):
     """first_hit of one CSG object's t-list: (t, leaf, part, sign); inf, -1, -1, 1 on a miss."""
     st_t, st_l, st_p, st_s, st_n = ST
