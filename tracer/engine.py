@@ -393,18 +393,15 @@ class Engine:
         """Count extent statistics of this thread's queries into ``sink``: ObjectStats by object
         index (a list, or a defaultdict that makes them on first use).
 
-        ``None`` ends the count (and folds the kernels' counts into the previous sink).
+        ``None`` ends the count. Returns what the compiled kernels counted since the previous
+        call: (objects, 3) int64 -- N, extent hits, primitive tests per object -- or None. They
+        count into one array rather than the sink: at 10^5 objects, an ObjectStats per object
+        and tile cost more than the render.
         """
-        old = getattr(self._local, "sink", None)
         counts = getattr(self._local, "counts", None)
-        if old is not None and counts is not None:
-            for i in np.nonzero(counts[:, 0])[0]:
-                st = old[i]
-                st.rays += int(counts[i, 0])
-                st.extent_hits += int(counts[i, 1])
-                st.primitive_tests += int(counts[i, 2])
         self._local.sink = sink
         self._local.counts = np.zeros((len(self.objects), 3), np.int64) if sink is not None else None
+        return counts
 
     def _stats(self, ob: _Object) -> ObjectStats:
         sink = getattr(self._local, "sink", None)

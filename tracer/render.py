@@ -227,10 +227,11 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
     t0 = time.perf_counter()
     progress_state = [t0, 0]
     rays_total: Counter = Counter()
-    obj_stats: defaultdict = defaultdict(ObjectStats)  # by object index, made on first use
+    obj_stats: defaultdict = defaultdict(ObjectStats)  # by object index, made on first use (numpy path)
+    obj_counts = [None]  # the kernels' counts, (objects, 3), summed over tiles
 
     def collect(res):
-        (p0, p1), col, aov, rays, ostats = res
+        (p0, p1), col, aov, rays, ostats, counts = res
         flat_rgb[p0:p1] = col
         if aov is not None:
             for key, arr in aov.items():
@@ -238,6 +239,8 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
         rays_total.update(rays)
         for i, st in (ostats or {}).items():
             obj_stats[i].add(st)
+        if counts is not None:
+            obj_counts[0] = counts if obj_counts[0] is None else obj_counts[0] + counts
         progress_state[1] += (p1 - p0) / nc
         _progress(progress, progress_state, nr, t0)
 
@@ -278,6 +281,12 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
     if stats is not None:
         stats.rays = dict(rays_total)
         none = ObjectStats()
+        if obj_counts[0] is not None:
+            for i in np.nonzero(obj_counts[0][:, 0])[0]:
+                st = obj_stats[int(i)]
+                st.rays += int(obj_counts[0][i, 0])
+                st.extent_hits += int(obj_counts[0][i, 1])
+                st.primitive_tests += int(obj_counts[0][i, 2])
         stats.objects = [{"object": ob.index, "name": ob.node.name, "bounded": ob.bounded,
                           **obj_stats.get(ob.index, none).summary()} for ob in eng.objects]
         stats.seconds = elapsed
@@ -351,8 +360,8 @@ class _TileJob:
                     radiance(eng.to_local(oc), d.astype(eng.dtype, copy=False), 1, primary=info, kind="aov")
                 aov = _aovs(p1 - p0, info, eng, d)
         finally:
-            eng.stats_sink(None)
-        return tile, col, aov, dict(integ.rays), sink
+            counts = eng.stats_sink(None)
+        return tile, col, aov, dict(integ.rays), sink, counts
 
 
 def _aovs(n_pix, info: PrimaryInfo, eng: Engine, d_world) -> dict:

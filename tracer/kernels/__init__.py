@@ -117,20 +117,34 @@ class CompiledScene:
             o_hi.append(ob.hi)
             (bnd if ob.bounded else unb).append(u)
         k = len(o_leaf)
-        self.O = (np.array(o_leaf, np.int64), np.array(o_index, np.int64),
-                  np.array(o_lo, dt).reshape(k, 3), np.array(o_hi, dt).reshape(k, 3),
-                  np.array(unb, np.int64), np.array(bnd, np.int64), np.array(o_csg, np.int64))
+        o_leaf = np.array(o_leaf, np.int64)
+        o_lo = np.array(o_lo, dt).reshape(k, 3)
+        o_hi = np.array(o_hi, dt).reshape(k, 3)
         self.C = (np.array(c_prog, np.int64).reshape(-1, 3), np.array(c_start, np.int64),
                   np.array(c_count, np.int64), np.array([slots, maxe], np.int64))
         b = np.array(bnd, np.int64)
         top = None
         if len(b):
-            lo, hi = _pad(self.O[2][b].astype(float), self.O[3][b].astype(float), dt)
+            lo, hi = _pad(o_lo[b].astype(float), o_hi[b].astype(float), dt)
             top = build_bvh(lo, hi)
+        # Rows in the order the traversal reads them: the unbounded objects, then the bounded
+        # ones in the hierarchy's leaf order, so that a leaf's objects are neighbours in memory
+        # (at 10^5 objects each indirection was a cache miss). B keeps the scene's order of the
+        # bounded objects, for extents off; the results do not depend on the rows' order (ties
+        # go by object index).
+        u_rows = np.array(unb, np.int64)
+        b_rows = b[top.order] if top is not None else b
+        rows = np.concatenate([u_rows, b_rows]).astype(np.int64)
+        where = np.empty(k, np.int64)
+        where[rows] = np.arange(k)
+        self.O = (o_leaf[rows], np.array(o_index, np.int64)[rows], o_lo[rows], o_hi[rows],
+                  np.arange(len(u_rows), dtype=np.int64), where[b], np.array(o_csg, np.int64)[rows],
+                  np.ascontiguousarray(xf[o_leaf[rows]]) if k else np.zeros((0, 3, 4), dt))
+        # One record per node (one cache line): lo, hi, then first and count as float64.
         if top is None:
-            top_t = (np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1, np.int64), np.zeros(1, np.int64),
-                     np.zeros(0, np.int64))
+            node = np.zeros((1, 8))
         else:
-            top_t = (top.lo, top.hi, top.first, top.count, top.order)
-        self.T = top_t
+            node = np.concatenate([top.lo, top.hi, top.first[:, None].astype(float),
+                                   top.count[:, None].astype(float)], 1)
+        self.T = (np.ascontiguousarray(node),)
         self.top = top

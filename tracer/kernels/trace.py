@@ -18,11 +18,13 @@ cylinders, and float32 tori) is left to the numpy path.
 Scene tables (built by tracer.kernels.CompiledScene):
     L_kind (L,) int64, L_xf (L, 3, 4) working dtype (object_from_world),
     L_par (L, 3) float64 (s, open, z slack | R, r, (R + r)^2 (1 + 1e-9)), L_mesh (L,) int64
-    O_leaf (k,) int64, O_index (k,) int64, O_lo, O_hi (k, 3) working dtype, O_csg (k,) int64 (-1, or a program)
+    O_leaf (k,) int64, O_index (k,) int64, O_lo, O_hi (k, 3) working dtype, O_csg (k,) int64 (-1, or a program),
+    O_xf (k, 3, 4) working dtype (the leaf's object_from_world, beside the object's other fields);
+    rows in traversal order: the u unbounded objects, then the bounded ones in the hierarchy's leaf order
     CSG programs: C_prog (P, 3) int64 (csgk.csg_program rows), C_start, C_count (per program),
                   C_dims (2,) int64: t-list stack rows and endpoints per row
-    U (u,) int64: kernel objects without bounds; B (b,) int64: bounded ones
-    top BVH: T_lo, T_hi (m, 3) float64, T_first, T_count (m,), T_order (b,) into B
+    U (u,) int64: the rows without bounds; B (b,) int64: the bounded rows in the scene's order
+    top BVH: T_node (m, 8) float64, a node per row: lo, hi, first (child, or leaf row - u), count
     meshes: M_v (T, 9) working dtype, M_node (per mesh, first node), M_tri (per mesh, first triangle),
             N_lo, N_hi, N_first, N_count, N_order (all meshes' nodes, local triangle indices)
 """
@@ -78,6 +80,25 @@ def _node_box(o, inv, lo, hi, j):
             continue
         ta = (lo[j, k] - o[k]) * inv[k]
         tb = (hi[j, k] - o[k]) * inv[k]
+        if ta > tb:
+            ta, tb = tb, ta
+        near = max(near, ta)
+        far = min(far, tb)
+    return near, far * (1.0 + 1e-12 * (1.0 if far > 0 else -1.0))
+
+
+@njit
+def _node_box8(o, inv, node, j):
+    """_node_box for a top-level node record (lo in columns 0-2, hi in 3-5)."""
+    near = -np.inf
+    far = np.inf
+    for k in range(3):
+        if inv[k] != inv[k] or math.isinf(inv[k]):
+            if o[k] < node[j, k] or o[k] > node[j, 3 + k]:
+                return np.inf, -np.inf
+            continue
+        ta = (node[j, k] - o[k]) * inv[k]
+        tb = (node[j, 3 + k] - o[k]) * inv[k]
         if ta > tb:
             ta, tb = tb, ta
         near = max(near, ta)
@@ -143,9 +164,9 @@ def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, C, out_t, out_obj, 
     hierarchy's leaves (or, extents off, every bounded object) -- so that the
     primitive tests are written once, inline, with no per-call array passing.
     """
-    O_leaf, O_index, O_lo, O_hi, U, B, O_csg = O
+    O_leaf, O_index, O_lo, O_hi, U, B, O_csg, O_xf = O
     C_prog, C_start, C_count, C_dims = C
-    T_lo, T_hi, T_first, T_count, T_order = T
+    T_node = T[0]
     L_kind, L_xf, L_par, L_mesh = S
     stats = counts.shape[0] > 0
     scratch = np.empty(1, out_t.dtype)
@@ -193,26 +214,26 @@ def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, C, out_t, out_obj, 
                 u = B[bi]
                 bi += 1
             elif q < qend:
-                u = B[T_order[q]]
+                u = nU + q
                 q += 1
                 boxed = True
             elif sp > 0 and not done:
                 sp -= 1
                 nd = stack[sp]
-                near, far = _node_box(ow64, inv64, T_lo, T_hi, nd)
+                near, far = _node_box8(ow64, inv64, T_node, nd)
                 if not (near <= far and far > tmn and near <= best):
                     continue
-                cnt = T_count[nd]
+                cnt = int(T_node[nd, 7])
                 if cnt == 0:
-                    lc = T_first[nd]
+                    lc = int(T_node[nd, 6])
                     if sp + 2 > STACK:
                         continue
                     # Nearest child first: the one whose box centre comes first along the ray.
                     cl = 0.0
                     cr = 0.0
                     for k in range(3):
-                        cl += (T_lo[lc, k] + T_hi[lc, k]) * dw[k]
-                        cr += (T_lo[lc + 1, k] + T_hi[lc + 1, k]) * dw[k]
+                        cl += (T_node[lc, k] + T_node[lc, 3 + k]) * dw[k]
+                        cr += (T_node[lc + 1, k] + T_node[lc + 1, 3 + k]) * dw[k]
                     if cl <= cr:
                         stack[sp] = lc + 1
                         stack[sp + 1] = lc
@@ -221,7 +242,7 @@ def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, C, out_t, out_obj, 
                         stack[sp + 1] = lc + 1
                     sp += 2
                 else:
-                    q = T_first[nd]
+                    q = int(T_node[nd, 6])
                     qend = q + cnt
                 continue
             else:
@@ -258,8 +279,8 @@ def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, C, out_t, out_obj, 
             elif kind == MESH:
                 t, part = _mesh_hit(L_mesh[leaf], ow, dw, L_xf, leaf, tmn, best, any_hit, M, K, mstack)
             else:
-                ox, oy, oz = to_object(ow[0], ow[1], ow[2], L_xf, leaf)
-                dx, dy, dz = to_object_vec(dw[0], dw[1], dw[2], L_xf, leaf)
+                ox, oy, oz = to_object(ow[0], ow[1], ow[2], O_xf, u)
+                dx, dy, dz = to_object_vec(dw[0], dw[1], dw[2], O_xf, u)
                 if kind == SPHERE:
                     t, part = sphere_hit(ox, oy, oz, dx, dy, dz, tmn, K)
                 elif kind == CUBE:
