@@ -1,21 +1,20 @@
-"""One compiled pass per tile for direct lighting only: primary hit to local shading.
+"""One compiled pass per batch of rays: nearest hit to local shading (stages 1-4).
 
-Where a scene needs no second generation of rays (no reflection, no
-refraction, binary shadows, float64, every object compiled), the light tree
-is one level deep and Integrator.radiance reduces to its stages 1-4. This
-module runs them without the numpy glue between the stages:
+Where every stage can run compiled (binary shadows, float64, every object
+compiled), this module runs Integrator.radiance's stages 1-4 for a batch of
+rays without numpy glue between them:
 
 1. :func:`direct_a` -- the nearest hits (trace), the hit records of the
-   winners (surface), stage 3 and the feeler set-up (shade.prepare), every
-   light's shadow feelers as one any-hit batch (trace), and the highlights'
-   cosines;
+   winners (surface), stage 3, the feeler set-up and the highlights' cosines
+   (shade.prepare), and every light's shadow feelers as one any-hit batch
+   (trace);
 2. the highlights' powers in numpy (its SIMD pow differs from libm's in the
    last bit, as in shade.local_shading);
-3. stage 4 (shade.finish), and the background for misses.
+3. stage 4 (shade.finish).
 
-Integrator.radiance takes its stages 1-4 from :func:`direct_stages` at every
-depth wherever the kernels can (reflection and refraction then follow in
-numpy); :func:`direct_radiance` is the whole of a one-level light tree.
+tracer/kernels/tree.py runs it for every generation of the light tree (the
+renderer's path); Integrator.radiance takes its stages 1-4 from
+:func:`direct_stages` at every depth when called on its own.
 
 The same kernels as the staged path, on the same values in the same order:
 the image is bit-identical (tests/test_backends.py renders both).
@@ -30,7 +29,7 @@ from .shade import finish, highlight_weights, light_tables, prepare, prepare_out
 from .surface import surface
 from .trace import trace
 
-__all__ = ["direct_ok", "direct_radiance", "direct_stages", "stages_ok"]
+__all__ = ["direct_stages", "stages_ok"]
 
 
 @njit
@@ -99,29 +98,6 @@ def direct_a(o, d, S, O, T, M, K, C, extents, counts, L_stretch, M_fn, mat_table
                 s[a, k] = 0.0 if f_obj[f] >= 0 else 1.0
                 f += 1
     return idx, mat, p, n_out, I, dist, nl, facing, s, c, nf, D, N, cos_out, Dn, delta
-
-
-def direct_ok(integ, record=None) -> bool:
-    """Whether Integrator.radiance at depth 1 is stages 1-4 only, all compiled."""
-    eng = integ.engine
-    plan = integ.plan
-    return (record is None and eng.backend == "numba" and eng.dtype == np.float64 and integ.max_depth >= 1
-            and not plan.reflection and not plan.refraction and not integ.transparent_shadows
-            and not eng.compiled().deferred)
-
-
-def direct_radiance(integ, o, d, *, kind: str = "primary", primary=None) -> np.ndarray:
-    """Integrator.radiance(o, d, 1) for scenes where :func:`direct_ok`: colour (n, 3) float64."""
-    n = len(o)
-    color = np.zeros((n, 3))
-    if n == 0:
-        return color
-    integ.rays[kind] += n
-    integ._check_limits(n)
-    hits, idx, p, n_out, mat, D, N, cos_out, Dn, delta, I = direct_stages(integ, o, d, primary=primary)
-    color[:] = np.asarray(integ.background, float)
-    color[idx] = I
-    return color
 
 
 def stages_ok(integ, record=None) -> bool:
