@@ -459,10 +459,13 @@ class Engine:
 
             cs = self.compiled()
             kind, xf, par, mesh_of = cs.S
-            surface(np.ascontiguousarray(o, self.dtype), np.ascontiguousarray(d, self.dtype),
+            rows = np.nonzero(hit)[0]
+            pc, nc, ec = p[rows], n_out[rows], err[rows]
+            surface(rows, np.ascontiguousarray(o, self.dtype), np.ascontiguousarray(d, self.dtype),
                     np.ascontiguousarray(hits.t, self.dtype), np.ascontiguousarray(hits.leaf, np.int64),
                     np.ascontiguousarray(hits.part, np.int64), np.ascontiguousarray(hits.sign, np.int8),
-                    kind, xf, par, cs.stretch, mesh_of, cs.M_fn, cs.M[2], p, n_out, err, cs.K[4])
+                    kind, xf, par, cs.stretch, mesh_of, cs.M_fn, cs.M[2], pc, nc, ec, cs.K[4])
+            p[rows], n_out[rows], err[rows] = pc, nc, ec
             return p, n_out, err
         p[hit] = o[hit] + hits.t[hit, None] * d[hit]
         for li in np.unique(hits.leaf[hit]):

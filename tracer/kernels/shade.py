@@ -33,14 +33,16 @@ NL_MIN = 1e-10  # shading.NL_MIN
 
 
 @njit
-def prepare(dd, p, n_out, t, err, mat, amb, lq, need_rule, eps, tiny,
+def prepare(rows, d, t, p, n_out, err, mat, amb, lq, need_rule, eps, tiny,
             D, N, cos_out, Dn, delta, I, dist, nl, facing, need, c, fo, fd):
-    """Stage 3 and the feelers' rays for n hits (rows of every argument): returns nf, the feelers
-    written to fo, fd (capacity n L, in (hit, light) row-major order, where ``need``)."""
+    """Stage 3 and the feelers' rays for m hits: hit i is ray rows[i] of d, t (n, ...) and row i of
+    p, n_out, err, mat and of every output. Returns nf, the feelers written to fo, fd (capacity
+    m L, in (hit, light) row-major order, where ``need``)."""
     nlights = lq.shape[0]
     nf = 0
-    for i in range(dd.shape[0]):
-        dx, dy, dz = dd[i, 0], dd[i, 1], dd[i, 2]
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        dx, dy, dz = d[r, 0], d[r, 1], d[r, 2]
         ln = math.sqrt(dot3(dx, dy, dz, dx, dy, dz, True))
         D0, D1, D2 = dx / ln, dy / ln, dz / ln
         D[i, 0], D[i, 1], D[i, 2] = D0, D1, D2
@@ -60,7 +62,7 @@ def prepare(dd, p, n_out, t, err, mat, amb, lq, need_rule, eps, tiny,
         # tracer.offsets.offset_distance
         mp = max(abs(p[i, 0]), abs(p[i, 1]), abs(p[i, 2]))
         md = max(abs(dx), abs(dy), abs(dz))
-        de = ((64 * eps) * (mp + abs(t[i]) * md) + tiny) + 4.0 * err[i]
+        de = ((64 * eps) * (mp + abs(t[r]) * md) + tiny) + 4.0 * err[i]
         delta[i] = de
         w = 2.0 * dot3(D0, D1, D2, N0, N1, N2, True)
         R0, R1, R2 = D0 - w * N0, D1 - w * N1, D2 - w * N2
@@ -195,8 +197,9 @@ def local_shading(integ, h, oo, dd, p, n_out, err, mat, primary, idx):
     need_rule, lq, lc, inv_sq = light_tables(integ, primary)
     D, N, cos_out, Dn, delta, I, dist, nl, facing, need, c, fo, fd = prepare_outputs(n, nlights)
     fi = np.finfo(np.float64)
-    prepare(np.ascontiguousarray(dd, float), np.ascontiguousarray(p, float), np.ascontiguousarray(n_out, float),
-            np.ascontiguousarray(h.t, float), np.ascontiguousarray(err, float), np.ascontiguousarray(mat),
+    prepare(np.arange(n), np.ascontiguousarray(dd, float), np.ascontiguousarray(h.t, float),
+            np.ascontiguousarray(p, float), np.ascontiguousarray(n_out, float),
+            np.ascontiguousarray(err, float), np.ascontiguousarray(mat),
             np.asarray(integ.ambient_light, float), lq, need_rule, float(fi.eps), float(fi.tiny),
             D, N, cos_out, Dn, delta, I, dist, nl, facing, need, c, fo, fd)
     # The feelers, as the numpy path sends them: one batch per light (fo, fd hold them by hit, then light).

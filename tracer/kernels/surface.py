@@ -22,17 +22,18 @@ _FN = np.array([[0, 1, 0], [0, -1, 0], [1, 0, 0], [-1, 0, 0], [0, 0, 1], [0, 0, 
 
 
 @njit
-def surface(o, d, t, leaf, part, sign, L_kind, L_xf, L_par, L_stretch, L_mesh, M_fn, M_tri, p, n_out, err, pairwise):
-    """Fill p (n, 3), n_out (n, 3), err (n,) for the rays with leaf >= 0 (others keep their zeros)."""
+def surface(rows, o, d, t, leaf, part, sign, L_kind, L_xf, L_par, L_stretch, L_mesh, M_fn, M_tri, p, n_out, err,
+            pairwise):
+    """Hit records of the rays ``rows`` (m,) of o, d, t, leaf, part, sign (n, ...; each has a hit):
+    fill row j of p (m, 3), n_out (m, 3), err (m,) for ray rows[j]."""
     fn = _FN.astype(p.dtype)
     tmp = np.empty(4, p.dtype)
-    for i in range(o.shape[0]):
+    for j in range(rows.shape[0]):
+        i = rows[j]
         li = leaf[i]
-        if li < 0:
-            continue
         ti = t[i]
         for k in range(3):
-            p[i, k] = o[i, k] + ti * d[i, k]
+            p[j, k] = o[i, k] + ti * d[i, k]
         ox, oy, oz = to_object(o[i, 0], o[i, 1], o[i, 2], L_xf, li)
         dx, dy, dz = to_object_vec(d[i, 0], d[i, 1], d[i, 2], L_xf, li)
         a = L_xf[li]
@@ -91,11 +92,11 @@ def surface(o, d, t, leaf, part, sign, L_kind, L_xf, L_par, L_stretch, L_mesh, M
         ln = math.sqrt(wx * wx + wy * wy + wz * wz)
         sg = sign[i]
         if ln > 0:
-            n_out[i, 0] = wx / ln * sg
-            n_out[i, 1] = wy / ln * sg
-            n_out[i, 2] = wz / ln * sg
+            n_out[j, 0] = wx / ln * sg
+            n_out[j, 1] = wy / ln * sg
+            n_out[j, 2] = wz / ln * sg
         else:
-            n_out[i, 0] = 0
-            n_out[i, 1] = 0
-            n_out[i, 2] = 0
-        err[i] = tmp[3] * L_stretch[li]
+            n_out[j, 0] = 0
+            n_out[j, 1] = 0
+            n_out[j, 2] = 0
+        err[j] = tmp[3] * L_stretch[li]

@@ -51,34 +51,21 @@ def direct_a(o, d, S, O, T, M, K, C, extents, counts, L_stretch, M_fn, mat_table
         if h_obj[i] >= 0:
             idx[j] = i
             j += 1
-    oo = np.empty((m, 3))
-    dd = np.empty((m, 3))
-    t = np.empty(m)
-    leaf = np.empty(m, np.int64)
-    part = np.empty(m, np.int64)
-    sign = np.empty(m, np.int8)
     mat = np.empty((m, mat_table.shape[1]))
     for a in range(m):
-        i = idx[a]
-        for q in range(3):
-            oo[a, q] = o[i, q]
-            dd[a, q] = d[i, q]
-        t[a] = h_t[i]
-        leaf[a] = h_leaf[i]
-        part[a] = h_part[i]
-        sign[a] = h_sign[i]
         for q in range(mat_table.shape[1]):
-            mat[a, q] = mat_table[leaf[a], q]
-    # Stage 2: hit records of the winners.
-    p = np.zeros((m, 3))
-    n_out = np.zeros((m, 3))
-    err = np.zeros(m)
+            mat[a, q] = mat_table[h_leaf[idx[a]], q]
+    # Stage 2: hit records of the winners (read through idx, not copied out).
+    p = np.empty((m, 3))
+    n_out = np.empty((m, 3))
+    err = np.empty(m)
     L_kind, L_xf, L_par, L_mesh = S
-    surface(oo, dd, t, leaf, part, sign, L_kind, L_xf, L_par, L_stretch, L_mesh, M_fn, M[2], p, n_out, err, True)
+    surface(idx, o, d, h_t, h_leaf, h_part, h_sign, L_kind, L_xf, L_par, L_stretch, L_mesh, M_fn, M[2], p, n_out,
+            err, True)
     # Stage 3, the feelers' rays (already in one batch) and the highlights' cosines.
     D, N, cos_out, Dn, delta, I, dist, nl, facing, need, c, fo, fd = prepare_outputs(m, nl_)
-    nf = prepare(dd, p, n_out, t, err, mat, amb, lq, need_rule, eps, tiny, D, N, cos_out, Dn, delta, I, dist, nl,
-                 facing, need, c, fo, fd)
+    nf = prepare(idx, d, h_t, p, n_out, err, mat, amb, lq, need_rule, eps, tiny, D, N, cos_out, Dn, delta, I, dist,
+                 nl, facing, need, c, fo, fd)
     # Stage 4a: every light's feelers, one any-hit batch (each ray's answer is its own).
     fo = fo[:nf]
     fd = fd[:nf]
