@@ -16,19 +16,28 @@ __all__ = ["pixel_rays"]
 
 @njit
 def _directions(start, stop, k, nc, nr, hw, hh, u, v, dn, sub, out):
-    i = 0
-    for pix in range(start, stop):
+    # Row by row: v_r once per row and sample row, u_c once per column and sample column
+    # (the same expressions, so the same bits), no division per ray.
+    ucs = np.empty((nc, k))
+    for c in range(nc):
+        for b in range(k):
+            x = c + sub[b]
+            ucs[c, b] = hw * (2.0 * x / nc - 1.0)
+    pix = start
+    while pix < stop:
         r = pix // nc
-        c = pix % nc
+        c0 = pix - r * nc
+        c1 = min(nc, c0 + (stop - pix))
         for a in range(k):
             y = r + sub[a]
             vr = hh * (1.0 - 2.0 * y / nr)
-            for b in range(k):
-                x = c + sub[b]
-                uc = hw * (2.0 * x / nc - 1.0)
-                for q in range(3):
-                    out[i, q] = (uc * u[q] + vr * v[q]) - dn[q]
-                i += 1
+            for c in range(c0, c1):
+                i = ((pix - start + c - c0) * k + a) * k
+                for b in range(k):
+                    uc = ucs[c, b]
+                    for q in range(3):
+                        out[i + b, q] = (uc * u[q] + vr * v[q]) - dn[q]
+        pix += c1 - c0
 
 
 def pixel_rays(scene, start: int, stop: int, *, samples: int = 1):
