@@ -39,8 +39,10 @@ def direct_a(o, d, S, O, T, M, K, C, extents, counts, L_stretch, M_fn, mat_table
     nl_ = lq.shape[0]
     tmn = np.zeros(n)
     tmx = np.full(n, np.inf)
-    # Stage 1: nearest hits.
-    trace(o, d, tmn, tmx, False, extents, S, O, T, M, K, C, h_t, h_obj, h_leaf, h_part, h_sign, counts)
+    # Stage 1: nearest hits. ``any_hit`` as a run-time flag, not a literal: both queries then
+    # share the one compiled trace that Engine.intersect uses too (a literal compiles it again).
+    closest = n < 0
+    trace(o, d, tmn, tmx, closest, extents, S, O, T, M, K, C, h_t, h_obj, h_leaf, h_part, h_sign, counts)
     m = 0
     for i in range(n):
         if h_obj[i] >= 0:
@@ -74,7 +76,7 @@ def direct_a(o, d, S, O, T, M, K, C, extents, counts, L_stretch, M_fn, mat_table
     f_leaf = np.empty(nf, np.int64)
     f_part = np.empty(nf, np.int64)
     f_sign = np.empty(nf, np.int8)
-    trace(fo, fd, np.zeros(nf), np.full(nf, ftmax), True, extents, S, O, T, M, K, C, f_t, f_obj, f_leaf, f_part,
+    trace(fo, fd, np.zeros(nf), np.full(nf, ftmax), not closest, extents, S, O, T, M, K, C, f_t, f_obj, f_leaf, f_part,
           f_sign, counts)
     s = np.empty((m, nl_))
     f = 0
