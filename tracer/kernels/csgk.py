@@ -56,17 +56,8 @@ def _pair2(c0, c1, q0, q1, eps4):
     one (argmax over the finite candidates, -inf standing in for the others); a
     touch (t1 - t0 <= 4 eps |t1|) or no finite entry is a miss.
     """
-    t0, p0 = c0, q0
-    if c1 < c0:
-        t0, p0 = c1, q1
-    t1 = c0 if math.isfinite(c0) else -np.inf
-    p1 = q0
-    v = c1 if math.isfinite(c1) else -np.inf
-    if v > t1:
-        t1, p1 = v, q1
-    if (not math.isfinite(t0)) or not (t1 - t0 > eps4 * abs(t1)):
-        return np.inf, np.inf, -1, -1
-    return t0, t1, p0, p1
+    # Two more columns at +inf change neither the argmin (ties keep the first) nor the finite argmax.
+    return _pair4(c0, c1, np.inf, np.inf, q0, q1, -1, -1, eps4)
 
 
 @njit(inline="always")
