@@ -26,7 +26,9 @@ where they change pixels (docs/shading.md, and the notes' sections 3-5):
 - feelers ignore refraction; with ``transparent_shadows`` each surface they
   cross multiplies the light by its transmit, otherwise any hit blocks.
 
-Each depth is one vectorised pass; children are traced as new batches.
+Each depth is one vectorised pass; children are traced as new batches. This
+is the reference; with the numba backend the renderer grows the same tree a
+generation at a time in compiled code (tracer/kernels/tree.py), bit for bit.
 """
 
 from __future__ import annotations
@@ -211,45 +213,34 @@ class Integrator:
         self.rays[kind] += n
         self._check_limits(n)
         weight = np.ones(n) if weight is None else np.asarray(weight, float)
-        if self._stages_compiled(record):
-            # Stages 1-4 in one compiled pass (tracer/kernels/tile.py), the same values.
-            from .kernels.tile import direct_stages
-
-            hits, idx, p, n_out, mat, D, N, cos_out, Dn, delta, I = direct_stages(self, o, d, primary=primary)
-            color[hits.obj < 0] = self.background
-            if len(idx) == 0:
-                return color
-            w_hit = weight[idx]
-            ka, kd, ks, shin, kr, kt, ior = (mat[:, 3 + i] for i in range(7))
-        else:
-            # Stage 1: nearest hits; misses see the background.
-            hits = eng.intersect(o, d, t_min=0.0)
-            hit = hits.obj >= 0
-            color[~hit] = self.background
-            idx = np.nonzero(hit)[0]
-            if primary is not None:
-                primary.hits = hits
-            if len(idx) == 0:
-                self._record_misses(record, hit, color)
-                return color
-            h = Hits(hits.t[idx], hits.obj[idx], hits.leaf[idx], hits.part[idx], hits.sign[idx])
-            oo, dd = o[idx], d[idx]
-            # Stage 2: hit records for the winners only.
-            p, n_out, err = eng.surface(h, oo, dd)
-            if primary is not None:
-                primary.p[idx] = p
-                primary.n_out[idx] = n_out
-            leaf = h.leaf
-            w_hit = weight[idx]
-            mat = eng.mat_table[leaf]  # one gather: colour, then the fields of MATERIAL_FIELDS
-            C = mat[:, 0:3]
-            ka, kd, ks, shin, kr, kt, ior = (mat[:, 3 + i] for i in range(7))
-            alpha = 1.0 - kt
-            locals_ = [] if record is not None else None
-            # Stages 3 and 4 (ambient, then each light through its feeler): the numpy
-            # reference below, or the same formulas compiled (tracer/kernels/shade.py).
-            local = self._local_compiled if self._compiled_local(record) else self._local
-            D, N, cos_out, Dn, delta, I = local(h, oo, dd, p, n_out, err, mat, primary, idx, locals_)
+        # Stage 1: nearest hits; misses see the background.
+        hits = eng.intersect(o, d, t_min=0.0)
+        hit = hits.obj >= 0
+        color[~hit] = self.background
+        idx = np.nonzero(hit)[0]
+        if primary is not None:
+            primary.hits = hits
+        if len(idx) == 0:
+            self._record_misses(record, hit, color)
+            return color
+        h = Hits(hits.t[idx], hits.obj[idx], hits.leaf[idx], hits.part[idx], hits.sign[idx])
+        oo, dd = o[idx], d[idx]
+        # Stage 2: hit records for the winners only.
+        p, n_out, err = eng.surface(h, oo, dd)
+        if primary is not None:
+            primary.p[idx] = p
+            primary.n_out[idx] = n_out
+        leaf = h.leaf
+        w_hit = weight[idx]
+        mat = eng.mat_table[leaf]  # one gather: colour, then the fields of MATERIAL_FIELDS
+        C = mat[:, 0:3]
+        ka, kd, ks, shin, kr, kt, ior = (mat[:, 3 + i] for i in range(7))
+        alpha = 1.0 - kt
+        locals_ = [] if record is not None else None
+        # Stages 3 and 4 (ambient, then each light through its feeler): the numpy
+        # reference below, or the same formulas compiled (tracer/kernels/shade.py).
+        local = self._local_compiled if self._compiled_local(record) else self._local
+        D, N, cos_out, Dn, delta, I = local(h, oo, dd, p, n_out, err, mat, primary, idx, locals_)
         # Stage 5: refraction (and total internal reflection), then reflection.
         tir = np.zeros(len(idx), bool)
         if self.plan.refraction:
@@ -356,13 +347,6 @@ class Integrator:
             if locals_ is not None:
                 locals_.append((k, s, diff, spec))
         return D, N, cos_out, Dn, delta, I
-
-    def _stages_compiled(self, record) -> bool:
-        if record is not None or self.engine.backend != "numba":
-            return False
-        from .kernels.tile import stages_ok
-
-        return stages_ok(self, record)
 
     def _compiled_local(self, record) -> bool:
         # The kernels mirror float64 numpy bit for bit; probes (records) keep the reference.

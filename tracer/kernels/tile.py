@@ -12,9 +12,7 @@ rays without numpy glue between them:
    last bit, as in shade.local_shading);
 3. stage 4 (shade.finish).
 
-tracer/kernels/tree.py runs it for every generation of the light tree (the
-renderer's path); Integrator.radiance takes its stages 1-4 from
-:func:`direct_stages` at every depth when called on its own.
+tracer/kernels/tree.py runs it for every generation of the light tree.
 
 The same kernels as the staged path, on the same values in the same order:
 the image is bit-identical (tests/test_backends.py renders both).
@@ -90,7 +88,7 @@ def direct_a(o, d, S, O, T, M, K, C, extents, counts, L_stretch, M_fn, mat_table
 
 
 def stages_ok(integ, record=None) -> bool:
-    """Whether Integrator.radiance may take its stages 1-4 from :func:`direct_stages`."""
+    """Whether every stage of Integrator.radiance can run compiled (:func:`direct_stages`)."""
     eng = integ.engine
     return (record is None and eng.backend == "numba" and eng.dtype == np.float64
             and not integ.transparent_shadows and not eng.compiled().deferred)
