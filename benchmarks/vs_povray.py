@@ -184,6 +184,9 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="spheres up to 10^4, no mesh, no memory probe")
     ap.add_argument("--skip", default="", help="comma-separated sections to skip: scenes,spheres,mesh,memory")
     ap.add_argument("--append", action="store_true", help="add to the --out file instead of starting it")
+    ap.add_argument("--runs", type=int, default=1,
+                    help="run the scene section this many times and add each run's ratio and the medians "
+                         "(the VM is noisy: one run's ratio near a target means little)")
     a = ap.parse_args(argv)
     from raycheck.reference import povray
 
@@ -214,14 +217,32 @@ def main(argv=None):
         out("## Suite scenes at 512 wide")
         out()
         table_head(["scene", "size", "threads", "ours s", "POV-Ray trace s", "ours / POV-Ray", "Mrays/s (ours)"])
-        for name in SCENES:
-            scene = resized(load_scene(BUILTIN_SUITE / f"{name}.yaml"), 512)
+        scenes = {name: resized(load_scene(BUILTIN_SUITE / f"{name}.yaml"), 512) for name in SCENES}
+        runs: dict = {}  # (scene, threads) -> [(ours s, POV-Ray s), ...], one per run
+        for name, scene in scenes.items():
             render(resized(scene, 32), threads=1)  # warm: kernels loaded
             for th in threads:
                 t_o, t_p, st = side_by_side(scene, th, a.repeats, pov_ok)
+                runs[name, th] = [(t_o, t_p)]
                 nc, nr = scene.camera.resolution
                 out(f"| {name} | {nc}x{nr} | {th} | {t_o:.3f} | {t_p:.3f} | {t_o / t_p:.2f} | {mrays(st)} |")
         out()
+        if a.runs > 1:
+            # The whole section again, run after run (not scene after scene), so that a slow spell
+            # of the machine lands in one run of every scene rather than in every run of one.
+            for _ in range(a.runs - 1):
+                for name, scene in scenes.items():
+                    for th in threads:
+                        t_o, t_p, _st = side_by_side(scene, th, a.repeats, pov_ok)
+                        runs[name, th].append((t_o, t_p))
+            out(f"## The scene section {a.runs} times: each run's ratio, and the medians")
+            out()
+            table_head(["scene", "threads", "ours / POV-Ray, per run", "median", "best ours s", "best POV-Ray s"])
+            for (name, th), v in runs.items():
+                r = [o / p for o, p in v]
+                out(f"| {name} | {th} | {', '.join(f'{x:.2f}' for x in r)} | {float(np.median(r)):.2f} | "
+                    f"{min(o for o, _ in v):.3f} | {min(p for _, p in v):.3f} |")
+            out()
     if "spheres" not in skip:
         counts = [n for n in SPHERE_COUNTS if not (a.quick and n > 10_000)]
         out("## Random spheres over a floor, 256x256 (growth with N)")
