@@ -32,6 +32,16 @@ from .prims import dot3
 NL_MIN = 1e-10  # shading.NL_MIN
 
 
+@njit(inline="always")
+def spawn_origin(p0, p1, p2, n0, n1, n2, delta, x, y, z):
+    """tracer.offsets.spawn_ray for one hit: the origin of a new ray along (x, y, z) leaving the hit
+    point p by ``delta`` along the geometric normal n_out, to the side the ray leaves on. Every
+    compiled secondary ray starts here (feelers in :func:`prepare`, children in tree.spawn)."""
+    sd = dot3(n0, n1, n2, x, y, z, True)
+    sdel = (-1.0 if sd < 0 else 1.0) * delta
+    return p0 + sdel * n0, p1 + sdel * n1, p2 + sdel * n2
+
+
 @njit
 def prepare(rows, d, t, p, n_out, err, mat, amb, lq, need_rule, eps, tiny,
             D, N, cos_out, Dn, delta, I, dist, nl, facing, need, c, fo, fd):
@@ -87,13 +97,9 @@ def prepare(rows, d, t, p, n_out, err, mat, amb, lq, need_rule, eps, tiny,
             need[i, k] = ne
             if ne:
                 # tracer.offsets.spawn_ray towards the light, then the feeler o + t (q - o).
-                sd = dot3(n0, n1, n2, h0, h1, h2, True)
-                side = 1.0 if sd > 0 else (-1.0 if sd < 0 else 1.0)
-                sdel = side * de
-                for q in range(3):
-                    oc = p[i, q] + sdel * n_out[i, q]
-                    fo[nf, q] = oc
-                    fd[nf, q] = lq[k, q] - oc
+                o0, o1, o2 = spawn_origin(p[i, 0], p[i, 1], p[i, 2], n0, n1, n2, de, h0, h1, h2)
+                fo[nf, 0], fo[nf, 1], fo[nf, 2] = o0, o1, o2
+                fd[nf, 0], fd[nf, 1], fd[nf, 2] = lq[k, 0] - o0, lq[k, 1] - o1, lq[k, 2] - o2
                 nf += 1
     return nf
 

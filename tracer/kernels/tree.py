@@ -30,11 +30,14 @@ adding 0 changes no colour); neither are rays below the bailout.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from .._jit import njit
+from ..shading import MAX_CONTINUATIONS
 from .prims import dot3
+from .shade import spawn_origin
 
 __all__ = ["tree_ok", "tree_radiance"]
 
@@ -76,26 +79,11 @@ def spawn(idx, p, n_out, mat, D, N, cos_out, Dn, delta, weight, depth, cont, max
         kid_depth = 0
         kid_cont = 0
         if do_refr and kt > 0 and kt > bailout:
-            # shading.refract(D, N, eta): N turned to face the ray, Heckbert's form, renormalised.
-            eta = (1.0 / ior) if cos_out[a] < 0 else ior
             straight = ior == 1.0
-            d0, d1, dz = D[a, 0], D[a, 1], D[a, 2]
-            n0, n1, n2 = N[a, 0], N[a, 1], N[a, 2]
-            if dot3(d0, d1, dz, n0, n1, n2, True) > 0:
-                n0, n1, n2 = -n0, -n1, -n2
-            cc = -dot3(d0, d1, dz, n0, n1, n2, True)
-            k = 1.0 + eta * eta * (cc * cc - 1.0)
-            tir_all = k < 0
-            if tir_all:
-                t0, t1, t2 = d0 + 2.0 * cc * n0, d1 + 2.0 * cc * n1, dz + 2.0 * cc * n2
-            else:
-                g = eta * cc - math.sqrt(max(k, 0.0))
-                t0, t1, t2 = eta * d0 + g * n0, eta * d1 + g * n1, eta * dz + g * n2
-            ln = math.sqrt(dot3(t0, t1, t2, t0, t1, t2, True))
-            t0, t1, t2 = t0 / ln, t1 / ln, t2 / ln
-            tir = tir_all and not straight
-            if straight:
-                t0, t1, t2 = d0, d1, dz
+            t0, t1, t2 = D[a, 0], D[a, 1], D[a, 2]  # ior 1 goes on straight (and never reflects totally)
+            if not straight:
+                t0, t1, t2, tir = _refract(D[a, 0], D[a, 1], D[a, 2], N[a, 0], N[a, 1], N[a, 2],
+                                           (1.0 / ior) if cos_out[a] < 0 else ior)
             go = not tir
             if ct >= max_cont:
                 go = go and not straight
@@ -135,13 +123,26 @@ def spawn(idx, p, n_out, mat, D, N, cos_out, Dn, delta, weight, depth, cont, max
 
 
 @njit
+def _refract(d0, d1, d2, n0, n1, n2, eta):
+    """shading.refract for one unit direction: N turned to face the ray, Heckbert's form,
+    renormalised; the mirror direction on total internal reflection. Returns (t0, t1, t2, tir)."""
+    if dot3(d0, d1, d2, n0, n1, n2, True) > 0:
+        n0, n1, n2 = -n0, -n1, -n2
+    cc = -dot3(d0, d1, d2, n0, n1, n2, True)
+    k = 1.0 + eta * eta * (cc * cc - 1.0)
+    if k < 0:
+        t0, t1, t2 = d0 + 2.0 * cc * n0, d1 + 2.0 * cc * n1, d2 + 2.0 * cc * n2
+    else:
+        g = eta * cc - math.sqrt(k)
+        t0, t1, t2 = eta * d0 + g * n0, eta * d1 + g * n1, eta * d2 + g * n2
+    ln = math.sqrt(dot3(t0, t1, t2, t0, t1, t2, True))
+    return t0 / ln, t1 / ln, t2 / ln, k < 0
+
+
+@njit
 def _child(o2, d2, c, p, n_out, delta, a, x, y, z):
-    # tracer.offsets.spawn_ray: off the surface along n_out, to the side the new ray leaves on.
-    sd = dot3(n_out[a, 0], n_out[a, 1], n_out[a, 2], x, y, z, True)
-    side = 1.0 if sd > 0 else (-1.0 if sd < 0 else 1.0)
-    sdel = side * delta[a]
-    for q in range(3):
-        o2[c, q] = p[a, q] + sdel * n_out[a, q]
+    o2[c, 0], o2[c, 1], o2[c, 2] = spawn_origin(p[a, 0], p[a, 1], p[a, 2], n_out[a, 0], n_out[a, 1], n_out[a, 2],
+                                                delta[a], x, y, z)
     d2[c, 0], d2[c, 1], d2[c, 2] = x, y, z
 
 
@@ -160,9 +161,9 @@ def fill(color, obj, I, background):
 
 
 @njit
-def gather(I_par, kr_par, kt_par, par, fac, obj, I_kid, background):
+def gather(I_par, mat_par, par, fac, obj, I_kid, background):
     """Add each child ray's colour (its hit's row of I_kid, in ray order, or the background where
-    obj < 0) to its parent's row of I_par."""
+    obj < 0) to its parent's row of I_par, scaled by the parent's kt or kr (mat_par columns 8, 7)."""
     j = 0
     for r in range(par.shape[0]):
         a = par[r]
@@ -171,9 +172,9 @@ def gather(I_par, kr_par, kt_par, par, fac, obj, I_kid, background):
         for q in range(3):
             col = I_kid[j, q] if hit else background[q]
             if f == BY_KT:
-                I_par[a, q] += kt_par[a] * col
+                I_par[a, q] += mat_par[a, 8] * col
             elif f == BY_KR:
-                I_par[a, q] += kr_par[a] * col
+                I_par[a, q] += mat_par[a, 7] * col
             else:
                 I_par[a, q] += col
         if hit:
@@ -209,7 +210,7 @@ def tree_radiance(integ, o, d, *, kind: str = "primary", primary=None) -> np.nda
     depth = np.ones(n, np.int64)
     cont = np.zeros(n, np.int64)
     kinds = None  # the first generation is all of ``kind``
-    gens = []  # per generation: (obj, I[, kr, kt, par, fac]); I holds the hits' rows in ray order
+    gens: list[_Generation] = []
     while len(o):
         # Stage 1: count the generation's rays as the numpy path does, then trace and shade it.
         if kinds is None:
@@ -221,25 +222,28 @@ def tree_radiance(integ, o, d, *, kind: str = "primary", primary=None) -> np.nda
         integ._check_limits(len(o))
         hits, idx, p, n_out, mat, D, N, cos_out, Dn, delta, I = direct_stages(
             integ, o, d, primary=primary if kinds is None else None)
+        gen = _Generation(hits.obj, I, mat)
+        gens.append(gen)
         if not (do_refr or do_refl) or len(idx) == 0:
-            gens.append((hits.obj, I))
             break
-        gens.append((hits.obj, I, np.ascontiguousarray(mat[:, 7]), np.ascontiguousarray(mat[:, 8])))
         # Stage 2: the next generation.
-        o, d, par, fac, weight, depth, cont, kinds = spawn(
+        o, d, gen.par, gen.fac, weight, depth, cont, kinds = spawn(
             idx, p, n_out, mat, D, N, cos_out, Dn, delta, weight, depth, cont, int(integ.max_depth),
-            int(_max_continuations()), float(integ.adc_bailout), do_refr, do_refl)
-        gens[-1] = gens[-1] + (par, fac)
+            MAX_CONTINUATIONS, float(integ.adc_bailout), do_refr, do_refl)
     # Stage 3: colours from the deepest generation up.
-    for g in range(len(gens) - 1, 0, -1):
-        obj, I = gens[g][0], gens[g][1]
-        _, I_par, kr_par, kt_par, par, fac = gens[g - 1]
-        gather(I_par, kr_par, kt_par, par, fac, obj, I, background)
-    fill(color, gens[0][0], gens[0][1], background)
+    for parent, child in zip(gens[-2::-1], gens[:0:-1]):
+        gather(parent.I, parent.mat, parent.par, parent.fac, child.obj, child.I, background)
+    fill(color, gens[0].obj, gens[0].I, background)
     return color
 
 
-def _max_continuations() -> int:
-    from ..shading import MAX_CONTINUATIONS
+@dataclass
+class _Generation:
+    """One generation of rays: obj (n,) their hits' objects (-1: a miss), I (m, 3) and mat (m, 10)
+    of the m hits in ray order; par, fac (c,) its children's parent rows and factors (after spawn)."""
 
-    return MAX_CONTINUATIONS
+    obj: np.ndarray
+    I: np.ndarray
+    mat: np.ndarray
+    par: np.ndarray | None = None
+    fac: np.ndarray | None = None
