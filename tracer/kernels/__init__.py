@@ -84,8 +84,9 @@ class CompiledScene:
         self.stretch = stretch
         cat = lambda xs, shape, t: np.concatenate(xs) if xs else np.zeros(shape, t)  # noqa: E731
         self.M = (cat(mv, (0, 9), dt), np.array(mnode, np.int64), np.array(mtri, np.int64),
-                  cat(nlo, (0, 3), float), cat(nhi, (0, 3), float), cat(nfirst, (0,), np.int64),
-                  cat(ncount, (0,), np.int64), cat(norder, (0,), np.int64))
+                  _node_records(cat(nlo, (0, 3), float), cat(nhi, (0, 3), float), cat(nfirst, (0,), np.int64),
+                                cat(ncount, (0,), np.int64)),
+                  cat(norder, (0,), np.int64))
         self.M_fn = cat(mfn, (0, 3), dt)
         # Top level: the objects the kernels handle; the rest is deferred to numpy.
         o_leaf, o_index, o_lo, o_hi, unb, bnd, o_csg = [], [], [], [], [], [], []
@@ -140,11 +141,12 @@ class CompiledScene:
         self.O = (o_leaf[rows], np.array(o_index, np.int64)[rows], o_lo[rows], o_hi[rows],
                   np.arange(len(u_rows), dtype=np.int64), where[b], np.array(o_csg, np.int64)[rows],
                   np.ascontiguousarray(xf[o_leaf[rows]]) if k else np.zeros((0, 3, 4), dt))
-        # One record per node (one cache line): lo, hi, then first and count as float64.
-        if top is None:
-            node = np.zeros((1, 8))
-        else:
-            node = np.concatenate([top.lo, top.hi, top.first[:, None].astype(float),
-                                   top.count[:, None].astype(float)], 1)
-        self.T = (np.ascontiguousarray(node),)
+        self.T = (np.zeros((1, 8)) if top is None else _node_records(top.lo, top.hi, top.first, top.count),)
         self.top = top
+
+
+def _node_records(lo, hi, first, count) -> np.ndarray:
+    """BVH nodes as the kernels read them, one record (one cache line) per node: (m, 8) float64,
+    lo, hi, then first and count (exact as float64 below 2^53)."""
+    return np.ascontiguousarray(np.concatenate([lo, hi, first[:, None].astype(float),
+                                                count[:, None].astype(float)], 1).reshape(-1, 8))

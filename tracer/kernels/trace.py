@@ -26,7 +26,7 @@ Scene tables (built by tracer.kernels.CompiledScene):
     U (u,) int64: the rows without bounds; B (b,) int64: the bounded rows in the scene's order
     top BVH: T_node (m, 8) float64, a node per row: lo, hi, first (child, or leaf row - u), count
     meshes: M_v (T, 9) working dtype, M_node (per mesh, first node), M_tri (per mesh, first triangle),
-            N_lo, N_hi, N_first, N_count, N_order (all meshes' nodes, local triangle indices)
+            N_node (all meshes' nodes as records, as T_node), N_order (local triangle indices)
 """
 
 from __future__ import annotations
@@ -69,27 +69,12 @@ def _box(o, inv, lo, hi, j, K):
 
 
 @njit
-def _node_box(o, inv, lo, hi, j):
-    # Inner nodes: the same slab in float64 (boxes contain their objects' boxes, so only speed depends on it).
-    near = -np.inf
-    far = np.inf
-    for k in range(3):
-        if inv[k] != inv[k] or math.isinf(inv[k]):
-            if o[k] < lo[j, k] or o[k] > hi[j, k]:
-                return np.inf, -np.inf
-            continue
-        ta = (lo[j, k] - o[k]) * inv[k]
-        tb = (hi[j, k] - o[k]) * inv[k]
-        if ta > tb:
-            ta, tb = tb, ta
-        near = max(near, ta)
-        far = min(far, tb)
-    return near, far * (1.0 + 1e-12 * (1.0 if far > 0 else -1.0))
+def _node_box(o, inv, node, j):
+    """Slab test of node record j (lo in columns 0-2, hi in 3-5), in float64: (near, far).
 
-
-@njit
-def _node_box8(o, inv, node, j):
-    """_node_box for a top-level node record (lo in columns 0-2, hi in 3-5)."""
+    Inner nodes' boxes contain their objects' boxes, so only speed depends on this test; far is
+    widened by 1e-12 relative, and an axis the ray runs along tests the origin against the slab.
+    """
     near = -np.inf
     far = np.inf
     for k in range(3):
@@ -109,7 +94,7 @@ def _node_box8(o, inv, node, j):
 @njit
 def _mesh_hit(mesh, ow, dw, X, l, tmin, best, any_hit, M, K, stack):
     """Nearest triangle of one mesh with tmin < t <= best (ties: lowest index): (t, tri)."""
-    M_v, M_node, M_tri, N_lo, N_hi, N_first, N_count, N_order = M
+    M_v, M_node, M_tri, N_node, N_order = M
     ox, oy, oz = to_object(ow[0], ow[1], ow[2], X, l)
     dx, dy, dz = to_object_vec(dw[0], dw[1], dw[2], X, l)
     o = (ox, oy, oz)
@@ -128,19 +113,19 @@ def _mesh_hit(mesh, ow, dw, X, l, tmin, best, any_hit, M, K, stack):
     while sp > 0:
         sp -= 1
         nd = stack[sp]
-        near, far = _node_box(of, inv, N_lo, N_hi, nd)
+        near, far = _node_box(of, inv, N_node, nd)
         lim = best if btri < 0 else min(best, bt)
         if not (near <= far and far >= 0 and near <= lim):
             continue
-        cnt = N_count[nd]
+        cnt = int(N_node[nd, 7])
         if cnt == 0:
             if sp + 2 > STACK:
                 continue
-            stack[sp] = N_first[nd] + 1
-            stack[sp + 1] = N_first[nd]
+            stack[sp] = int(N_node[nd, 6]) + 1
+            stack[sp + 1] = int(N_node[nd, 6])
             sp += 2
             continue
-        f = N_first[nd]
+        f = int(N_node[nd, 6])
         for q in range(f, f + cnt):
             tri = N_order[q]
             g = t0 + tri
@@ -220,7 +205,7 @@ def trace(o, d, tmin, tmax, any_hit, extents, S, O, T, M, K, C, out_t, out_obj, 
             elif sp > 0 and not done:
                 sp -= 1
                 nd = stack[sp]
-                near, far = _node_box8(ow64, inv64, T_node, nd)
+                near, far = _node_box(ow64, inv64, T_node, nd)
                 if not (near <= far and far > tmn and near <= best):
                     continue
                 cnt = int(T_node[nd, 7])
