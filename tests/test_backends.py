@@ -143,7 +143,7 @@ def test_compiled_torus_matches_numpy_roots(rng):
     o, d = _torus_rays(1500, rng)
     want, _ = tor.candidates(o, d)
     got = np.empty_like(want)
-    near2 = (tor.R + tor.r) ** 2 * (1 + 1e-9)
+    near2 = tor.near2
     for i in range(len(o)):
         torus_candidates(*o[i], *d[i], tor.R, tor.r, near2, got[i])
     assert np.isfinite(want).sum() > 4000

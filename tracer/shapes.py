@@ -385,6 +385,12 @@ class Torus(Shape):
         R, r = self.R, self.r
         return np.array([-(R + r), -r, -(R + r)]), np.array([R + r, r, R + r])
 
+    @property
+    def near2(self) -> float:
+        """Squared radius of the bounding sphere that rays must meet, (R + r)^2 padded by 1e-9
+        relative (both backends test against this one value)."""
+        return (self.R + self.r) ** 2 * (1 + 1e-9)
+
     def candidates(self, o, d):
         n = len(o)
         out = np.full((n, 4), INF, o.dtype)
@@ -396,7 +402,7 @@ class Torus(Shape):
         # quartic (catalogue R2): coefficients stay of unit size far away.
         t_shift = -np.einsum("ij,ij->i", o, dn)
         oc = o + t_shift[:, None] * dn
-        near2 = (R + r) ** 2 * (1 + 1e-9)
+        near2 = self.near2
         near = np.einsum("ij,ij->i", oc, oc) <= near2
         # ... and that meet the tube's padded shell along their chord of it: the slab
         # |y| <= r, and not only the hole (rho < R - r) while in the slab (rho^2 is

@@ -53,7 +53,7 @@ class CompiledScene:
             if sh.kind == "tapered_cylinder":
                 par[j] = (sh.s, 1.0 if sh.open else 0.0, 8 * float(np.finfo(dt).eps))
             elif sh.kind == "torus":
-                par[j] = (sh.R, sh.r, (sh.R + sh.r) ** 2 * (1 + 1e-9))  # Torus.candidates' bounding sphere
+                par[j] = (sh.R, sh.r, sh.near2)  # Torus.candidates' bounding sphere
             elif sh.kind == "mesh":
                 mesh_of[j] = len(mtri)
                 mtri.append(n_tri)

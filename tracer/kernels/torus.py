@@ -128,7 +128,7 @@ def _tube_reached(cx, cy, cz, nx, ny, nz, R, r, near2):
 def torus_candidates(ox, oy, oz, dx, dy, dz, R, r, near2, out):
     """Torus.candidates for one object-space ray (float64): out (4,) the crossings' t, inf-padded.
 
-    near2 is the numpy path's (R + r) ** 2 * (1 + 1e-9), computed once in Python.
+    near2 is the numpy path's Torus.near2, computed once in Python.
     """
     for k in range(4):
         out[k] = np.inf

@@ -17,7 +17,7 @@ cylinders, and float32 tori) is left to the numpy path.
 
 Scene tables (built by tracer.kernels.CompiledScene):
     L_kind (L,) int64, L_xf (L, 3, 4) working dtype (object_from_world),
-    L_par (L, 3) float64 (s, open, z slack | R, r, (R + r)^2 (1 + 1e-9)), L_mesh (L,) int64
+    L_par (L, 3) float64 (s, open, z slack | R, r, Torus.near2), L_mesh (L,) int64
     O_leaf (k,) int64, O_index (k,) int64, O_lo, O_hi (k, 3) working dtype, O_csg (k,) int64 (-1, or a program),
     O_xf (k, 3, 4) working dtype (the leaf's object_from_world, beside the object's other fields);
     rows in traversal order: the u unbounded objects, then the bounded ones in the hierarchy's leaf order
