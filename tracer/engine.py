@@ -460,7 +460,8 @@ class Engine:
             cs = self.compiled()
             kind, xf, par, mesh_of = cs.S
             rows = np.nonzero(hit)[0]
-            pc, nc, ec = p[rows], n_out[rows], err[rows]
+            pc, nc, ec = np.empty((len(rows), 3), self.dtype), np.empty((len(rows), 3), self.dtype), \
+                np.empty(len(rows), self.dtype)
             surface(rows, np.ascontiguousarray(o, self.dtype), np.ascontiguousarray(d, self.dtype),
                     np.ascontiguousarray(hits.t, self.dtype), np.ascontiguousarray(hits.leaf, np.int64),
                     np.ascontiguousarray(hits.part, np.int64), np.ascontiguousarray(hits.sign, np.int8),
