@@ -39,7 +39,7 @@ import math
 import numpy as np
 
 from .._jit import njit
-from .prims import _face, cube_slabs, cylinder_candidates, sphere_roots, to_object, to_object_vec
+from .prims import cube_pair, cylinder_candidates, sphere_roots, to_object, to_object_vec
 
 __all__ = ["csg_hit", "csg_program"]
 
@@ -110,12 +110,9 @@ def _leaf_pair(leaf, ow, dw, L_kind, L_xf, L_par, K):
         t0, t1 = sphere_roots(ox, oy, oz, dx, dy, dz, K)
         return _pair2(t0, t1, _part(t0, 0), _part(t1, 0), eps4)
     if kind == CUBE:
-        # Cube._faces
-        an, tn, dn, af, tf, df = cube_slabs(ox, oy, oz, dx, dy, dz, -1.0, 1.0, K)
-        sg = 1.0 if tf > 0 else (-1.0 if tf < 0 else (0.0 if tf == 0 else tf))
-        tf = tf * (1.0 + eps4 * sg)
-        if (tn <= tf) and math.isfinite(tn) and math.isfinite(tf):
-            return _pair2(tn, tf, _face(an, dn < 0), _face(af, df > 0), eps4)
+        tn, tf, face_n, face_f, hit = cube_pair(ox, oy, oz, dx, dy, dz, K)
+        if hit:
+            return _pair2(tn, tf, face_n, face_f, eps4)
         return INF, INF, -1, -1
     # CYLINDER (closed): TaperedCylinder.candidates, columns side, side, base, cap.
     c0, c1, c2, c3 = cylinder_candidates(ox, oy, oz, dx, dy, dz, L_par[leaf, 0], L_par[leaf, 2])

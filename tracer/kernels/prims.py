@@ -141,21 +141,25 @@ def _face(axis, high):
 
 
 @njit(inline="always")
-def cube_hit(ox, oy, oz, dx, dy, dz, tmin, K):
+def cube_pair(ox, oy, oz, dx, dy, dz, K):
+    """Cube._faces for one ray: (t entry, t exit widened by 4 eps, entry face, exit face, hit).
+
+    Shared by the closest-hit test (cube_hit) and the CSG t-lists (csgk._leaf_pair).
+    """
     one = K[1]
     INF = K[2]
-    lo = -one
-    hi = one
-    an, tn, dn, af, tf, df = cube_slabs(ox, oy, oz, dx, dy, dz, lo, hi, K)
+    an, tn, dn, af, tf, df = cube_slabs(ox, oy, oz, dx, dy, dz, -one, one, K)
     sg = one if tf > 0 else (-one if tf < 0 else (K[0] if tf == 0 else tf))
     tf = tf * (one + K[3] * sg)
-    face_n = _face(an, dn < 0)
-    face_f = _face(af, df > 0)
     hit = (tn <= tf) and math.isfinite(tn) and math.isfinite(tf)
-    t0 = tn if hit else INF
-    t1 = tf if hit else INF
+    return (tn if hit else INF), (tf if hit else INF), _face(an, dn < 0), _face(af, df > 0), hit
+
+
+@njit(inline="always")
+def cube_hit(ox, oy, oz, dx, dy, dz, tmin, K):
+    t0, t1, face_n, face_f, hit = cube_pair(ox, oy, oz, dx, dy, dz, K)
     first = t0 > tmin
-    t = t0 if first else (t1 if t1 > tmin else INF)
+    t = t0 if first else (t1 if t1 > tmin else K[2])
     if not math.isfinite(t):
         return t, -1
     return t, (face_n if first else face_f)
