@@ -16,15 +16,22 @@ def require_reference(name: str):
     Under RAYCHECK_STRICT=1 (CI) a missing reference fails the test instead.
     """
     import importlib
-    import os
 
     mod = importlib.import_module(f"raycheck.reference.{name}")
     ok, why = mod.available()
     if not ok:
-        if os.environ.get("RAYCHECK_STRICT") == "1":
-            pytest.fail(f"{name} is required (RAYCHECK_STRICT=1): {why}")
-        pytest.skip(f"{name}: {why}")
+        missing(f"{name}: {why}")
     return mod
+
+
+def missing(what: str):
+    """Skip because a part the project installs (scripts/install-system-deps) is absent; under
+    RAYCHECK_STRICT=1 (CI) fail instead."""
+    import os
+
+    if os.environ.get("RAYCHECK_STRICT") == "1":
+        pytest.fail(f"required (RAYCHECK_STRICT=1): {what}")
+    pytest.skip(what)
 
 
 def scene_doc(objects, *, lights=None, materials=None, camera=None, render=None):

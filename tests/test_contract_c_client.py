@@ -22,7 +22,7 @@ from raycheck.reports.contract import query_capabilities, run_tracer, unsupporte
 from raycheck.reports.suite import BUILTIN_SUITE, scene_size
 from raycheck.tracer import load_scene, render
 
-from conftest import require_reference
+from conftest import missing, require_reference
 
 CLIENT = Path(__file__).resolve().parent / "clients" / "c"
 # Scenes the client's declared subset covers, run through the whole suite in CI
@@ -35,7 +35,7 @@ NOT_SUPPORTED_SCENES = ["05_cylinder", "21_csg_half_sphere"]
 def rc_tracer(tmp_path_factory) -> Path:
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
-        pytest.skip("no C compiler (cc or gcc) on PATH")
+        missing("no C compiler (cc or gcc) on PATH (Debian's gcc; scripts/install-system-deps installs it)")
     exe = tmp_path_factory.mktemp("rc") / "rc_tracer"
     r = subprocess.run([cc, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror", "-o", str(exe),
                         str(CLIENT / "rc_tracer.c"), "-lm"], capture_output=True, text=True)

@@ -10,7 +10,7 @@ import os
 import numpy as np
 import pytest
 
-from conftest import require_reference
+from conftest import missing, require_reference
 
 from raycheck.exporters import mitsuba as mx
 from raycheck.reference import mitsuba as R
@@ -428,7 +428,7 @@ def test03b_a_passed_probe_is_remembered_per_install(mitsuba, monkeypatch, tmp_p
 
     path, major = R.find_libllvm()
     if major < 17:
-        pytest.skip("no libLLVM that llvm_ad_rgb can use")
+        missing("no libLLVM >= 17 for llvm_ad_rgb (Debian's libllvm19)")
     monkeypatch.delenv("RAYCHECK_MITSUBA_VARIANT", raising=False)
     monkeypatch.setenv("RAYCHECK_CACHE_DIR", str(tmp_path))
     probes = []

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import pov_camera as _cam
+from conftest import missing, pov_camera as _cam
 from povray_support import _normal_to_world, _quadratic, _to_object, analytic_hits, shading_scene
 
 from raycheck.reference import povray as pv
@@ -96,7 +96,7 @@ def _writer_sdl(path: str) -> str:
 def test_sandbox_blocks_writes_and_reads_outside_the_run_folder(povray, tmp_path, monkeypatch):
     mode, desc = povray.sandbox_status()  # raises with RAYCHECK_POVRAY_SANDBOX=require and none working
     if mode == "none":
-        pytest.skip(f"no OS sandbox for POV-Ray here: {desc}")
+        missing(f"no OS sandbox for POV-Ray here: {desc}")
     outside = tmp_path / "outside"
     outside.mkdir()
     outside.chmod(0o777)

@@ -436,10 +436,7 @@ def _chromium():
 def chromium():
     path = _chromium()
     if path is None:
-        why = "Chromium is not installed (Debian package 'chromium'; scripts/install-system-deps installs it)"
-        if os.environ.get("RAYCHECK_STRICT") == "1":
-            pytest.fail(f"RAYCHECK_STRICT=1 and {why}")
-        pytest.skip(why)
+        missing("Chromium is not installed (Debian package 'chromium'; scripts/install-system-deps installs it)")
     return path
 
 
