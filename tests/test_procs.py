@@ -257,6 +257,25 @@ def test_killed_mitsuba_reference_leaves_nothing(tmp_path, sig, expected):
     assert rc == expected
 
 
+def test_a_render_starts_no_child_process(monkeypatch):
+    # The kill test below watches for children for 2 s only; this one sees every Popen of a
+    # whole render (once ctypes.util.find_library started /sbin/ldconfig from tracer/_malloc.py).
+    from raycheck.reports.suite import BUILTIN_SUITE
+    from raycheck.tracer import _malloc, load_scene, render
+
+    monkeypatch.setattr(_malloc, "_libc", [])  # loaded again here, even after other tests
+    started = []
+    real = subprocess.Popen.__init__
+    def spy(self, *a, **k):
+        started.append(a or k)
+        real(self, *a, **k)
+
+    monkeypatch.setattr(subprocess.Popen, "__init__", spy)
+    for backend in ("numba", "numpy"):
+        render(load_scene(BUILTIN_SUITE / "09_shadow.yaml"), backend=backend, threads=2)
+    assert started == []
+
+
 @pytest.mark.parametrize("sig,expected", [(signal.SIGKILL, -9), (signal.SIGTERM, 143), (signal.SIGINT, 130)],
                          ids=["kill-9", "sigterm", "sigint"])
 def test_killed_render_leaves_nothing(tmp_path, sig, expected):

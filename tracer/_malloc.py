@@ -19,7 +19,6 @@ mallopt call does. Elsewhere than glibc (musl, macOS) this does nothing.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import gc
 import threading
 from contextlib import contextmanager
@@ -44,7 +43,9 @@ def _mallopt():
     if not _libc:
         fn, libc = None, None
         try:
-            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+            # The C library this process already runs on (as tracer.procs does): find_library
+            # would start ldconfig, a child process in the middle of a render.
+            libc = ctypes.CDLL(None)
             if hasattr(libc, "mallopt") and hasattr(libc, "malloc_trim") and hasattr(libc, "gnu_get_libc_version"):
                 fn = libc.mallopt
                 fn.argtypes = [ctypes.c_int, ctypes.c_int]
