@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from raycheck.reports.executors import DaskExecutor, InlineExecutor, PoolExecutor
+from raycheck.reports.services.executors import DaskExecutor, InlineExecutor, PoolExecutor
 from raycheck.reports.suite import SuiteOptions, run_suite
 
 

@@ -23,7 +23,7 @@ def once(label, report_dir):
     results = run_suite(discover([str(BUILTIN_SUITE)]), SuiteOptions(report_dir=Path(report_dir))).as_dict()
     t_suite = time.perf_counter() - t0
     t0 = time.perf_counter()
-    from raycheck.reports.html import write_html
+    from raycheck.reports.writers.html import write_html
 
     write_html(results, Path(report_dir))
     t_report = time.perf_counter() - t0

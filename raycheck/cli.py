@@ -620,7 +620,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-# ---- distributed runs, baselines, history and bless (reports.executors / baseline / history) ----
+# ---- distributed runs, baselines, history and bless (reports.services, reports.commands) ----
 
 
 def _add_distributed_and_baseline_args(su) -> None:
@@ -664,13 +664,13 @@ def _add_history_and_bless(sub) -> None:
 
 
 def cmd_history(a) -> int:
-    from raycheck.reports.runextras import history_cli
+    from raycheck.reports.commands import history_cli
 
     return history_cli(a)
 
 
 def cmd_bless(a) -> int:
-    from raycheck.reports.runextras import bless_cli
+    from raycheck.reports.commands import bless_cli
 
     return bless_cli(a)
 

@@ -24,6 +24,7 @@ from .pipeline import run_scene as _run_task
 from .pipeline import run_suite as _run_tasks
 from .pipeline.compare import scene_size
 from .pipeline.outputs import failure_lines, summary_line, write_json
+from .services import hooks
 
 __all__ = ["BUILTIN_SUITE", "SuiteOptions", "discover", "run_scene", "run_suite", "run_suite_cli",
            "run_compare_cli", "scene_size", "REFERENCES", "print_summary"]
@@ -103,16 +104,16 @@ def _finish_outputs(results: dict, a) -> None:
     if getattr(a, "json", None):
         write_json(a.json, results)
     if getattr(a, "junit", None):
-        from .formats import write_junit
+        from .writers.formats import write_junit
 
         write_junit(results, a.junit)
     if getattr(a, "markdown", None):
-        from .formats import write_markdown
+        from .writers.formats import write_markdown
 
         write_markdown(results, a.markdown)
     if getattr(a, "report", None):
-        from .formats import write_markdown
-        from .html import write_html
+        from .writers.formats import write_markdown
+        from .writers.html import write_html
 
         write_json(Path(a.report) / "results.json", results)
         write_markdown(results, Path(a.report) / "summary.md")
@@ -153,11 +154,10 @@ def run_suite_cli(a) -> int:
     options = _options(a)
     caps = _capabilities(a)
     _clear_images(options)
-    from . import runextras
 
-    with runextras.running(a, len(paths)) as executor:  # -j / --dask, and the progress display
+    with hooks.running(a, len(paths)) as executor:  # -j / --dask, and the progress display
         result = run_suite(paths, options, executor=executor, caps=caps)
-    results = runextras.before_outputs(result, paths, a)  # as_dict(), after --baseline / --history
+    results = hooks.before_outputs(result, paths, a)  # as_dict(), after --baseline / --history
     if int(getattr(a, "verbose", 0) or 0) >= 1:  # -v: every gate of every scene, passing ones too
         for sc in results["scenes"]:
             print(f"\n{sc['name']}: {sc['verdict']}")
@@ -165,7 +165,7 @@ def run_suite_cli(a) -> int:
         print()
     print_summary(results)
     _finish_outputs(results, a)
-    runextras.after_outputs(results, paths, a)  # --save-baseline, the report's history section
+    hooks.after_outputs(results, paths, a)  # --save-baseline, the report's history section
     return results["summary"]["exit_status"]
 
 

@@ -20,9 +20,9 @@ import pytest
 import yaml
 
 from raycheck.cli import main
-from raycheck.reports import baseline as B
-from raycheck.reports import history as H
-from raycheck.reports.formats import junit_xml, markdown_summary
+from raycheck.reports.services import baseline as B
+from raycheck.reports.services import history as H
+from raycheck.reports.writers.formats import junit_xml, markdown_summary
 from raycheck.reports.suite import BUILTIN_SUITE
 from raycheck.tracer.errors import UsageError
 

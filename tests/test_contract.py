@@ -1,4 +1,4 @@
-"""reports.contract: capabilities, NOT SUPPORTED decisions and running an external tracer."""
+"""reports.pipeline.tracer_contract: capabilities, NOT SUPPORTED decisions and running an external tracer."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from raycheck.reports.contract import (ALL_SHAPES, Capabilities, expected_channels, gates_lacking_aovs,
+from raycheck.reports.pipeline.tracer_contract import (ALL_SHAPES, Capabilities, expected_channels, gates_lacking_aovs,
                                        load_capabilities, parse_capabilities, query_capabilities, run_tracer,
                                        unsupported)
 from raycheck.reports.suite import BUILTIN_SUITE

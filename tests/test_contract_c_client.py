@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from raycheck.reports.contract import query_capabilities, run_tracer, unsupported
+from raycheck.reports.pipeline.tracer_contract import query_capabilities, run_tracer, unsupported
 from raycheck.reports.suite import BUILTIN_SUITE, scene_size
 from raycheck.tracer import load_scene, render
 

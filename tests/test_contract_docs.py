@@ -86,7 +86,7 @@ def test_tir_weight_is_one():
 
 
 def test_tolerance_table_is_the_gate_registrys():
-    from raycheck.reports.contract import tolerance_table_markdown
+    from raycheck.reports.pipeline.tracer_contract import tolerance_table_markdown
 
     block = re.search(r"<!-- tolerances:begin.*?-->\n(.*?)\n<!-- tolerances:end -->", DOC, re.S)
     assert block, "the tolerance block is missing from docs/tracer-contract.md"

@@ -1,4 +1,4 @@
-"""reports.diagnosis: one test per likely-cause rule, against frames of our tracer with the bug planted.
+"""reports.diagnosis.rules: one test per likely-cause rule, against frames of our tracer with the bug planted.
 
 Planted bugs come from tests/mutants/mutant_tracer.py (run as a separate
 process, as an external tracer would be, writing float64 .npyd frames); the

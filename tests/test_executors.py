@@ -21,8 +21,8 @@ import time
 import yaml
 
 from raycheck.cli import main
-from raycheck.reports.executors import PoolExecutor, parse_dask
-from raycheck.reports.progress import PlainDisplay, make_display, reporting, stage
+from raycheck.reports.services.executors import PoolExecutor, parse_dask
+from raycheck.reports.pipeline.progress import PlainDisplay, make_display, reporting, stage
 from raycheck.reports.suite import BUILTIN_SUITE
 
 
@@ -51,7 +51,7 @@ def test_pool_workers_die_with_their_parent(tmp_path):
     """))
     (tmp_path / "parent.py").write_text(textwrap.dedent("""
         import sleeper
-        from raycheck.reports.executors import PoolExecutor
+        from raycheck.reports.services.executors import PoolExecutor
         if __name__ == "__main__":
             PoolExecutor(1).map(sleeper.sleep, [None], keys=["a"], lost=lambda t, w: w)
     """))

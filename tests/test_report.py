@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from raycheck.reports.formats import junit_xml, markdown_summary, write_junit, write_markdown
-from raycheck.reports.html import render_html, write_html
+from raycheck.reports.writers.formats import junit_xml, markdown_summary, write_junit, write_markdown
+from raycheck.reports.writers.html import render_html, write_html
 
 HOSTILE = "<script>alert(1)</script>"
 HOSTILE_NAME = f"{HOSTILE}\"quoted' & co"

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from .errors import SceneError
+from .materials import DEFAULT_MATERIAL
 from .spec import LIMITS
 
 __all__ = ["check_document", "check_render", "frame_channels", "light_tree_nodes", "radiance_bound",
@@ -89,7 +90,6 @@ def light_tree_nodes(scene, *, bailout: float | None = None) -> float:
     if bailout is None:
         bailout = float(getattr(scene.render, "adc_bailout", 0.0) or 0.0)
     mats = list(scene.materials.values()) or []
-    from .scene import DEFAULT_MATERIAL
 
     mats.append(DEFAULT_MATERIAL)
     r = max(m.reflect for m in mats)
@@ -127,7 +127,6 @@ def radiance_bound(scene) -> tuple[float, str]:
     inverse-square falloff are counted at distance 1.
     """
     mats = list(scene.materials.values())
-    from .scene import DEFAULT_MATERIAL
 
     mats.append(DEFAULT_MATERIAL)
     amb = max(scene.render.ambient_light)

@@ -22,6 +22,7 @@ import yaml
 from . import transforms as tf
 from .errors import SceneError
 from .limits import check_document, check_render
+from .materials import DEFAULT_MATERIAL, Material
 from ._malloc import gc_paused
 from .safeio import FileProblem, read_bytes
 from .spec import LIMITS, validate_document
@@ -114,24 +115,6 @@ class Light:
     position: tuple[float, float, float]
     color: tuple[float, float, float] = (1.0, 1.0, 1.0)
     falloff: str = "none"  # "none" | "inverse_square"
-
-
-@dataclass(frozen=True)
-class Material:
-    """A classic finish (POV-Ray 3.7's model, see docs/shading.md)."""
-
-    name: str = "default"
-    color: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    ambient: float = 0.1
-    diffuse: float = 0.6
-    specular: float = 0.0
-    shininess: float = 40.0
-    reflect: float = 0.0
-    transmit: float = 0.0
-    ior: float = 1.0
-
-
-DEFAULT_MATERIAL = Material()
 
 
 @dataclass(eq=False)

@@ -91,7 +91,7 @@ class SceneTask:
 
     ``tracer`` replaces our tracer (``tracer(scene) -> frame``; tests plant
     defects with it); it must be picklable to travel to another process.
-    ``caps`` is the tracer's declared capabilities (reports.contract.Capabilities), if any.
+    ``caps`` is the tracer's declared capabilities (reports.pipeline.tracer_contract.Capabilities), if any.
     """
 
     path: str
@@ -104,7 +104,7 @@ class SceneTask:
 
 @dataclass
 class SceneResult:
-    """One scene's outcome. ``as_dict()`` is its JSON record (reports/html.py documents the layout)."""
+    """One scene's outcome. ``as_dict()`` is its JSON record (reports/writers/html.py documents the layout)."""
 
     name: str
     file: str

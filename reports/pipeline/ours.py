@@ -1,7 +1,7 @@
 """Stage 3, render ours: the tracer under test renders the scene with every AOV.
 
 Our tracer, a planted-defect stand-in (``task.tracer``), or an external
-tracer through the contract (``reports.contract.run_tracer``). A crash or a
+tracer through the contract (``reports.pipeline.tracer_contract.run_tracer``). A crash or a
 timeout of the tracer is raised (the scene becomes ERROR); a missing channel
 is not -- each gate that needs it fails (or is NOT SUPPORTED when the
 tracer's capabilities say it does not write it).
@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from raycheck.tracer import make_plan, render
+from .tracer_contract import Capabilities, run_tracer
 
 __all__ = ["OursOutput", "render_ours", "local_render"]
 
@@ -40,8 +41,6 @@ def render_ours(scene, path, task) -> OursOutput:
         return OursOutput(task.tracer(scene), time.perf_counter() - t0)
     if not opts.tracer_cmd:
         return OursOutput(render(scene, aovs="all"), time.perf_counter() - t0)
-    from .tracer_contract import Capabilities, run_tracer
-
     caps = task.caps if task.caps is not None else Capabilities()
     run = run_tracer(opts.tracer_cmd, path, scene, timeout=opts.timeout, workdir=None, caps=caps)
     frame = {k: (np.asarray(v) if k == "id" else np.asarray(v, float)) for k, v in run.frame.items()}

@@ -1,7 +1,7 @@
 """Stage 7, outputs: images of one scene on disk, plain-JSON records, and the run's summary line.
 
 JSON, JUnit, Markdown and HTML are written from the SuiteResult by
-reports.formats and reports.html; this module holds what they share.
+reports.writers.formats and reports.writers.html; this module holds what they share.
 """
 
 from __future__ import annotations

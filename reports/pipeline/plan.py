@@ -15,10 +15,24 @@ from dataclasses import dataclass, field
 from raycheck.tracer.errors import RaycheckError
 
 from .model import REFERENCES, SceneTask
+from .tracer_contract import unsupported
 
 __all__ = ["RefPlan", "ScenePlan", "make_scene_plan", "probe_references", "only_direct_light"]
 
 GEOMETRY = ("hits", "objects", "positions", "depth", "normals")
+
+
+
+def reference_module(name):
+    """The runner module of reference ``name`` ("povray" or "mitsuba"), imported on first use:
+    importing Mitsuba costs seconds, and a plan that needs no reference must not pay it."""
+    if name == "povray":
+        from raycheck.reference import povray
+
+        return povray
+    from raycheck.reference import mitsuba
+
+    return mitsuba
 
 
 @dataclass
@@ -62,7 +76,6 @@ def only_direct_light(scene) -> bool:
 
 def probe_references(wanted) -> dict:
     """Availability of each reference: name -> (ok, reason). Probed once per run, in the parent process."""
-    from .references import reference_module
 
     out = {}
     for name in wanted:
@@ -79,8 +92,6 @@ def make_scene_plan(scene, task: SceneTask, *, available: dict) -> ScenePlan:
     plan = ScenePlan(external=bool(opts.tracer_cmd) and task.tracer is None)
     caps = task.caps
     if caps is not None:
-        from .tracer_contract import unsupported
-
         plan.precision = getattr(caps, "precision", "float64")
         plan.unsupported = list(unsupported(scene, caps))
     left = plan.left_out

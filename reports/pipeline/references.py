@@ -21,21 +21,11 @@ from raycheck.tracer.errors import ReferenceFailed, ReferenceMissing
 from raycheck.tracer.imageio import stack_rgb
 
 from .ours import OursOutput, local_render
-from .plan import ScenePlan
+from .plan import ScenePlan, reference_module
 
 __all__ = ["RefData", "reference_module", "query_references", "TLIST_RAYS"]
 
 TLIST_RAYS = 48  # sampled pixel rays per CSG object for the t-list gate
-
-
-def reference_module(name):
-    if name == "povray":
-        from raycheck.reference import povray
-
-        return povray
-    from raycheck.reference import mitsuba
-
-    return mitsuba
 
 
 @dataclass

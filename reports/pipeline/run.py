@@ -27,7 +27,7 @@ from .outputs import save_images
 from .plan import make_scene_plan, probe_references
 from .references import query_references, reference_module
 from .verdict import decide
-from ..progress import stage
+from .progress import stage
 
 __all__ = ["run_scene", "run_suite", "load_tasks", "Executor", "SerialExecutor", "ProcessPoolExecutor",
            "display_path"]

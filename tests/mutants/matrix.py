@@ -76,7 +76,7 @@ def markdown(results: dict, scenes: list[str]) -> str:
              "`tests/test_mutations.py` asserts this for every bug.", "",
              "Scenes run: " + ", ".join(f"`{s}`" for s in scenes) + ".", "",
              "`rows_flipped`, `ambient_missing` and `depth_background` are planted beyond the issue's twelve, for "
-             "the likely-cause rules (reports/diagnosis.py, tests/test_diagnosis.py); tests/test_mutations.py "
+             "the likely-cause rules (reports/diagnosis/rules.py, tests/test_diagnosis.py); tests/test_mutations.py "
              "asserts them too, with the likely cause each must print.", "",
              "| bug | what is planted | exit | verdicts | non-showcase scenes failing | scenes: failing gates |",
              "|---|---|---|---|---|---|"]

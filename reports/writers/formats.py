@@ -27,7 +27,7 @@ import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from raycheck.reports.gates.base import gate_message
+from ..gates.base import gate_message
 
 from .html import fmt
 
@@ -49,7 +49,7 @@ _RANK = {"FAIL": 0, "ERROR": 1, "INCOMPLETE": 2, "NOT SUPPORTED": 3, "PASS": 4}
 
 
 def _fmt(x) -> str:
-    """reports.html.fmt in plain ASCII (JUnit and Markdown are read in terminals and CI logs)."""
+    """reports.writers.html.fmt in plain ASCII (JUnit and Markdown are read in terminals and CI logs)."""
     return fmt(x).replace("∞", "inf").replace("−", "-")
 
 

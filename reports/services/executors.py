@@ -24,7 +24,7 @@ it is not 1 (start it with ``DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=1``).
 An exception raised by the function itself (not a death) is not retried: it
 is deterministic, and the scene becomes ERROR at once.
 
-Progress. Inside a task, :func:`raycheck.reports.progress.stage` reports the
+Progress. Inside a task, :func:`raycheck.reports.pipeline.progress.stage` reports the
 stage a scene is in; the executor carries those events back (a queue for the
 pool, Dask's worker events for a cluster) to ``on_event(kind, key, info)``,
 called in the calling thread only, with kind one of ``"start"``, ``"stage"``,
@@ -46,7 +46,10 @@ from pathlib import Path
 
 from raycheck.tracer.errors import RaycheckError, UsageError
 
-from . import progress as P
+from ..pipeline import progress as P
+from ..pipeline.model import SceneResult
+from ..pipeline.run import display_path
+from ..pipeline.verdict import decide
 
 __all__ = ["Executor", "InlineExecutor", "PoolExecutor", "DaskExecutor", "make_executor", "parse_dask",
            "THREAD_VARS"]
@@ -75,9 +78,6 @@ def _key_of(task, i: int) -> str:
 
 def lost_scene(task, why: str):
     """The result of a scene whose worker died twice, or whose function raised: an ERROR SceneResult."""
-    from .pipeline.model import SceneResult
-    from .pipeline.run import display_path
-    from .pipeline.verdict import decide
 
     path = getattr(task, "path", task)
     return decide(SceneResult(name=Path(str(path)).stem, file=display_path(path), error=why))

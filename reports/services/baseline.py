@@ -40,6 +40,9 @@ from pathlib import Path
 
 from raycheck.tracer.errors import UsageError
 
+from ..gates import GateResult
+from ..pipeline.verdict import decide
+
 __all__ = ["FLOORS", "DEFAULT_FACTOR", "Regression", "Comparison", "provenance_of", "scene_hashes",
            "make_baseline", "compare", "apply_regressions", "regression_gate", "bless", "load", "save", "gate_key",
            "floor_for"]
@@ -249,8 +252,6 @@ def compare(results: dict, baseline: dict, hashes: dict[str, str], *, factor: fl
 
 def regression_gate(r: Regression):
     """A regression as a failed gate ``regression:GATE[reference]`` of the results model."""
-    from .gates import GateResult
-
     return GateResult(f"regression:{r.gate}", r.reference, "fail",
                       metric=f"{r.key} against its baseline {r.baseline:.3g} (x{r.factor:g}, noise floor "
                              f"{r.floor:.3g})",
@@ -271,8 +272,6 @@ def apply_regressions(result, comparison: Comparison, *, fail: bool) -> dict:
     for r in comparison.regressions:
         by_scene.setdefault(r.scene, []).append(r)
     if fail and by_scene:
-        from .pipeline.verdict import decide
-
         for scene in result.scenes:
             for r in by_scene.get(scene.name, []):
                 scene.gates.append(regression_gate(r))

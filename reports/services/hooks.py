@@ -1,4 +1,4 @@
-"""The suite command's extras: where it runs, its progress, baselines, history, and ``bless``.
+"""The suite command's run hooks: where it runs, its progress display, baselines and history.
 
 ``reports.suite.run_suite_cli`` calls three hooks, so that the orchestrator
 stays an orchestrator:
@@ -10,8 +10,7 @@ stays an orchestrator:
   regressions in the results record, ``--history`` appends the run;
 - :func:`after_outputs`: ``--save-baseline`` and the report's history section.
 
-``raycheck history`` and ``raycheck bless`` are :func:`history_cli` and
-:func:`bless_cli`.
+``raycheck history`` and ``raycheck bless`` are in :mod:`raycheck.reports.commands`.
 """
 
 from __future__ import annotations
@@ -24,8 +23,11 @@ from pathlib import Path
 from raycheck.tracer.errors import UsageError
 
 from . import baseline as B
+from ..pipeline.progress import make_display
+from .executors import make_executor
+from .history import add_to_report, append, history_section, series
 
-__all__ = ["running", "before_outputs", "after_outputs", "history_cli", "bless_cli"]
+__all__ = ["running", "before_outputs", "after_outputs", "read_results"]
 
 
 def _opt(a, name, default=None):
@@ -47,8 +49,6 @@ def _check(a) -> None:
 @contextlib.contextmanager
 def running(a, n_scenes: int):
     """The executor for a suite run of ``n_scenes`` scenes, per the command line ``a``, with its display."""
-    from .executors import make_executor
-    from .progress import make_display
 
     _check(a)
     jobs = max(1, _opt(a, "jobs", 1) or 1)
@@ -87,8 +87,6 @@ def before_outputs(result, paths, a) -> dict:
         print(f"baseline {a.baseline}: {comp.compared} metrics compared, {len(comp.regressions)} regressed, "
               f"{len(comp.improved)} improved")
     if _opt(a, "history"):
-        from .history import append
-
         run = append(a.history, results)
         results.setdefault("history", {})["run_id"] = run
     return results
@@ -106,37 +104,12 @@ def after_outputs(results: dict, paths, a) -> None:
         n = sum(len(s["gates"]) for s in base["scenes"].values())
         print(f"baseline: wrote {p} ({len(base['scenes'])} scenes, {n} gate values)", file=sys.stderr)
     if _opt(a, "history") and _opt(a, "report"):
-        from .history import add_to_report, history_section, series
-
+        
         last = _opt(a, "history_runs", 20) or 20
         add_to_report(Path(a.report) / "index.html", history_section(series(a.history, last=last), runs=last))
 
 
-# ---- raycheck history -------------------------------------------------------------------------
-
-
-def history_cli(a) -> int:
-    from .history import append, history_section, series, text_table
-
-    if a.add:
-        for f in a.add:
-            run = append(a.dir, _read_results(f))
-            print(f"history: {f} appended as run {run}", file=sys.stderr)
-    if a.html:
-        hist = series(a.dir, last=a.last)
-        page = f"<!doctype html><meta charset=utf-8><title>raycheck history</title><body>" \
-               f"{history_section(hist, runs=a.last)}</body>"
-        Path(a.html).write_text(page)
-        print(f"history: wrote {a.html}", file=sys.stderr)
-    if not a.add and not a.html:
-        hist = series(a.dir, last=a.last)
-        if a.filter:
-            hist = {k: v for k, v in hist.items() if a.filter in k}
-        print(text_table(hist) or "history: no runs")
-    return 0
-
-
-def _read_results(path) -> dict:
+def read_results(path) -> dict:
     try:
         doc = json.loads(Path(path).read_text())
     except FileNotFoundError:
@@ -146,35 +119,3 @@ def _read_results(path) -> dict:
     if not isinstance(doc, dict) or not isinstance(doc.get("scenes"), list):
         raise UsageError(f"{path}: scenes: expected the list of a results record (raycheck suite --json)")
     return doc
-
-
-# ---- raycheck bless -----------------------------------------------------------------------------
-
-
-def bless_cli(a) -> int:
-    """Accept current values: from ``--results FILE``, or by running the named scenes now."""
-    from .suite import SuiteOptions, discover, print_summary, run_suite
-
-    base = B.load(a.baseline) if Path(a.baseline).exists() else None
-    if a.results:
-        results = _read_results(a.results)
-        files = [Path(s.get("file", "")) for s in results["scenes"]]
-        hashes = B.scene_hashes([f for f in files if f.is_file()])
-        missing = [s["name"] for s, f in zip(results["scenes"], files) if not f.is_file()]
-        if missing:
-            print(f"bless: scene files not found for {', '.join(missing)}: their hash is not recorded",
-                  file=sys.stderr)
-    else:
-        paths = discover(a.paths, filter=a.filter)
-        options = SuiteOptions(tracer_cmd=a.tracer, no_cache=a.no_cache, quiet=True)
-        with running(a, len(paths)) as ex:
-            results = run_suite(paths, options, executor=ex).as_dict()
-        print_summary(results)
-        hashes = B.scene_hashes(paths)
-    new, changes = B.bless(base, results, hashes, filter=a.filter, force=a.force)
-    B.save(a.baseline, new)
-    for line in changes:
-        print(f"blessed {line}")
-    print(f"bless: wrote {a.baseline} ({len(changes)} scene(s) accepted, "
-          f"{len(new['scenes']) - len(changes)} kept)")
-    return 0

@@ -65,7 +65,7 @@ import statistics
 from functools import lru_cache
 from pathlib import Path
 
-from raycheck.reports.gates.base import gate_message
+from ..gates.base import gate_message
 
 from .html_common import *  # noqa: F401,F403
 from .html_common import (STATUS_RANK, VERDICT_CLASS, GROUP_ORDER, GROUP_TITLES, MASK_GROUPS, MAGMA, VIRIDIS, _Images, _as_dict, _as_list,

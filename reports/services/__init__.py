@@ -1,0 +1,1 @@
+"""Run services of the suite: executors (-j, --dask), the run hooks, baselines and history."""
