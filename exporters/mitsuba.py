@@ -97,12 +97,26 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from raycheck.exporters.mitsuba_boolean import boolean_mesh, smooth_mesh
 from raycheck.exporters.mitsuba_mesh import (  # re-exported: MeshData, tessellate_primitive
-    DEFAULT_MAX_TRIANGLES, MeshData, _bounded, _cond, _is_similarity, _keeps_circular, _leaf_box,
-    _lin, _mat_list, _overlap_groups, _points, _primitive_size, _seam_factor, _sigma_max, _Tess, _union_operands,
+    DEFAULT_MAX_TRIANGLES,
+    MeshData,
+    _bounded,
+    _cond,
+    _is_similarity,
+    _keeps_circular,
+    _leaf_box,
+    _lin,
+    _mat_list,
+    _overlap_groups,
+    _points,
+    _primitive_size,
+    _seam_factor,
+    _sigma_max,
+    _Tess,
+    _union_operands,
     tessellate_primitive,
 )
-from raycheck.exporters.mitsuba_boolean import boolean_mesh, smooth_mesh
 from raycheck.exporters.mitsuba_xml import _comment_safe, _xml_object, ply_bytes
 from raycheck.tracer.errors import ReferenceFailed, UsageError
 from raycheck.tracer.scene import Material, Node, Scene

@@ -19,8 +19,8 @@ from __future__ import annotations
 import functools
 import hashlib
 import math
-from collections import OrderedDict
 import weakref
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -106,7 +106,7 @@ def _key(operands: list[Node], tess: dict) -> str:
     return h.hexdigest()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _source_version() -> str:
     # Read once per process: every stored entry's key carries it.
     from pathlib import Path

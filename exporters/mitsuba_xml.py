@@ -9,7 +9,6 @@ import numpy as np
 
 from raycheck.exporters.mitsuba_mesh import MeshData
 
-
 # ---- PLY and XML -----------------------------------------------------------------
 
 

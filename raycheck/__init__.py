@@ -11,7 +11,8 @@ source is ``version`` in ``pyproject.toml``.
 
 from __future__ import annotations
 
-from importlib.metadata import PackageNotFoundError, version as _version
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as _version
 
 try:
     __version__: str = _version("raycheck")

@@ -268,9 +268,9 @@ def cmd_export(a) -> int:
 
 
 def cmd_reference(a) -> int:
+    from raycheck.reference.runner import reference_frame
     from raycheck.tracer import load_scene
     from raycheck.tracer.imageio import write_image
-    from raycheck.reference.runner import reference_frame
 
     scene = load_scene(a.scene)
     _check_outputs(a.output)

@@ -57,8 +57,22 @@ import numpy as np
 
 from .exact_mesh import _dot, _Mesh
 from .exact_prims import (  # re-exported: DPS, mp, exact_inverse
-    DPS, _INF, _MPF, _Cube, _f2f, _Line, _Plane, _Prim, _Sphere, _src_normal, _TaperedCylinder,
-    _to_mp, _Torus, _true_runs, exact_inverse, mp,
+    _INF,
+    _MPF,
+    DPS,
+    _Cube,
+    _f2f,
+    _Line,
+    _Plane,
+    _Prim,
+    _Sphere,
+    _src_normal,
+    _TaperedCylinder,
+    _to_mp,
+    _Torus,
+    _true_runs,
+    exact_inverse,
+    mp,
 )
 
 __all__ = [

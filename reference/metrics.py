@@ -34,11 +34,27 @@ import numpy as np
 from scipy import ndimage
 
 from raycheck.reference.metrics_image import (  # re-exported: the image metrics' public home is this module
-    HEATMAP_NAN_COLOUR, PSNR_CAP_DB, delta_e2000, delta_e2000_map, flip, heatmap, linear_srgb_to_lab,
-    mismatch_image, oiio_compare, shading_metrics, srgb_encode,
+    PSNR_CAP_DB,
+    delta_e2000,
+    delta_e2000_map,
+    flip,
+    heatmap,
+    linear_srgb_to_lab,
+    mismatch_image,
+    oiio_compare,
+    shading_metrics,
+    srgb_encode,
 )
 from raycheck.reference.metrics_input import (
-    _array, _bool_image, _float_image, _int_image, _iou, _max, _p99, _positive, _same_shape,
+    _array,
+    _bool_image,
+    _float_image,
+    _int_image,
+    _iou,
+    _max,
+    _p99,
+    _positive,
+    _same_shape,
 )
 
 __all__ = [

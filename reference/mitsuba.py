@@ -163,7 +163,8 @@ def _probe(variant: str, env: dict, timeout: float) -> tuple[bool, str]:
 
 def _probe_memo_path(llvm_path: str) -> Path | None:
     """Where a passed llvm_ad_rgb probe is remembered: keyed by everything the probe depends on."""
-    from importlib.metadata import PackageNotFoundError, version as dist_version
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
 
     from raycheck.reference.cache import cache_dir
 
@@ -412,7 +413,7 @@ def _array_hash(*arrays) -> str:
     return h.hexdigest()
 
 
-_EXPORTS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()  # scene -> {options: export}
+_EXPORTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # scene -> {options: export}
 
 
 def _boolean_store(key: str, compute) -> dict:

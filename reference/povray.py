@@ -66,16 +66,26 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from raycheck.exporters.povray import fmt_num, objects_sdl, object_identifier, to_sdl
+from raycheck.exporters.povray import fmt_num, object_identifier, objects_sdl, to_sdl
 from raycheck.tracer import procs
 from raycheck.tracer.errors import ReferenceFailed, UsageError
 
 from . import cache
-from .render_result import RenderResult
 from .povray_sandbox import (  # re-exported: callers use raycheck.reference.povray.run_sdl etc.
-    DEFAULT_MEMORY, DEFAULT_TIMEOUT, INSTALL_HINT, RunResult, _finish, _Job, _mode, _pov_args, _probe_mode, _start,
-    available, run_sdl, sandbox_status, version,
+    DEFAULT_MEMORY,
+    DEFAULT_TIMEOUT,
+    INSTALL_HINT,
+    _finish,
+    _Job,
+    _mode,
+    _pov_args,
+    _start,
+    available,
+    run_sdl,
+    sandbox_status,
+    version,
 )
+from .render_result import RenderResult
 
 __all__ = [
     "available",

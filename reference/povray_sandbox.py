@@ -43,7 +43,7 @@ def _povray_path() -> str | None:
     return exe if exe and os.access(exe, os.X_OK) else None
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _version_of(exe: str) -> str:
     with procs.run_folder("povver") as tmp:
         home = _make_home(tmp)
@@ -174,7 +174,7 @@ def _prepare_dir(mode: str) -> Path:
     return tmp
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _probe_mode(mode: str) -> tuple[bool, str]:
     if shutil.which("unshare") is None or shutil.which("chroot") is None:
         return False, "unshare/chroot not found"

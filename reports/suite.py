@@ -13,13 +13,12 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from raycheck.tracer.errors import UsageError
 
-from .pipeline import (REFERENCES, ProcessPoolExecutor, SceneTask, SerialExecutor, SuiteOptions, SuiteResult,
-                       load_tasks)
+from .pipeline import REFERENCES, ProcessPoolExecutor, SceneTask, SerialExecutor, SuiteOptions, SuiteResult, load_tasks
 from .pipeline import run_scene as _run_task
 from .pipeline import run_suite as _run_tasks
 from .pipeline.compare import scene_size

@@ -8,7 +8,6 @@ POV-Ray oracles and renders are checked against something neither renderer compu
 from __future__ import annotations
 
 import numpy as np
-
 from conftest import pov_camera as _cam
 
 from raycheck.tracer.scene import scene_from_dict

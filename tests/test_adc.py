@@ -14,12 +14,11 @@ import math
 
 import numpy as np
 import pytest
+from conftest import require_reference
 
 from raycheck.tracer import RenderStats, render, scene_from_dict
 from raycheck.tracer.errors import RenderError
 from raycheck.tracer.spec import LIMITS
-
-from conftest import require_reference
 
 AMBIENT = 0.3
 COLOR = [0.8, 0.6, 0.4]

@@ -15,12 +15,11 @@ import textwrap
 
 import numpy as np
 import pytest
+from conftest import require_reference
 
 from raycheck.reports.suite import BUILTIN_SUITE
 from raycheck.tracer import RenderStats, load_scene, render, scene_from_dict
 from raycheck.tracer.engine import Engine, intersect_rays
-
-from conftest import require_reference
 
 SCENES = sorted(p.stem for p in BUILTIN_SUITE.glob("*.yaml"))
 

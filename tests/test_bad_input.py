@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import pytest
 import yaml
+from conftest import scene_doc
 
 from raycheck.cli import main
-
-from conftest import scene_doc
 
 BASE = scene_doc([{"shape": "sphere", "material": "m"}])
 

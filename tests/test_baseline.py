@@ -18,15 +18,14 @@ import xml.etree.ElementTree as ET
 
 import pytest
 import yaml
+from conftest import require_reference
 
 from raycheck.cli import main
 from raycheck.reports.services import baseline as B
 from raycheck.reports.services import history as H
-from raycheck.reports.writers.formats import junit_xml, markdown_summary
 from raycheck.reports.suite import BUILTIN_SUITE
+from raycheck.reports.writers.formats import junit_xml, markdown_summary
 from raycheck.tracer.errors import UsageError
-
-from conftest import require_reference
 
 # ---- pure functions on the results model ---------------------------------------------------
 

@@ -14,11 +14,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_reference
 
 from raycheck.cli import main
 from raycheck.reference import cache
-
-from conftest import require_reference
 
 SUITE = Path(__file__).resolve().parents[1] / "reports" / "suites" / "default"
 RAYCHECK = str(Path(sys.executable).with_name("raycheck"))

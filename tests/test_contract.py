@@ -11,9 +11,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from raycheck.reports.pipeline.tracer_contract import (ALL_SHAPES, Capabilities, expected_channels, gates_lacking_aovs,
-                                       load_capabilities, parse_capabilities, query_capabilities, run_tracer,
-                                       unsupported)
+from raycheck.reports.pipeline.tracer_contract import (
+    ALL_SHAPES,
+    Capabilities,
+    expected_channels,
+    gates_lacking_aovs,
+    load_capabilities,
+    parse_capabilities,
+    query_capabilities,
+    run_tracer,
+    unsupported,
+)
 from raycheck.reports.suite import BUILTIN_SUITE
 from raycheck.tracer import load_scene, render
 from raycheck.tracer.errors import TracerFailed, UsageError

@@ -17,12 +17,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import missing, require_reference
 
 from raycheck.reports.pipeline.tracer_contract import query_capabilities, run_tracer, unsupported
 from raycheck.reports.suite import BUILTIN_SUITE, scene_size
 from raycheck.tracer import load_scene, render
-
-from conftest import missing, require_reference
 
 CLIENT = Path(__file__).resolve().parent / "clients" / "c"
 # Scenes the client's declared subset covers, run through the whole suite in CI

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import make_scene
 
 from raycheck.exporters.canonical import camera_worked_example, pixel_direction
 from raycheck.reports import gates
@@ -15,8 +16,6 @@ from raycheck.tracer import load_scene, render, scene_from_dict
 from raycheck.tracer.errors import SceneError
 from raycheck.tracer.probe import probe_ray
 from raycheck.tracer.scene import DEFAULT_MATERIAL, RenderSettings
-
-from conftest import make_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = (ROOT / "docs" / "tracer-contract.md").read_text()

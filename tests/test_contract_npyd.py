@@ -8,10 +8,10 @@ import struct
 import numpy as np
 import pytest
 
+from raycheck.reports.suite import BUILTIN_SUITE
 from raycheck.tracer import load_scene, render
 from raycheck.tracer.errors import UsageError
 from raycheck.tracer.imageio import read_frame, read_npyd, write_npyd
-from raycheck.reports.suite import BUILTIN_SUITE
 
 
 def _npy_by_hand(path, arr: np.ndarray, descr: str):

@@ -15,7 +15,8 @@ import pytest
 
 from raycheck.reference import exact as X
 from raycheck.reference import stability as S
-from raycheck.tracer.transforms import scale as Sc, translate as T
+from raycheck.tracer.transforms import scale as Sc
+from raycheck.tracer.transforms import translate as T
 
 mp = X.mp
 SQ = mp.sqrt
@@ -466,7 +467,6 @@ def test_critical_angle_and_total_internal_reflection():
     out, tir, k = X.exact_refraction(d, [[0.0, 1.0, 0.0]] * 4, eta)
     np.testing.assert_array_equal(tir, [False, True, False, True])
     for i, c in enumerate((above, below, 1.0, 0.0)):
-        cm = mp.mpf(c)
         s2 = mp.mpf(d[i][0]) ** 2 + mp.mpf(d[i][1]) ** 2
         want = 1 + mp.mpf(eta) ** 2 * (mp.mpf(d[i][1]) ** 2 / s2 - 1)
         assert k[i] == float(want)

@@ -21,8 +21,8 @@ import time
 import yaml
 
 from raycheck.cli import main
-from raycheck.reports.services.executors import PoolExecutor, parse_dask
 from raycheck.reports.pipeline.progress import PlainDisplay, make_display, reporting, stage
+from raycheck.reports.services.executors import PoolExecutor, parse_dask
 from raycheck.reports.suite import BUILTIN_SUITE
 
 

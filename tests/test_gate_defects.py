@@ -11,12 +11,11 @@ import dataclasses
 
 import numpy as np
 import pytest
+from conftest import require_reference
 
 from raycheck.reports.suite import BUILTIN_SUITE, SuiteOptions, run_scene
 from raycheck.tracer import Camera, make_plan, render
 from raycheck.tracer import transforms as tf
-
-from conftest import require_reference
 
 pytestmark = pytest.mark.usefixtures("references_available")
 

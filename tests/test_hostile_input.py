@@ -11,7 +11,6 @@ import json
 import os
 import resource
 import signal
-import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -19,10 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import scene_doc
 
 from raycheck.cli import main
-
-from conftest import scene_doc
 
 CORPUS = Path(__file__).resolve().parent / "fuzz" / "corpus"
 RAYCHECK = str(Path(sys.executable).with_name("raycheck"))
@@ -134,8 +132,8 @@ def test_obj_polygon_past_the_face_limit_is_refused_without_splitting_it(tmp_pat
 
 def test_render_limits_take_the_command_line_into_account(tmp_path, capsys):
     from raycheck.tracer import load_scene
-    from raycheck.tracer.limits import check_render
     from raycheck.tracer.errors import SceneError
+    from raycheck.tracer.limits import check_render
 
     doc = scene_doc([{"shape": "sphere"}])
     doc["camera"]["resolution"] = [16384, 2048]  # 0.75 GiB of RGB: allowed without AOVs
@@ -276,7 +274,8 @@ def test_merge_keys_may_still_be_overridden(tmp_path, capsys):
 
 @pytest.mark.parametrize("use_c", [True, False])
 def test_both_yaml_loaders_keep_limits_duplicates_and_lines(use_c, tmp_path, monkeypatch):
-    from raycheck.tracer import SceneError, load_scene, scene as scene_mod
+    from raycheck.tracer import SceneError, load_scene
+    from raycheck.tracer import scene as scene_mod
 
     if use_c and scene_mod._CLoader is None:
         pytest.skip("PyYAML without libyaml")

@@ -4,12 +4,10 @@ The ``mitsuba`` fixture skips these tests with the reason when Mitsuba cannot
 run here, unless ``RAYCHECK_STRICT=1`` (CI), where that is a failure.
 """
 
-import math
 import os
 
 import numpy as np
 import pytest
-
 from conftest import missing, require_reference
 
 from raycheck.exporters import mitsuba as mx

@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import require_reference
 
 from raycheck.tracer import load_scene, render

@@ -17,10 +17,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import require_reference
 
 from raycheck.reports.suite import BUILTIN_SUITE
-
-from conftest import require_reference
 
 HERE = Path(__file__).resolve().parent
 MUTANT = HERE / "mutants" / "mutant_tracer.py"

@@ -13,8 +13,8 @@ import time
 
 import numpy as np
 import pytest
-
-from conftest import missing, pov_camera as _cam
+from conftest import missing
+from conftest import pov_camera as _cam
 from povray_support import _normal_to_world, _quadratic, _to_object, analytic_hits, shading_scene
 
 from raycheck.reference import povray as pv

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from povray_support import LSB, _quadratic, _to_object, analytic_hits, shading_scene
 
 from raycheck.reference import povray as pv

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from povray_support import LSB, analytic_hits, shading_scene
 from test_povray import _rays_at, csg_scene, primitives_scene
 

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st, HealthCheck
+from conftest import make_scene
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from raycheck.tracer import intersect_rays
 from raycheck.tracer.transforms import inverse
-
-from conftest import make_scene
 
 CUBE_V = [[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]
 CUBE_F = [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],

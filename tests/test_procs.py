@@ -18,10 +18,9 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import require_reference
 
 from raycheck.tracer import procs
-
-from conftest import require_reference
 
 SUITE = Path(__file__).resolve().parents[1] / "reports" / "suites" / "default"
 RAYCHECK = str(Path(sys.executable).with_name("raycheck"))

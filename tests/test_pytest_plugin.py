@@ -13,7 +13,6 @@ from __future__ import annotations
 import textwrap
 
 import pytest
-
 from conftest import require_reference
 
 pytest_plugins = ["pytester"]
@@ -72,10 +71,10 @@ def test_relative_path_resolves_against_the_test_file(pytester, no_strict):
 
 def test_failure_names_gate_threshold_and_images_and_hides_plugin_frames(pytester, no_strict):
     require_reference("povray")
-    _project(pytester, f"""
+    _project(pytester, """
         import sys
         from pathlib import Path
-        TRACER = f"{{sys.executable}} {{Path(__file__).parent / 'broken_tracer.py'}} {{{{scene}}}} {{{{out}}}}"
+        TRACER = f"{sys.executable} {Path(__file__).parent / 'broken_tracer.py'} {{scene}} {{out}}"
 
         def test_moved(raycheck_gate):
             raycheck_gate("scenes/ball.yaml", tracer=TRACER)

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import missing
 
 from raycheck.reports.writers.formats import junit_xml, markdown_summary, write_junit, write_markdown
 from raycheck.reports.writers.html import render_html, write_html

@@ -6,12 +6,11 @@ import json
 
 import numpy as np
 import pytest
+from conftest import make_scene
 
 from raycheck.tracer import intersect_rays, object_tlists, primary_rays
 from raycheck.tracer.csg import TList, combine
 from raycheck.tracer.probe import probe_ray
-
-from conftest import make_scene
 
 SQRT22 = np.sqrt(22.0)
 

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from raycheck.tracer import make_plan, primary_rays, render, RenderStats
-from raycheck.tracer.probe import probe_ray
-
 from conftest import make_scene
+
+from raycheck.tracer import RenderStats, make_plan, primary_rays, render
+from raycheck.tracer.probe import probe_ray
 
 MAT = {"color": [0.8, 0.6, 0.4], "ambient": 0.1, "diffuse": 0.7, "specular": 0.3, "shininess": 20}
 

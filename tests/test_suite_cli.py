@@ -6,15 +6,13 @@ import json
 import shutil
 import sys
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import pytest
 import yaml
+from conftest import require_reference
 
 from raycheck.cli import main
 from raycheck.reports.suite import BUILTIN_SUITE
-
-from conftest import require_reference
 
 
 def _scene(tmp_path, name="02_sphere", **suite):

@@ -25,7 +25,6 @@ from importlib.metadata import version
 from pathlib import Path
 
 import pytest
-
 from conftest import require_reference
 from test_package_docs import quickstart_block, raycheck_lines
 

@@ -57,17 +57,17 @@ class TList:
     sign: np.ndarray
 
     @classmethod
-    def from_intervals(cls, t: np.ndarray, part: np.ndarray, leaf_index: int) -> "TList":
+    def from_intervals(cls, t: np.ndarray, part: np.ndarray, leaf_index: int) -> TList:
         used = np.isfinite(t) | (part >= 0)
         return cls(t, np.where(used, leaf_index, -1).astype(np.int32), part.astype(np.int32),
                    np.ones(t.shape, np.int8))
 
     @classmethod
-    def empty(cls, n: int, dtype=np.float64) -> "TList":
+    def empty(cls, n: int, dtype=np.float64) -> TList:
         return cls(np.full((n, 2), INF, dtype), np.full((n, 2), -1, np.int32), np.full((n, 2), -1, np.int32),
                    np.ones((n, 2), np.int8))
 
-    def take(self, rows: np.ndarray) -> "TList":
+    def take(self, rows: np.ndarray) -> TList:
         return TList(self.t[rows], self.leaf[rows], self.part[rows], self.sign[rows])
 
     def intervals(self, i: int) -> np.ndarray:

@@ -23,11 +23,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import transforms as tf
-from .csg import TList, combine_all, first_hit
 from .bvh import Bvh, build_bvh
+from .csg import TList, combine_all, first_hit
 from .errors import RenderError, UsageError
 from .scene import Node, Scene
-from .shapes import Shape, make_shape, slab
+from .shapes import Shape, make_shape
 
 __all__ = ["Engine", "Hits", "ObjectStats", "intersect_rays", "object_tlists", "BACKENDS", "default_backend"]
 
@@ -81,7 +81,7 @@ class ObjectStats:
     t_extent: float = 0.0  # seconds spent in extent tests
     t_primitive: float = 0.0  # seconds spent in primitive tests
 
-    def add(self, other: "ObjectStats"):
+    def add(self, other: ObjectStats):
         self.rays += other.rays
         self.extent_hits += other.extent_hits
         self.primitive_tests += other.primitive_tests
@@ -322,7 +322,7 @@ class Engine:
                         q.test(ob, np.arange(n), cull=False)
         return q.result()
 
-    def _visit(self, bvh: "_ObjectBvh", q: "_Query", idx: np.ndarray, node: int = 0):
+    def _visit(self, bvh: _ObjectBvh, q: _Query, idx: np.ndarray, node: int = 0):
         # Depth-first over ray subsets: a node passes on only the rays that
         # meet its box before the nearest hit found so far; at a leaf, each
         # object's own extent is tested (and counted) by _Query.test.

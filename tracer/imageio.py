@@ -234,7 +234,6 @@ def write_npyd(path: str | os.PathLike, frame: dict, *, dtype=np.float64) -> Pat
     if not is_npyd(path):
         raise UsageError(f"{path}: the folder format needs a name ending in .npyd")
     path.parent.mkdir(parents=True, exist_ok=True)
-    import tempfile
 
     tmp = Path(tempfile.mkdtemp(prefix=".tmp-", suffix=NPYD_SUFFIX, dir=path.parent))
     old = None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .engine import Engine, _Csg, _Leaf
+from .engine import Engine, _Csg
 from .plan import make_plan
 from .scene import Scene
 from .shading import Integrator

@@ -5,11 +5,10 @@ from __future__ import annotations
 import os
 import sys
 import time
+from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from collections import Counter, defaultdict
 
 from ._malloc import gc_paused, reuse_freed_memory
 from .engine import Engine, ObjectStats

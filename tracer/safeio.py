@@ -30,9 +30,10 @@ import math
 import os
 import stat
 import tempfile
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 __all__ = ["FileProblem", "read_bytes", "check_writable", "atomic_write", "json_safe", "dumps_json"]
 

@@ -20,10 +20,10 @@ import numpy as np
 import yaml
 
 from . import transforms as tf
+from ._malloc import gc_paused
 from .errors import SceneError
 from .limits import check_document, check_render
 from .materials import DEFAULT_MATERIAL, Material
-from ._malloc import gc_paused
 from .safeio import FileProblem, read_bytes
 from .spec import LIMITS, validate_document
 
@@ -151,7 +151,7 @@ class Node:
     world_from_object: np.ndarray
     material: Material | None
     params: dict = field(default_factory=dict)
-    children: list["Node"] = field(default_factory=list)
+    children: list[Node] = field(default_factory=list)
     path: str = ""
     leaf_index: int = -1
 
@@ -159,7 +159,7 @@ class Node:
     def is_csg(self) -> bool:
         return self.shape in CSG_OPS
 
-    def leaves(self) -> list["Node"]:
+    def leaves(self) -> list[Node]:
         if not self.is_csg:
             return [self]
         return [leaf for c in self.children for leaf in c.leaves()]
@@ -190,11 +190,11 @@ class Scene:
     def leaves(self) -> list[Node]:
         return [leaf for o in self.objects for leaf in o.leaves()]
 
-    def with_render(self, **changes: Any) -> "Scene":
+    def with_render(self, **changes: Any) -> Scene:
         """A copy with some render settings changed (the node tree is shared)."""
         return replace(self, render=replace(self.render, **changes))
 
-    def with_camera(self, **changes: Any) -> "Scene":
+    def with_camera(self, **changes: Any) -> Scene:
         return replace(self, camera=replace(self.camera, **changes))
 
 

@@ -6,6 +6,7 @@ import numpy as np
 
 from ._common import _DT, NotAvailable
 
+
 class TracerAPI:
     """The tracer as the stability cases call it.
 

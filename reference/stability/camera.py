@@ -6,13 +6,25 @@ import math
 
 import numpy as np
 
-from raycheck.tracer.transforms import scale as _S, translate as _T
+from raycheck.tracer.transforms import scale as _S
+from raycheck.tracer.transforms import translate as _T
 
 from ._common import (
-    CaseInput, Config, _case, _R, _Rgen, _unit, _node, _scene, _nonfinite_hits, _result, _oracle,
-    _trace_intersect, _pixels, _camera_rays,
+    _R,
+    CaseInput,
+    Config,
+    _camera_rays,
+    _case,
+    _node,
+    _nonfinite_hits,
+    _oracle,
+    _pixels,
+    _result,
+    _Rgen,
+    _scene,
+    _trace_intersect,
+    _unit,
 )
-
 
 # ---------------------------------------------------------------------------
 # S15 -- scene translated far from the origin

@@ -6,16 +6,34 @@ import time
 
 import numpy as np
 
-from raycheck.tracer.transforms import scale as _S, translate as _T
+from raycheck.tracer.transforms import scale as _S
+from raycheck.tracer.transforms import translate as _T
 
 from .. import exact as X
 from ._common import (
-    EPS, CaseInput, Config, _case, _Rgen, _unit, _rand_unit, _node, _scene, _round_rays, _nonfinite_hits, _max,
-    _result, _oracle, _run_intersect, _per_config, _trace_tl, _tlist_problems, _tlist_scale, _same,
+    EPS,
+    CaseInput,
+    Config,
+    _case,
+    _max,
+    _node,
+    _nonfinite_hits,
+    _oracle,
+    _per_config,
+    _rand_unit,
+    _result,
+    _Rgen,
+    _round_rays,
+    _run_intersect,
+    _same,
+    _scene,
+    _tlist_problems,
+    _tlist_scale,
+    _trace_tl,
+    _unit,
 )
 from .meshes import _jittered_mesh, _mesh_targets
 from .scale import _TOR
-
 
 # ---------------------------------------------------------------------------
 # S18 -- CSG coincident faces and identities

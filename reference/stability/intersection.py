@@ -13,11 +13,34 @@ from raycheck.tracer.transforms import translate as _T
 
 from .. import exact as X
 from ._common import (
-    EPS, _DT, CaseInput, Config, NotAvailable, _case, _R, _Rgen, _unit, _rand_unit, _node, _scene, _round_rays,
-    _nonfinite_hits, _rel_err, _max, _result, _oracle, _oracle_config, _hit_config, _incidence_condition,
-    _run_intersect, _trace_intersect, _per_config, _trace_tl, _tlist_problems, _tlist_scale,
+    _DT,
+    _R,
+    EPS,
+    CaseInput,
+    Config,
+    NotAvailable,
+    _case,
+    _hit_config,
+    _incidence_condition,
+    _max,
+    _node,
+    _nonfinite_hits,
+    _oracle,
+    _oracle_config,
+    _per_config,
+    _rand_unit,
+    _rel_err,
+    _result,
+    _Rgen,
+    _round_rays,
+    _run_intersect,
+    _scene,
+    _tlist_problems,
+    _tlist_scale,
+    _trace_intersect,
+    _trace_tl,
+    _unit,
 )
-
 
 # ---------------------------------------------------------------------------
 # S05 -- slab test with zero direction components

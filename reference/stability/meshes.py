@@ -7,10 +7,27 @@ import math
 import numpy as np
 
 from ._common import (
-    EPS, CaseInput, Config, _case, _unit, _rand_unit, _node, _scene, _round_rays, _nonfinite_hits, _rel_err, _max,
-    _result, _oracle, _oracle_config, _run_intersect, _per_config, _trace_tl, _tlist_problems, _tlist_scale,
+    EPS,
+    CaseInput,
+    Config,
+    _case,
+    _max,
+    _node,
+    _nonfinite_hits,
+    _oracle,
+    _oracle_config,
+    _per_config,
+    _rand_unit,
+    _rel_err,
+    _result,
+    _round_rays,
+    _run_intersect,
+    _scene,
+    _tlist_problems,
+    _tlist_scale,
+    _trace_tl,
+    _unit,
 )
-
 
 # ---------------------------------------------------------------------------
 # meshes for S08, S09, S19

@@ -7,14 +7,31 @@ import time
 
 import numpy as np
 
-from raycheck.tracer.transforms import scale as _S, translate as _T
+from raycheck.tracer.transforms import scale as _S
+from raycheck.tracer.transforms import translate as _T
 
 from .. import exact as X
 from ._common import (
-    EPS, _DT, CaseInput, Config, _case, _Rgen, _unit, _rand_unit, _node, _scene, _round_rays, _nonfinite_hits,
-    _rel_err, _max, _angle, _result, _oracle, _per_config, _camera_rays,
+    _DT,
+    EPS,
+    CaseInput,
+    Config,
+    _angle,
+    _camera_rays,
+    _case,
+    _max,
+    _node,
+    _nonfinite_hits,
+    _oracle,
+    _per_config,
+    _rand_unit,
+    _rel_err,
+    _result,
+    _Rgen,
+    _round_rays,
+    _scene,
+    _unit,
 )
-
 
 # ---------------------------------------------------------------------------
 # S02 -- secondary rays spawned on a sphere

@@ -8,13 +8,29 @@ import math
 
 import numpy as np
 
-from raycheck.tracer.transforms import scale as _S, translate as _T
+from raycheck.tracer.transforms import scale as _S
+from raycheck.tracer.transforms import translate as _T
 
 from ._common import (
-    EPS, CaseInput, Config, _case, _unit, _rand_unit, _node, _scene, _round_rays, _nonfinite_hits, _result,
-    _oracle_config, _hit_config, _run_intersect, _trace_intersect, _per_config, _pixels, _camera_rays,
+    EPS,
+    CaseInput,
+    Config,
+    _camera_rays,
+    _case,
+    _hit_config,
+    _node,
+    _nonfinite_hits,
+    _oracle_config,
+    _per_config,
+    _pixels,
+    _rand_unit,
+    _result,
+    _round_rays,
+    _run_intersect,
+    _scene,
+    _trace_intersect,
+    _unit,
 )
-
 
 # ---------------------------------------------------------------------------
 # S01 -- sphere at distance
@@ -163,7 +179,6 @@ def _trace_s11(ci, api):
 
 
 def _check_s11(ci, tr):
-    r = _TOR["minor_radius"]
     out = []
     for c in ci.configs:
         res_t = tr[c.label]

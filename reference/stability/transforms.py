@@ -6,15 +6,33 @@ import time
 
 import numpy as np
 
-from raycheck.tracer.transforms import scale as _S, translate as _T
+from raycheck.tracer.transforms import scale as _S
+from raycheck.tracer.transforms import translate as _T
 
 from .. import exact as X
 from ._common import (
-    EPS, CaseInput, Config, _case, _Rgen, _unit, _rand_unit, _node, _scene, _round_rays, _nonfinite_hits, _max,
-    _angle, _result, _oracle_config, _hit_config, _incidence_condition, _run_intersect, _per_config, _same,
+    EPS,
+    CaseInput,
+    Config,
+    _angle,
+    _case,
+    _hit_config,
+    _incidence_condition,
+    _max,
+    _node,
+    _nonfinite_hits,
+    _oracle_config,
+    _per_config,
+    _rand_unit,
+    _result,
+    _Rgen,
+    _round_rays,
+    _run_intersect,
+    _same,
+    _scene,
+    _unit,
 )
 from .scale import _TOR, _torus_grazing
-
 
 # ---------------------------------------------------------------------------
 # S14 -- near-singular transforms

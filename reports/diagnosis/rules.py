@@ -24,7 +24,7 @@ shadow verdict from our hit points (1 lit, 0 shadowed).
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

@@ -10,8 +10,7 @@ ship ``run_scene``: ``run_suite(tasks, executor=...)`` with any object that
 has ``map(fn, tasks, on_result) -> results in task order``.
 """
 
-from .model import (EXIT_MEANING, REFERENCES, SceneResult, SceneTask, SuiteOptions, SuiteResult, Verdict,
-                    exit_status)
+from .model import EXIT_MEANING, REFERENCES, SceneResult, SceneTask, SuiteOptions, SuiteResult, Verdict, exit_status
 from .run import Executor, ProcessPoolExecutor, SerialExecutor, load_tasks, run_scene, run_suite
 
 __all__ = ["SceneTask", "SceneResult", "SuiteResult", "SuiteOptions", "Verdict", "REFERENCES", "EXIT_MEANING",

@@ -9,10 +9,9 @@ summary line, JSON, JUnit, HTML and Markdown all read ``SuiteResult``.
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
-
 
 __all__ = ["Verdict", "SuiteOptions", "SceneTask", "SceneResult", "SuiteResult", "REFERENCES",
            "scene_verdict", "run_verdict", "exit_status", "EXIT_MEANING"]
@@ -35,7 +34,7 @@ class Verdict(str, enum.Enum):
         return self.value.lower().replace(" ", "_")
 
     @classmethod
-    def from_status(cls, s: str) -> "Verdict":
+    def from_status(cls, s: str) -> Verdict:
         return {v.status: v for v in cls}.get(str(s).lower(), cls.ERROR)
 
 

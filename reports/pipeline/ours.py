@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from raycheck.tracer import make_plan, render
+
 from .tracer_contract import Capabilities, run_tracer
 
 __all__ = ["OursOutput", "render_ours", "local_render"]

@@ -32,7 +32,7 @@ def jsonable(x):
     if isinstance(x, (float, np.floating)):
         v = float(x)
         return v if np.isfinite(v) else (1e300 if v > 0 else (-1e300 if v < 0 else 0.0))
-    if hasattr(x, "value") and hasattr(x, "name") and isinstance(getattr(x, "value"), str):  # enums
+    if hasattr(x, "value") and hasattr(x, "name") and isinstance(x.value, str):  # enums
         return x.value
     return x
 

@@ -20,7 +20,8 @@ import datetime
 import sys
 import threading
 import time
-from typing import Callable, TextIO
+from collections.abc import Callable
+from typing import TextIO
 
 __all__ = ["stage", "reporting", "PlainDisplay", "RichDisplay", "make_display", "STAGES"]
 

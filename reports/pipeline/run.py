@@ -13,8 +13,9 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -25,9 +26,9 @@ from .compare import compare, float32_note
 from .model import REFERENCES, SceneResult, SceneTask, SuiteOptions, SuiteResult, Verdict
 from .outputs import save_images
 from .plan import make_scene_plan, probe_references
+from .progress import stage
 from .references import query_references, reference_module
 from .verdict import decide
-from .progress import stage
 
 __all__ = ["run_scene", "run_suite", "load_tasks", "Executor", "SerialExecutor", "ProcessPoolExecutor",
            "display_path"]
@@ -160,7 +161,8 @@ class ProcessPoolExecutor:
 
     def map(self, fn, tasks, on_result=None):
         import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor as Pool, as_completed
+        from concurrent.futures import ProcessPoolExecutor as Pool
+        from concurrent.futures import as_completed
 
         out = [None] * len(tasks)
         with Pool(self.jobs, mp_context=mp.get_context("spawn")) as pool:
@@ -223,6 +225,6 @@ def run_suite(tasks: list, *, executor: Executor | None = None,
     available = tasks[0].available if tasks and tasks[0].available is not None else {}
     return SuiteResult(scenes=list(scenes), provenance=_provenance(options, available),
                        seconds=time.perf_counter() - t0,
-                       created=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+                       created=datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
                        command="raycheck " + " ".join(sys.argv[1:]) if sys.argv else "raycheck suite",
                        raycheck_version=_version(), allow_incomplete=options.allow_incomplete)

@@ -91,7 +91,7 @@ def floor_for(name: str, reference: str, floors: dict | None = None) -> float:
 
 
 def _now() -> str:
-    return datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    return datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
 # ---- provenance ------------------------------------------------------------------------

@@ -39,10 +39,10 @@ import queue
 import re
 import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
-
 from pathlib import Path
+from typing import Any
 
 from raycheck.tracer.errors import RaycheckError, UsageError
 

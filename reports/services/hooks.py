@@ -22,8 +22,8 @@ from pathlib import Path
 
 from raycheck.tracer.errors import UsageError
 
-from . import baseline as B
 from ..pipeline.progress import make_display
+from . import baseline as B
 from .executors import make_executor
 from .history import add_to_report, append, history_section, series
 
@@ -104,7 +104,7 @@ def after_outputs(results: dict, paths, a) -> None:
         n = sum(len(s["gates"]) for s in base["scenes"].values())
         print(f"baseline: wrote {p} ({len(base['scenes'])} scenes, {n} gate values)", file=sys.stderr)
     if _opt(a, "history") and _opt(a, "report"):
-        
+
         last = _opt(a, "history_runs", 20) or 20
         add_to_report(Path(a.report) / "index.html", history_section(series(a.history, last=last), runs=last))
 

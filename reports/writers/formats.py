@@ -28,7 +28,6 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from ..gates.base import gate_message
-
 from .html import fmt
 
 __all__ = ["write_junit", "junit_xml", "markdown_summary", "write_markdown", "verdict", "scene_verdict",

@@ -62,16 +62,42 @@ headless-browser test reads.
 from __future__ import annotations
 
 import statistics
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 from ..gates.base import gate_message
-
-from .html_common import *  # noqa: F401,F403
-from .html_common import (STATUS_RANK, VERDICT_CLASS, GROUP_ORDER, GROUP_TITLES, MASK_GROUPS, MAGMA, VIRIDIS, _Images, _as_dict, _as_list,
-                          _badge, _details_text, _flatten, _gate_label, _image_key_label,
-                          _image_sort_key, _img_tag, _is_num, _kv_table, _num_attr, _placeholder, _rlabel,
-                          _slug, _status)
+from .html_common import (
+    EXIT_MEANING,
+    GROUP_ORDER,
+    GROUP_TITLES,
+    MAGMA,
+    MASK_GROUPS,
+    REFERENCES,
+    RENDERER_LABELS,
+    RENDERERS,
+    STATUS_RANK,
+    VERDICT_CLASS,
+    VIRIDIS,
+    _as_dict,
+    _as_list,
+    _badge,
+    _details_text,
+    _flatten,
+    _gate_label,
+    _image_key_label,
+    _image_sort_key,
+    _Images,
+    _img_tag,
+    _is_num,
+    _kv_table,
+    _num_attr,
+    _placeholder,
+    _rlabel,
+    _slug,
+    _status,
+    esc,
+    fmt,
+)
 from .html_plots import _combined_plot, _evt_points, _ordered, _svg_plot
 
 __all__ = ["write_html", "render_html", "RENDERER_LABELS", "fmt", "esc"]
@@ -79,7 +105,7 @@ __all__ = ["write_html", "render_html", "RENDERER_LABELS", "fmt", "esc"]
 _TEMPLATES = Path(__file__).resolve().parent / "templates"
 
 
-@lru_cache(maxsize=None)
+@cache
 def _template(name: str) -> str:
     """A template file of the page (its CSS or script), read once."""
     return (_TEMPLATES / name).read_text(encoding="utf-8")

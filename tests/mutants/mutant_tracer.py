@@ -35,7 +35,6 @@ from raycheck.tracer import csg, load_scene, primary_rays, render, shading  # no
 from raycheck.tracer import transforms as tf  # noqa: E402
 from raycheck.tracer.imageio import write_image, write_npyd  # noqa: E402
 
-
 DRY_RUN = False  # set by --check
 PLANT_FAILED = 97  # exit status when a bug cannot be planted: never to be mistaken for a caught bug
 

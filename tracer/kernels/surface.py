@@ -15,7 +15,7 @@ import numpy as np
 
 from .._jit import njit
 from .prims import dot3, to_object, to_object_vec
-from .trace import CUBE, CYLINDER, MESH, PLANE, SPHERE, TORUS
+from .trace import CUBE, CYLINDER, MESH, PLANE, SPHERE
 
 # shapes._FACE_NORMALS
 _FN = np.array([[0, 1, 0], [0, -1, 0], [1, 0, 0], [-1, 0, 0], [0, 0, 1], [0, 0, -1]], np.float64)

@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from .._jit import njit
+
 # Frozen into the kernels (tracer/_jit.py hashes roots.py).
 from ..roots import BOUND_PAD, MAX_STEPS, STEP_ULPS, TUBE_PAD
 from .prims import dot3, roots_from_disc

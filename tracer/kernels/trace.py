@@ -37,9 +37,19 @@ import numpy as np
 
 from .._jit import njit
 from .csgk import csg_hit
+from .prims import (
+    cube_hit,
+    cylinder_hit,
+    fmax,
+    fmin,
+    plane_hit,
+    ray_space,
+    sphere_hit,
+    to_object,
+    to_object_vec,
+    triangle_t,
+)
 from .torus import torus_hit
-from .prims import (cube_hit, cylinder_hit, fmax, fmin, plane_hit, ray_space, sphere_hit, to_object, to_object_vec,
-                    triangle_t)
 
 SPHERE, CUBE, CYLINDER, TORUS, PLANE, MESH = 0, 1, 2, 3, 4, 5
 STACK = 128
