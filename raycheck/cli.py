@@ -301,6 +301,19 @@ def cmd_stability(a) -> int:
     return run_stability_cli(a)
 
 
+def _at_least_one(text: str) -> int:
+    """argparse type: a whole number >= 1 (a usage error, exit 2, otherwise)."""
+    import argparse
+
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number of at least 1, got {text!r}")
+    return n
+
+
 # ---- render speed options (backend, threads) -----------------------------------------
 
 
@@ -591,6 +604,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="kept for compatibility: INCOMPLETE already exits 3 unless --allow-incomplete")
     su.add_argument("--tracer", help="command with {scene} and {out} that renders a scene to EXR")
     su.add_argument("--no-cache", action="store_true")
+    su.add_argument("--maxfail", type=_at_least_one, metavar="N",
+                    help="stop starting scenes after N have failed (as pytest's --maxfail); the rest are "
+                         "listed as not run")
     _suite_verdict_arguments(su)
     _add_distributed_and_baseline_args(su)
     su.set_defaults(func=cmd_suite)

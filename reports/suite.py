@@ -138,7 +138,7 @@ def _options(a) -> SuiteOptions:
                         allow_incomplete=getattr(a, "allow_incomplete", False), no_cache=a.no_cache,
                         tracer_cmd=a.tracer, capabilities=getattr(a, "capabilities", None),
                         report_dir=Path(a.report) if getattr(a, "report", None) else None,
-                        quiet=getattr(a, "quiet", False))
+                        quiet=getattr(a, "quiet", False), maxfail=getattr(a, "maxfail", None))
 
 
 def _clear_images(options):

@@ -70,6 +70,10 @@ class SuiteOptions:
         Measure error against run time for scenes that ask for it.
     timeout : float
         Seconds the tracer under test may take per scene.
+    maxfail : int, optional
+        Stop starting scenes once this many have FAILed (``--maxfail N``, as pytest's): the scenes
+        left are listed in the record as not run. A mutant killed by its first two scenes need not
+        run the other 37.
     """
 
     references: tuple = REFERENCES
@@ -82,6 +86,7 @@ class SuiteOptions:
     error_vs_time: bool = True
     quiet: bool = False
     timeout: float = 300.0
+    maxfail: int | None = None
 
 
 @dataclass
@@ -204,6 +209,7 @@ class SuiteResult:
     command: str = ""
     raycheck_version: str = ""
     allow_incomplete: bool = False
+    not_run: list = field(default_factory=list)  # scene names not started after --maxfail was reached
 
     @property
     def verdict(self) -> Verdict:
@@ -231,7 +237,7 @@ class SuiteResult:
         return {"scenes": len(self.scenes), "verdict": self.verdict.value, "verdicts": v,
                 "passed": v["PASS"], "failed": v["FAIL"], "incomplete": v["INCOMPLETE"], "errors": v["ERROR"],
                 "not_supported": v["NOT SUPPORTED"], "gates": self.gate_counts(), "exit_status": self.exit_status,
-                "seconds": self.seconds,
+                "seconds": self.seconds, "not_run": list(self.not_run),
                 "missing_references": sorted({r for s in self.scenes for r, i in s.references.items()
                                               if i.get("status") == "missing"})}
 

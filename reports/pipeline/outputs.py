@@ -73,7 +73,9 @@ def summary_line(summary: dict) -> str:
     verdicts = ", ".join(f"{v.get(k, 0)} {w}" for k, w in words.items())
     gates = ", ".join(f"{g.get(k, 0)} {k.replace('_', ' ')}" for k in ("pass", "fail", "incomplete",
                                                                         "not_supported", "skip") if g.get(k))
-    return (f"{summary.get('verdict', '?')}: {summary.get('scenes', 0)} scenes: {verdicts}; "
+    not_run = summary.get("not_run") or []
+    stopped = f"; {len(not_run)} not run (--maxfail reached)" if not_run else ""
+    return (f"{summary.get('verdict', '?')}: {summary.get('scenes', 0)} scenes: {verdicts}{stopped}; "
             f"gates {gates or 'none'} in {summary.get('seconds', 0.0):.1f} s")
 
 

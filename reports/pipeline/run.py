@@ -136,17 +136,25 @@ def run_scene(task: SceneTask) -> SceneResult:
 
 
 class Executor(Protocol):
-    """Runs ``fn`` over ``tasks``; calls ``on_result(i, result)`` as each finishes; returns results in task order."""
+    """Runs ``fn`` over ``tasks``; calls ``on_result(i, result)`` as each finishes; returns results in task order.
 
-    def map(self, fn: Callable, tasks: list, on_result: Callable | None = None) -> list: ...
+    With ``stop``, a task's result for which ``stop(result)`` is true ends the starting of new tasks;
+    the entries of the tasks that never ran are None.
+    """
+
+    def map(self, fn: Callable, tasks: list, on_result: Callable | None = None, *,
+            stop: Callable | None = None) -> list: ...
 
 
 class SerialExecutor:
     """In this process, one after another."""
 
-    def map(self, fn, tasks, on_result=None):
-        out = []
+    def map(self, fn, tasks, on_result=None, *, stop=None):
+        out: list = []
         for i, t in enumerate(tasks):
+            if out and stop is not None and out[-1] is not None and stop(out[-1]):
+                out += [None] * (len(tasks) - i)
+                break
             out.append(fn(t))
             if on_result:
                 on_result(i, out[-1])
@@ -159,7 +167,7 @@ class ProcessPoolExecutor:
     def __init__(self, jobs: int):
         self.jobs = jobs
 
-    def map(self, fn, tasks, on_result=None):
+    def map(self, fn, tasks, on_result=None, *, stop=None):
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor as Pool
         from concurrent.futures import as_completed
@@ -169,9 +177,14 @@ class ProcessPoolExecutor:
             futs = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
             for f in as_completed(futs):
                 i = futs[f]
+                if f.cancelled():
+                    continue
                 out[i] = f.result()
                 if on_result:
                     on_result(i, out[i])
+                if stop is not None and stop(out[i]):
+                    for g in futs:
+                        g.cancel()  # only those not started yet; running ones finish
         return out
 
 
@@ -215,15 +228,31 @@ def _version() -> str:
         return "0.1.0"
 
 
+def _maxfail_stop(maxfail: int | None) -> Callable | None:
+    """``stop(result)`` for ``--maxfail N``: true from the N-th FAIL on (results arrive one at a time)."""
+    if not maxfail:
+        return None
+    fails = [0]
+
+    def stop(result) -> bool:
+        fails[0] += result.verdict is Verdict.FAIL
+        return fails[0] >= maxfail
+
+    return stop
+
+
 def run_suite(tasks: list, *, executor: Executor | None = None,
               on_result: Callable | None = None) -> SuiteResult:
     """Run every task (``load_tasks``) through ``executor`` (default: serially here) into one SuiteResult."""
     executor = executor or SerialExecutor()
     t0 = time.perf_counter()
     options = tasks[0].options if tasks else SuiteOptions()
-    scenes = executor.map(run_scene, tasks, on_result)
+    stop = _maxfail_stop(options.maxfail)
+    scenes = executor.map(run_scene, tasks, on_result, stop=stop) if stop else executor.map(run_scene, tasks,
+                                                                                             on_result)
+    not_run = [Path(t.path).stem for t, s in zip(tasks, scenes, strict=True) if s is None]
     available = tasks[0].available if tasks and tasks[0].available is not None else {}
-    return SuiteResult(scenes=list(scenes), provenance=_provenance(options, available),
+    return SuiteResult(scenes=[s for s in scenes if s is not None], not_run=not_run, provenance=_provenance(options, available),
                        seconds=time.perf_counter() - t0,
                        created=datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
                        command="raycheck " + " ".join(sys.argv[1:]) if sys.argv else "raycheck suite",

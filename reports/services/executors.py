@@ -103,8 +103,11 @@ class Executor:
     workers = 1
     on_event: Event | None = None
 
+    _halt = False
+
     def map(self, fn: Callable, tasks: Sequence, on_result: Callable | None = None, *,
-            keys: Sequence[str] | None = None, lost: Lost | None = None, on_event: Event | None = None) -> list:
+            keys: Sequence[str] | None = None, lost: Lost | None = None, on_event: Event | None = None,
+            stop: Callable | None = None) -> list:
         """``[fn(t) for t in tasks]``, in task order.
 
         Parameters
@@ -122,15 +125,23 @@ class Executor:
             died twice, or whose function raised; default :func:`lost_scene`.
         on_event : callable, optional
             ``on_event(kind, key, info)``, see the module docstring.
+        stop : callable, optional
+            ``stop(result) -> bool``, asked of each result as it arrives: once true, no further task
+            starts (``--maxfail``), tasks already running finish, and the entries of the tasks that
+            never ran are None.
         """
         keys = list(keys) if keys is not None else [_key_of(t, i) for i, t in enumerate(tasks)]
         user = on_event or self.on_event or _noop
         index = {k: i for i, k in enumerate(keys)}
+        self._halt = False
 
         def events(kind, key, info):
             user(kind, key, info)
-            if kind == "done" and on_result is not None:
-                on_result(index[key], info["result"])
+            if kind == "done":
+                if on_result is not None:
+                    on_result(index[key], info["result"])
+                if stop is not None and not self._halt and stop(info["result"]):
+                    self._halt = True
 
         return self._map(fn, list(tasks), keys, lost or lost_scene, events)
 
@@ -154,8 +165,11 @@ class InlineExecutor(Executor):
     """Every task in this process, in order."""
 
     def _map(self, fn, tasks, keys, lost, on_event):
-        out = []
-        for key, task in zip(keys, tasks):
+        out: list = []
+        for key, task in zip(keys, tasks, strict=True):
+            if self._halt:
+                out.append(None)
+                continue
             on_event("start", key, {"worker": "main"})
             with P.reporting(key, lambda ev: on_event("stage", ev["key"], ev)):
                 try:
@@ -259,14 +273,30 @@ class PoolExecutor(Executor):
             broken = False
             procs: dict = {}  # pid -> Process, to tell afterwards which worker died
             try:
-                futs = {pool.submit(_pool_task, fn, keys[i], tasks[i]): i for i in sorted(todo)}
-                live = set(futs)
+                # Submitted as workers free up, not all at once: a task queued in the pool cannot be
+                # cancelled, and --maxfail must start nothing after the failure that reaches it.
+                queued = sorted(todo)
+                futs: dict = {}
+                live: set = set()
+
+                def fill():
+                    while queued and len(live) < self.workers and not self._halt:
+                        i = queued.pop(0)
+                        f = pool.submit(_pool_task, fn, keys[i], tasks[i])
+                        futs[f] = i
+                        live.add(f)
+
+                fill()
                 while live:
                     done, live = wait(live, timeout=_POLL_S, return_when=FIRST_COMPLETED)
                     procs.update(getattr(pool, "_processes", None) or {})
                     self._drain(events, started, on_event)
                     for f in done:
                         i = futs[f]
+                        if f.cancelled():  # --maxfail reached before it started
+                            results[i] = None
+                            todo.pop(i, None)
+                            continue
                         try:
                             res = f.result()
                         except BrokenProcessPool:
@@ -281,11 +311,15 @@ class PoolExecutor(Executor):
                         on_event("done", keys[i], {"result": res})
                     if broken:
                         break
+                    fill()
             finally:
                 procs.update(getattr(pool, "_processes", None) or {})
                 pool.shutdown(wait=True, cancel_futures=True)
                 self._drain(events, started, on_event)
                 events.close()
+            if self._halt:  # --maxfail reached: what is left is not run, nor retried
+                results.update(dict.fromkeys(todo))
+                break
             if not broken:
                 break
             # The pool broke: a worker died, and the pool ended the others (SIGTERM). Only the scenes
@@ -455,6 +489,12 @@ class DaskExecutor(Executor):
                         out = lost(tasks[i], why)
                     results[i] = out
                     on_event("done", keys[i], {"result": out})
+                if self._halt and live:
+                    # Cancelled futures may have started on a worker: they are not waited for either.
+                    self.client.cancel(list(live))
+                    for f in live:
+                        results[futs[f]] = None
+                    live = set()
         finally:
             self._drain(inbox, by_key, seen_start, on_event)
             try:
