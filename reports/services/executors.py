@@ -278,15 +278,7 @@ class PoolExecutor(Executor):
                 queued = sorted(todo)
                 futs: dict = {}
                 live: set = set()
-
-                def fill():
-                    while queued and len(live) < self.workers and not self._halt:
-                        i = queued.pop(0)
-                        f = pool.submit(_pool_task, fn, keys[i], tasks[i])
-                        futs[f] = i
-                        live.add(f)
-
-                fill()
+                self._fill(pool, fn, tasks, keys, queued, futs, live)
                 while live:
                     done, live = wait(live, timeout=_POLL_S, return_when=FIRST_COMPLETED)
                     procs.update(getattr(pool, "_processes", None) or {})
@@ -311,7 +303,7 @@ class PoolExecutor(Executor):
                         on_event("done", keys[i], {"result": res})
                     if broken:
                         break
-                    fill()
+                    self._fill(pool, fn, tasks, keys, queued, futs, live)
             finally:
                 procs.update(getattr(pool, "_processes", None) or {})
                 pool.shutdown(wait=True, cancel_futures=True)
@@ -340,6 +332,14 @@ class PoolExecutor(Executor):
                 else:
                     on_event("retry", keys[i], {"why": "its worker process died; running it once more"})
         return [results[i] for i in range(len(tasks))]
+
+    def _fill(self, pool, fn, tasks, keys, queued: list, futs: dict, live: set) -> None:
+        """Submit queued tasks until every worker has one (none once --maxfail has halted the run)."""
+        while queued and len(live) < self.workers and not self._halt:
+            i = queued.pop(0)
+            f = pool.submit(_pool_task, fn, keys[i], tasks[i])
+            futs[f] = i
+            live.add(f)
 
     @staticmethod
     def _drain(events, started, on_event):
