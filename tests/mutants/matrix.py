@@ -91,6 +91,17 @@ def markdown(results: dict, scenes: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+BEGIN, END = "<!-- mutation-testing:begin -->", "<!-- mutation-testing:end -->"
+
+
+def _keep_mutation_section(path, text: str) -> str:
+    """The page with the mutation-testing section (written by benchmarks/mutation/run.py) kept at its end."""
+    old = Path(path).read_text() if Path(path).exists() else ""
+    if BEGIN in old and END in old:
+        text = text.rstrip() + "\n\n" + old[old.index(BEGIN):old.index(END) + len(END)] + "\n"
+    return text
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenes", default=",".join(DEFAULT_SCENES))
@@ -112,7 +123,7 @@ def main() -> int:
         else:
             results = json.loads(text)
         names = [s for s in a.scenes.split(",") if s]
-        Path(a.output).write_text(markdown(results, names))
+        Path(a.output).write_text(_keep_mutation_section(a.output, markdown(results, names)))
         return 0
     names = [s for s in a.scenes.split(",") if s]
     paths = [BUILTIN_SUITE / f"{s}.yaml" for s in names]
