@@ -15,7 +15,7 @@ from .engine import Engine, ObjectStats
 from .errors import RenderError, UsageError
 from .plan import AOV_GROUPS, Plan, make_plan
 from .scene import Camera, Scene
-from .shading import Integrator, PrimaryInfo
+from .shading import DOCUMENTED, Integrator, PrimaryInfo
 
 __all__ = ["render", "primary_rays", "pixel_rays", "RenderStats", "CHUNK_RAYS", "extent_report", "default_threads",
            "limit_threads", "auto_backend", "SMALL_RENDER_RAYS"]
@@ -339,7 +339,8 @@ class _TileJob:
                 # Camera.directions compiled (a camera that brings its own keeps it).
                 from .kernels.camera import pixel_rays as rays
 
-            if tree_ok(integ):
+            # Convention switches (shading.Conventions) live on the numpy path only.
+            if tree_ok(integ) and integ.conventions == DOCUMENTED:
                 # The light tree compiled, a generation at a time (tracer/kernels/tree.py).
                 def radiance(o, d, depth, **kw):
                     return tree_radiance(integ, o, d, **kw)

@@ -33,6 +33,7 @@ generation at a time in compiled code (tracer/kernels/tree.py), bit for bit.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import Counter
 
@@ -44,11 +45,96 @@ from .offsets import feeler_t_max, offset_distance, spawn_ray
 from .plan import Plan
 from .spec import LIMITS
 
-__all__ = ["Integrator", "PrimaryInfo", "refract"]
+__all__ = ["Integrator", "PrimaryInfo", "refract", "Conventions", "DOCUMENTED", "encode"]
 
 NL_MIN = 1e-10  # POV-Ray's EPSILON for the N.L test
 MAX_SHADOW_CROSSINGS = 64  # filtered shadows: surfaces a feeler may cross
 MAX_CONTINUATIONS = 64  # ior = 1 pass-throughs along one path
+
+
+@dataclasses.dataclass(frozen=True)
+class Conventions:
+    """Switches of the one shading function: the documented model (docs/shading.md) is the default.
+
+    The suite always shades with :data:`DOCUMENTED`; the other values are the classic
+    ways a tracer's light model is written differently, used by the diagnosis to re-shade
+    the references' geometry (reports/diagnosis/reshade.py) and by the mutant tracer to
+    plant them (tests/mutants/mutant_tracer.py). Only the numpy reference path reads them:
+    a non-default value keeps a render off the compiled kernels.
+
+    Attributes
+    ----------
+    highlight : {'phong', 'blinn'}
+        ``max(R.L, 0)^n`` (documented) or Blinn-Phong's ``max(N.H, 0)^n`` with H = normalize(L - D).
+    exponent_scale : float
+        The highlight exponent is ``shininess * exponent_scale``.
+    ambient : {'coloured', 'absent', 'uncoloured', 'absent_in_shadow'}
+        ``alpha C ka ambient_light`` (documented); left out; not multiplied by C; or left
+        out where no light reaches the point.
+    local_weight : {'opacity', 'none', 'all'}
+        Ambient and diffuse weighted by alpha = 1 - transmit (documented); not weighted;
+        or the highlight weighted too.
+    ray_weights : {'documented', 'swapped', 'conserve_energy', 'fresnel'}
+        Reflected ray by ``reflect`` and refracted by ``transmit`` (documented); the two
+        swapped; transmission scaled by (1 - reflect); or reflection by Schlick's curve
+        ``reflect + (1 - reflect)(1 - cos)^5``.
+    tir : {'mirror', 'dropped', 'filtered'}
+        On total internal reflection the mirror ray is added unfiltered (documented);
+        nothing is added; or it is multiplied by transmit.
+    ior : {'documented', 'inverted'}
+        eta = 1/ior entering (documented) or ior entering.
+    encoding : {'linear', 'srgb', 'gamma22'}
+        The output values: linear (documented), or encoded by :func:`encode`.
+    """
+
+    highlight: str = "phong"
+    exponent_scale: float = 1.0
+    ambient: str = "coloured"
+    local_weight: str = "opacity"
+    ray_weights: str = "documented"
+    tir: str = "mirror"
+    ior: str = "documented"
+    encoding: str = "linear"
+
+    def changes(self) -> dict:
+        """The fields that differ from the documented model: name -> value."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if getattr(self, f.name) != getattr(DOCUMENTED, f.name)}
+
+
+DOCUMENTED = Conventions()
+CONVENTION_VALUES = {"highlight": ("phong", "blinn"), "ambient": ("coloured", "absent", "uncoloured", "absent_in_shadow"),
+                     "local_weight": ("opacity", "none", "all"),
+                     "ray_weights": ("documented", "swapped", "conserve_energy", "fresnel"),
+                     "tir": ("mirror", "dropped", "filtered"), "ior": ("documented", "inverted"),
+                     "encoding": ("linear", "srgb", "gamma22")}
+
+
+def encode(rgb: np.ndarray, encoding: str) -> np.ndarray:
+    """Linear colours (..., 3) encoded for output: ``linear`` unchanged, ``srgb`` (IEC 61966-2-1), ``gamma22``.
+
+    Negative values are clipped to 0 first; values above 1 follow the same curve.
+    """
+    if encoding == "linear":
+        return rgb
+    x = np.maximum(np.asarray(rgb, float), 0.0)
+    if encoding == "gamma22":
+        return x ** (1 / 2.2)
+    if encoding == "srgb":
+        return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
+    raise ValueError(f"unknown encoding {encoding!r}")
+
+
+def decode(rgb: np.ndarray, encoding: str) -> np.ndarray:
+    """The inverse of :func:`encode` (for values it can produce)."""
+    if encoding == "linear":
+        return rgb
+    x = np.maximum(np.asarray(rgb, float), 0.0)
+    if encoding == "gamma22":
+        return x ** 2.2
+    if encoding == "srgb":
+        return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+    raise ValueError(f"unknown encoding {encoding!r}")
 
 
 def refract(d: np.ndarray, n: np.ndarray, eta) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -107,7 +193,25 @@ class Integrator:
     ----------
     engine : Engine
     plan : Plan
+
+    Attributes
+    ----------
+    conventions : Conventions
+        The shading switches (:data:`DOCUMENTED` unless a diagnosis or a mutant sets them).
+    first_hits : dict, optional
+        Geometry that replaces the depth-1 hits (re-shading a reference's geometry):
+        ``id`` (n,) object per primary ray (used where the engine hits the same object),
+        ``p`` (n, 3) camera-relative points, ``n`` (n, 3) outward normals, optionally
+        ``lit`` (n, L) in [0, 1] (the reference's shadow verdicts).
+    capture : list, optional
+        When a list, the depth-1 highlight terms are appended to it, one tuple per light:
+        ``(rows, cos, shininess, weight)`` with rows (m,) into the primary rays, cos and
+        shininess (m,), weight (m, 3), so that the highlight is ``weight * cos^(shininess * scale)``.
     """
+
+    conventions: Conventions = DOCUMENTED
+    first_hits: dict | None = None
+    capture: list | None = None
 
     def __init__(self, engine: Engine, plan: Plan):
         self.engine = engine
@@ -227,6 +331,8 @@ class Integrator:
         oo, dd = o[idx], d[idx]
         # Stage 2: hit records for the winners only.
         p, n_out, err = eng.surface(h, oo, dd)
+        if primary is not None and self.first_hits is not None:
+            p, n_out = self._given_first_hits(idx, h.obj, p, n_out)
         if primary is not None:
             primary.p[idx] = p
             primary.n_out[idx] = n_out
@@ -241,14 +347,18 @@ class Integrator:
         # reference below, or the same formulas compiled (tracer/kernels/shade.py).
         local = self._local_compiled if self._compiled_local(record) else self._local
         D, N, cos_out, Dn, delta, I = local(h, oo, dd, p, n_out, err, mat, primary, idx, locals_)
+        conv = self.conventions
+        kr_w, kt_w = (kr, kt) if conv.ray_weights == "documented" else self._ray_weights(kr, kt, cos_out)
         # Stage 5: refraction (and total internal reflection), then reflection.
         tir = np.zeros(len(idx), bool)
         if self.plan.refraction:
             # POV-Ray follows transmission only where transmit > adc_bailout.
-            tr = np.nonzero((kt > 0) & (kt > self.adc_bailout))[0]
+            tr = np.nonzero((kt_w > 0) & (kt_w > self.adc_bailout))[0]
             if len(tr):
                 entering = cos_out[tr] < 0
                 eta = np.where(entering, 1.0 / ior[tr], ior[tr])
+                if conv.ior == "inverted":
+                    eta = np.where(entering, ior[tr], 1.0 / ior[tr])
                 straight = ior[tr] == 1.0
                 T, tir_all, _ = refract(D[tr], N[tr], eta)
                 tir_here = tir_all & ~straight
@@ -259,7 +369,7 @@ class Integrator:
                     go &= ~straight
                 for sel, same_depth, label in ((go & straight, True, "continuation"), (go & ~straight, False,
                                                                                         "refraction")):
-                    j, wj, keep = self._weighted(w_hit, tr[sel], kt[tr[sel]])
+                    j, wj, keep = self._weighted(w_hit, tr[sel], kt_w[tr[sel]])
                     self._record_bailouts(record, idx[tr[sel][~keep]], label)
                     if len(j) == 0:
                         continue
@@ -268,23 +378,24 @@ class Integrator:
                     rec = self._child_records(record, idx[j], label, org, dirs)
                     col = self.radiance(org, dirs, depth if same_depth else depth + 1, kind=label, record=rec,
                                         continuations=continuations + (1 if same_depth else 0), weight=wj)
-                    I[j] += kt[j, None] * col
-                j, wj, keep = self._weighted(w_hit, tr[tir_here], kt[tr[tir_here]])
+                    I[j] += kt_w[j, None] * col
+                j, wj, keep = self._weighted(w_hit, tr[tir_here], kt_w[tr[tir_here]])
                 self._record_bailouts(record, idx[tr[tir_here][~keep]], "total internal reflection")
-                if len(j):
+                if len(j) and conv.tir != "dropped":
                     dirs = Dn[j].astype(eng.dtype)
                     org = spawn_ray(p[j], n_out[j], dirs, delta=delta[j])
                     rec = self._child_records(record, idx[j], "total internal reflection", org, dirs)
-                    I[j] += self.radiance(org, dirs, depth + 1, kind="tir", record=rec, weight=wj)
+                    f_tir = 1.0 if conv.tir == "mirror" else kt_w[j, None]  # "filtered"
+                    I[j] += self.radiance(org, dirs, depth + 1, kind="tir", record=rec, weight=wj) * f_tir
         if self.plan.reflection:
-            j0 = np.nonzero((kr > 0) & ~tir)[0]
-            j, wj, keep = self._weighted(w_hit, j0, kr[j0])
+            j0 = np.nonzero((kr_w > 0) & ~tir)[0]
+            j, wj, keep = self._weighted(w_hit, j0, kr_w[j0])
             self._record_bailouts(record, idx[j0[~keep]], "reflection")
             if len(j):
                 dirs = Dn[j].astype(eng.dtype)
                 org = spawn_ray(p[j], n_out[j], dirs, delta=delta[j])
                 rec = self._child_records(record, idx[j], "reflection", org, dirs)
-                I[j] += kr[j, None] * self.radiance(org, dirs, depth + 1, kind="reflection", record=rec,
+                I[j] += kr_w[j, None] * self.radiance(org, dirs, depth + 1, kind="reflection", record=rec,
                                                     weight=wj)
         color[idx] = I
         if record is not None:
@@ -309,8 +420,16 @@ class Integrator:
         C = mat[:, 0:3]
         ka, kd, ks, shin, kr, kt, ior = (mat[:, 3 + i] for i in range(7))
         alpha = 1.0 - kt
+        conv = self.conventions
         # Stage 3: ambient.
         I = (alpha * ka)[:, None] * C * self.ambient_light
+        alpha_d, shin_e, amb, any_lit = alpha, shin, None, None
+        if conv != DOCUMENTED:
+            alpha_d = alpha if conv.local_weight != "none" else np.ones_like(alpha)
+            shin_e = shin * conv.exponent_scale
+            I = self._ambient(alpha_d, ka, C)
+            if conv.ambient == "absent_in_shadow":
+                amb, I, any_lit = I, np.zeros_like(I), np.zeros(len(idx), bool)
         delta = offset_distance(p, h.t, dd, err)
         Dn = D - 2.0 * _dot(D, N)[:, None] * N  # mirror direction, unit
         # Stage 4: each light, through its shadow feeler.
@@ -322,7 +441,7 @@ class Integrator:
             nl = _dot(N, Lh)
             facing = nl >= NL_MIN
             need = facing & ((kd > 0) | (ks > 0)) if self.plan.shade_only_lit_terms else facing.copy()
-            if primary is not None and "lit" in self.plan.aovs:
+            if (primary is not None and "lit" in self.plan.aovs) or amb is not None:
                 need = facing.copy()
             s = np.zeros(len(idx))
             s[facing] = 1.0
@@ -331,26 +450,76 @@ class Integrator:
                 Lj = Lh[j].astype(eng.dtype)
                 origin = spawn_ray(p[j], n_out[j], Lj, delta=delta[j])
                 s[j] = self._transmittance(origin, q[None, :] - origin)
+            if primary is not None and self.first_hits is not None and self.first_hits.get("lit") is not None:
+                ref_lit = np.asarray(self.first_hits["lit"], float)[idx, k]  # the reference's verdict
+                # A verdict (lit or not); with filtered shadows the amount is our feeler's.
+                s = np.where(facing, s * (ref_lit > 0) if self.transparent_shadows else ref_lit, 0.0)
+            if any_lit is not None:
+                any_lit |= facing & (s > 0)
             if primary is not None:
                 primary.lit[idx, k] = np.where(facing, s, 0.0)
             lcs = lc[None, :] * s[:, None]
             if inv_sq:
                 lcs = lcs / (dist * dist)[:, None]
-            diff = np.where(facing, kd * nl, 0.0)[:, None] * alpha[:, None] * C * lcs
+            diff = np.where(facing, kd * nl, 0.0)[:, None] * alpha_d[:, None] * C * lcs
             c = _dot(Dn, Lh)
+            if conv.highlight == "blinn":
+                hv = Lh - D
+                c = _dot(N, hv / np.sqrt(_dot(hv, hv))[:, None])
             spec_w = np.zeros(len(idx))
             lit_hl = np.nonzero(facing & (c > 0) & (ks > 0))[0]  # the power only where a highlight can be
             with np.errstate(over="ignore", under="ignore"):
-                spec_w[lit_hl] = ks[lit_hl] * np.power(c[lit_hl], shin[lit_hl])
+                spec_w[lit_hl] = ks[lit_hl] * np.power(c[lit_hl], shin_e[lit_hl])
+            if conv.local_weight == "all":
+                spec_w = spec_w * alpha
+            if primary is not None and self.capture is not None:
+                w = (ks * (alpha if conv.local_weight == "all" else 1.0))[lit_hl, None] * lcs[lit_hl]
+                self.capture.append((idx[lit_hl], c[lit_hl], shin[lit_hl], w))
             spec = spec_w[:, None] * lcs
             I += diff + spec
             if locals_ is not None:
                 locals_.append((k, s, diff, spec))
+        if amb is not None:
+            I += amb * any_lit[:, None]
         return D, N, cos_out, Dn, delta, I
+
+    # ---- convention switches (Conventions; the numpy path only) ---------------------
+
+    def _ambient(self, alpha, ka, C):
+        """The ambient term (n, 3) under ``self.conventions`` (alpha as weighted by local_weight)."""
+        conv = self.conventions
+        if conv.ambient == "absent":
+            return np.zeros_like(C)
+        colour = np.ones_like(C) if conv.ambient == "uncoloured" else C
+        return (alpha * ka)[:, None] * colour * self.ambient_light
+
+    def _ray_weights(self, kr, kt, cos_out):
+        """The reflected and refracted rays' weights (n,) under ``self.conventions.ray_weights``."""
+        rule = self.conventions.ray_weights
+        if rule == "swapped":
+            return kt, kr
+        if rule == "conserve_energy":
+            return kr, kt * (1.0 - kr)
+        if rule == "fresnel":  # Schlick's curve with reflect as the normal-incidence reflectance
+            c = np.minimum(np.abs(cos_out), 1.0)
+            return np.where(kr > 0, kr + (1.0 - kr) * (1.0 - c) ** 5, 0.0), kt
+        raise ValueError(f"unknown ray_weights {rule!r}")
+
+    def _given_first_hits(self, idx, obj, p, n_out):
+        """Depth-1 points and normals replaced by ``self.first_hits`` where it hits the same object."""
+        fh = self.first_hits
+        u = np.asarray(fh["id"])[idx] == obj
+        if not u.any():
+            return p, n_out
+        p, n_out = p.copy(), n_out.copy()
+        p[u] = np.asarray(fh["p"])[idx[u]].astype(p.dtype)
+        n_out[u] = np.asarray(fh["n"])[idx[u]].astype(n_out.dtype)
+        return p, n_out
 
     def _compiled_local(self, record) -> bool:
         # The kernels mirror float64 numpy bit for bit; probes (records) keep the reference.
-        return record is None and self.engine.backend == "numba" and self.engine.dtype == np.float64
+        return (record is None and self.engine.backend == "numba" and self.engine.dtype == np.float64
+                and self.conventions == DOCUMENTED and self.first_hits is None and self.capture is None)
 
     def _local_compiled(self, h, oo, dd, p, n_out, err, mat, primary, idx, locals_):
         from .kernels.shade import local_shading

@@ -28,6 +28,7 @@ from .outputs import save_images
 from .plan import make_scene_plan, probe_references
 from .progress import stage
 from .references import query_references, reference_module
+from .reshading import add_shading_convention
 from .verdict import decide
 
 __all__ = ["run_scene", "run_suite", "load_tasks", "Executor", "SerialExecutor", "ProcessPoolExecutor",
@@ -113,6 +114,7 @@ def run_scene(task: SceneTask) -> SceneResult:
         failed = [g.key for g in res.gates if g.status == "fail"]
         if failed:
             res.likely_causes = _likely_causes(scene, ours.frame, refs, failed)
+            add_shading_convention(res, out, scene, ours.frame, refs, failed)  # reshading.py
         # Stage 7 (per scene), images for the report.
         res.images = save_images(task.options.report_dir, res.name, rgb=out.rgb, u8=out.u8)
     except UsageError:

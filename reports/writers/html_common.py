@@ -38,6 +38,7 @@ GROUP_TITLES = {
     "hits": "Hit masks",
     "shadows": "Shadow masks",
     "csg": "CSG silhouettes",
+    "reshade": "Re-shaded under the likely shading convention: the tracer, the reference, the alternative",
 }
 MASK_GROUPS = ("hits", "shadows", "csg")
 # reference.metrics.heatmap's ramp (viridis samples), for the heat-map legend.

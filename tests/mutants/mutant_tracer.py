@@ -3,6 +3,7 @@
 
     python mutant_tracer.py BUG SCENE -o OUT        # OUT ends in .exr or .npyd
     python mutant_tracer.py --list                  # the bugs, one a line
+    python mutant_tracer.py conventions:highlight=blinn,ambient=absent SCENE -o OUT
 
 ``BUG`` is one of :data:`MUTANTS` or ``none`` (the honest wrapper). A bug is
 planted in one of three ways, each as small as the bug itself:
@@ -11,7 +12,11 @@ planted in one of three ways, each as small as the bug itself:
   recompiled from its own source with the edit; the edit must match, so a
   refactor of the tracer breaks the mutant loudly instead of silently);
 - *scene*: the scene model the tracer sees is changed (a camera convention);
-- *frame*: the written channels are changed (AOV conventions).
+- *frame*: the written channels are changed (AOV conventions);
+- *convention*: the tracer shades with other shading conventions
+  (``raycheck.tracer.shading.Conventions``: the switches of the one shading
+  function), and its output is encoded as they say. ``conventions:K=V,...``
+  plants any combination (tests/test_reshade.py plants pairs this way).
 
 The references always see the scene file itself (it is run through
 ``raycheck suite --tracer``), exactly as an external tracer would be.
@@ -77,7 +82,47 @@ MUTANTS = {
     "rows_flipped": ("frame", "row 0 written at the bottom (every channel mirrored vertically)"),
     "ambient_missing": ("source", "the ambient term is left out"),
     "depth_background": ("source", "a path deeper than max_depth returns the background, not black"),
+    # Shading conventions (tracer.shading.Conventions), named by reports/diagnosis/reshade.py.
+    "blinn_exponent4": ("convention", "Blinn-Phong highlight with 4x the exponent (the usual Phong look-alike)"),
+    "exponent_doubled": ("convention", "Phong highlight with twice the exponent"),
+    "ambient_uncoloured": ("convention", "ambient not multiplied by the colour"),
+    "ambient_absent_in_shadow": ("convention", "ambient left out where no light reaches the point"),
+    "local_unweighted": ("convention", "ambient and diffuse not weighted by (1 - transmit)"),
+    "highlight_weighted": ("convention", "the highlight weighted by (1 - transmit)"),
+    "weights_swapped": ("convention", "reflected ray weighted by transmit, refracted ray by reflect"),
+    "conserve_energy": ("convention", "refracted ray weighted by transmit*(1 - reflect)"),
+    "fresnel": ("convention", "reflection by Schlick's Fresnel curve instead of the constant reflect"),
+    "tir_filtered": ("convention", "the total-internal-reflection ray multiplied by transmit"),
+    "srgb_output": ("convention", "sRGB-encoded output instead of linear"),
+    "gamma22_output": ("convention", "gamma 2.2-encoded output instead of linear"),
 }
+CONVENTION_MUTANTS = {
+    "blinn_exponent4": {"highlight": "blinn", "exponent_scale": 4.0}, "exponent_doubled": {"exponent_scale": 2.0},
+    "ambient_uncoloured": {"ambient": "uncoloured"}, "ambient_absent_in_shadow": {"ambient": "absent_in_shadow"},
+    "local_unweighted": {"local_weight": "none"}, "highlight_weighted": {"local_weight": "all"},
+    "weights_swapped": {"ray_weights": "swapped"}, "conserve_energy": {"ray_weights": "conserve_energy"},
+    "fresnel": {"ray_weights": "fresnel"}, "tir_filtered": {"tir": "filtered"},
+    "srgb_output": {"encoding": "srgb"}, "gamma22_output": {"encoding": "gamma22"},
+}
+
+
+def conventions_of(bug: str):
+    """The Conventions a *convention* bug plants (``conventions:K=V,...`` or a CONVENTION_MUTANTS name), or None."""
+    if bug.startswith("conventions:"):
+        changes = {}
+        for item in filter(None, bug.split(":", 1)[1].split(",")):
+            k, _, v = item.partition("=")
+            changes[k] = float(v) if k == "exponent_scale" else v
+    elif bug in CONVENTION_MUTANTS:
+        changes = CONVENTION_MUTANTS[bug]
+    else:
+        return None
+    conv = shading.Conventions(**changes)
+    for k, v in conv.changes().items():
+        if k in shading.CONVENTION_VALUES and v not in shading.CONVENTION_VALUES[k]:
+            print(f"mutant: {k}={v!r} is not a convention value; see tracer.shading.Conventions", file=sys.stderr)
+            raise SystemExit(PLANT_FAILED)
+    return conv
 
 
 def patch_method(owner, names: tuple, old: str, new: str) -> None:
@@ -94,8 +139,13 @@ LOCAL = ("_local", "radiance")
 
 
 def plant(bug: str) -> None:
-    """Apply a *source* bug to the imported tracer."""
+    """Apply a *source* (or *convention*) bug to the imported tracer."""
     I = shading.Integrator
+    conv = conventions_of(bug)
+    if conv is not None:
+        if not DRY_RUN:
+            I.conventions = conv  # the numpy path (RAYCHECK_BACKEND=numpy above) reads it
+        return
     if bug == "pixel_corners":
         from raycheck.tracer import scene as scene_mod
 
@@ -173,7 +223,7 @@ def main(argv=None) -> int:
     if a.plant_only:
         plant(a.plant_only)
         return 0
-    if a.bug != "none" and a.bug not in MUTANTS:
+    if a.bug != "none" and a.bug not in MUTANTS and conventions_of(a.bug) is None:
         ap.error(f"unknown bug {a.bug!r}; see --list")
     if not (a.scene and a.output):
         ap.error("give BUG SCENE -o OUT")
@@ -186,6 +236,10 @@ def main(argv=None) -> int:
     scene = load_scene(a.scene)
     frame = render(mutate_scene(a.bug, scene, raw), aovs="all")
     frame = mutate_frame(a.bug, scene, frame)
+    conv = conventions_of(a.bug) if a.bug != "none" else None
+    if conv is not None and conv.encoding != "linear":
+        rgb = shading.encode(np.stack([frame[c] for c in "RGB"], -1), conv.encoding)
+        frame.update({c: rgb[..., i] for i, c in enumerate("RGB")})
     if a.output.endswith(".npyd"):
         if a.bug == "lit_from_1":  # a 1-based C array: slot 0 unused
             frame["lit.0"] = np.zeros_like(frame["R"])
