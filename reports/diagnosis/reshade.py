@@ -61,6 +61,7 @@ MIN_FAILING = 10  # fewer failing pixels than this: too few to name a convention
 BASELINE = 0.99
 PASSING_SAMPLE = 1500  # passing pixels re-shaded to measure the kept fraction  # the documented re-shade must reproduce the reference on this fraction of the region
 DOCS_PAGE = "docs/shading.md"
+LABELS = {"povray": "POV-Ray", "mitsuba": "Mitsuba"}
 GEOMETRY_GATES = ("hits", "objects", "positions", "depth", "normals", "shadows", "csg", "csg_tlists")
 
 
@@ -171,7 +172,8 @@ class Explanation:
                 w += f" (fitted exponent: {m:.3g} x shininess)" if k == "blinn" else f": {m:.3g} x shininess"
             parts.append(w)
         anchors = ", ".join(dict.fromkeys(f"{DOCS_PAGE}#{BY_KEY[k].anchor}" for k in self.keys))
-        return (f"shading convention: {'; and '.join(parts)}: re-shading {self.reference}'s geometry this way "
+        ref = LABELS.get(self.reference, self.reference)
+        return (f"shading convention: {'; and '.join(parts)}: re-shading {ref}'s geometry this way "
                 f"matches {100 * self.explained:.1f}% of the {self.failing} failing pixels (see {anchors})")
 
     def record(self) -> dict:
