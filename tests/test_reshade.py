@@ -53,6 +53,8 @@ def _small(tmp_path, name, res=(48, 36)) -> Path:
     doc["camera"]["resolution"] = list(res)
     p = tmp_path / f"{name}.yaml"
     p.write_text(yaml.safe_dump(doc))
+    for mesh in BUILTIN_SUITE.glob("*.ply"):  # files a scene names, beside it
+        (tmp_path / mesh.name).write_bytes(mesh.read_bytes())
     return p
 
 
