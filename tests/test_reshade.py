@@ -224,3 +224,16 @@ def test_suite_names_the_convention_everywhere(tmp_path):
     html = (tmp_path / "rep" / "index.html").read_text()
     assert "Re-shaded under the likely shading convention" in html
     assert "shading convention: total internal reflection adds nothing" in (tmp_path / "rep" / "summary.md").read_text()
+
+
+def test_the_mutation_matrix_table_matches_these_tests():
+    # docs/mutation-matrix.md's "which likely cause names which planted mistake" rows (NAMED_BY).
+    sys.path.insert(0, str(MUTANT.parent))
+    from mutant_tracer import MUTANTS, NAMED_BY
+
+    for bug, (how, name, _, tests) in NAMED_BY.items():
+        assert bug in MUTANTS
+        if "re-shading" in how:
+            assert "test_reshade" in tests and bug in SINGLES, bug
+            assert SINGLES[bug][1][0] == name.split(";")[-1].split()[0].strip(), bug
+    assert "## Which likely cause names which planted mistake" in (ROOT / "docs" / "mutation-matrix.md").read_text()

@@ -20,9 +20,12 @@ Explains
     An alternative *explains* the failure when the tracer's image is within
     the shading gate's per-pixel tolerance of the alternative's image on at
     least :data:`EXPLAINS` of the failing pixels, and stays within it on at
-    least :data:`EXPLAINS` of the pixels that passed. Singles are tried first;
+    least :data:`KEPT` of the pixels that passed. Singles are tried first;
     pairs only where no single explains, or where a pair leaves less than half
-    of the best single's unexplained pixels. Nothing is guessed: when no
+    of the best single's unexplained pixels and breaks no more passing ones.
+    The search re-shades a fixed sample of the pixels (all failing ones up to
+    :data:`FAILING_SAMPLE`, and :data:`PASSING_SAMPLE` passing ones); the
+    winner is re-shaded whole and must explain on every pixel. Nothing is guessed: when no
     alternative explains, :func:`explain_shading` returns ``None`` and the
     likely causes are what the other rules say.
 
@@ -56,10 +59,12 @@ from raycheck.tracer.shading import DOCUMENTED, Conventions, Integrator, Primary
 __all__ = ["ALTERNATIVES", "Alternative", "Explanation", "explain_shading", "reshade", "relevant_alternatives",
            "DOCS_PAGE", "EXPLAINS"]
 
-EXPLAINS = 0.95  # fraction of failing (and of passing) pixels the alternative must match
+EXPLAINS = 0.95  # fraction of the failing pixels the alternative must match
+KEPT = 0.99  # fraction of the passing pixels it must still match (the gate itself allows 0.1% outliers)
 MIN_FAILING = 10  # fewer failing pixels than this: too few to name a convention
 BASELINE = 0.99
-PASSING_SAMPLE = 1500  # passing pixels re-shaded to measure the kept fraction  # the documented re-shade must reproduce the reference on this fraction of the region
+PASSING_SAMPLE = 600  # passing pixels re-shaded during the search (the kept fraction is a rate)
+FAILING_SAMPLE = 1200  # failing pixels re-shaded during the search; the winner is checked on all of them  # the documented re-shade must reproduce the reference on this fraction of the region
 DOCS_PAGE = "docs/shading.md"
 LABELS = {"povray": "POV-Ray", "mitsuba": "Mitsuba"}
 GEOMETRY_GATES = ("hits", "objects", "positions", "depth", "normals", "shadows", "csg", "csg_tlists")
@@ -234,7 +239,10 @@ def memo_engine(eng: Engine) -> Engine:
     """The engine with intersect, occluded and surface memoised on their arguments' bits (read-only results).
 
     Re-shades under conventions that do not move rays trace the same batches again: those are looked up.
+    Only the numpy backend gains from it: the compiled intersection is cheaper than hashing its arguments.
     """
+    if eng.backend != "numpy":
+        return eng
     cache: dict = {}
     for name in ("intersect", "occluded", "surface"):
         fn = getattr(eng, name)
@@ -250,10 +258,12 @@ def memo_engine(eng: Engine) -> Engine:
 
 
 def reshade(scene, conventions: Conventions = DOCUMENTED, geometry: dict | None = None, *,
-            engine: Engine | None = None, capture: list | None = None, pixels: np.ndarray | None = None) -> np.ndarray:
+            engine: Engine | None = None, capture: list | None = None, pixels: np.ndarray | None = None,
+            rays: tuple | None = None) -> np.ndarray:
     """The scene shaded under ``conventions`` at the pixel centres: (rows, cols, 3), encoded as they say.
 
-    With ``pixels`` ((m,) flat row-major indices), only those pixels: (m, 3).
+    With ``pixels`` ((m,) flat row-major indices), only those pixels: (m, 3); ``rays`` may give
+    their primary rays (origins, directions), as :func:`pixel_rays` would.
 
     Parameters
     ----------
@@ -271,9 +281,12 @@ def reshade(scene, conventions: Conventions = DOCUMENTED, geometry: dict | None 
     integ.conventions = conventions
     integ.capture = capture
     nc, nr = scene.camera.resolution
-    o, d = pixel_rays(scene, 0, nc * nr, samples=1)
     sel = slice(None) if pixels is None else np.asarray(pixels)
-    o, d = o[sel], d[sel]
+    if rays is None:
+        o, d = pixel_rays(scene, 0, nc * nr, samples=1)
+        o, d = o[sel], d[sel]
+    else:
+        o, d = rays
     if geometry is not None:
         fh = {"id": np.asarray(geometry["id"]).reshape(-1)[sel],
               "p": eng.to_local(np.asarray(geometry["P"], float).reshape(-1, 3)[sel]),
@@ -332,6 +345,9 @@ class _Search:
         self.images: dict = {}
         self.tried = 0
         self.plain = _plain_pixels(scene, np.asarray(geometry["id"]).reshape(-1)[pixels])
+        nc, nr = scene.camera.resolution
+        o, d = pixel_rays(scene, 0, nc * nr, samples=1)
+        self.rays = (o[pixels], d[pixels])
 
     def linear(self, conv: Conventions) -> np.ndarray:
         """The re-shade (m, 3) under ``conv`` before its encoding (cached, with its highlight terms)."""
@@ -343,7 +359,7 @@ class _Search:
             self.tried += 1
             cap: list = []
             self.images[lin] = (reshade(self.scene, lin, self.geometry, engine=self.eng, capture=cap,
-                                        pixels=self.pixels), cap)
+                                        pixels=self.pixels, rays=self.rays), cap)
         return self.images[lin]
 
     def image(self, conv: Conventions) -> np.ndarray:
@@ -458,11 +474,14 @@ def _explain(scene, name, tracer, ref_rgb, geo, region, candidates) -> Explanati
     n_fail = int(fail_map.sum())
     if n_fail < MIN_FAILING:
         return None
-    # Every failing pixel, and a fixed sample of the passing ones (the kept fraction is a rate).
+    # A fixed sample of the failing and of the passing pixels; the winner is checked on all of them.
+    rng = np.random.default_rng(0)
     flat_fail = np.flatnonzero(fail_map)
     flat_pass = np.flatnonzero(region & ~fail_map)
+    if len(flat_fail) > FAILING_SAMPLE:
+        flat_fail = np.sort(rng.choice(flat_fail, FAILING_SAMPLE, replace=False))
     if len(flat_pass) > PASSING_SAMPLE:
-        flat_pass = np.sort(np.random.default_rng(0).choice(flat_pass, PASSING_SAMPLE, replace=False))
+        flat_pass = np.sort(rng.choice(flat_pass, PASSING_SAMPLE, replace=False))
     pixels = np.concatenate([flat_fail, flat_pass])
     order = np.argsort(pixels)
     pixels = pixels[order]
@@ -493,34 +512,84 @@ def _explain(scene, name, tracer, ref_rgb, geo, region, candidates) -> Explanati
         results[(k,)] = (conv, img, *score(img))
 
     def explains(r):
-        return r[2] >= EXPLAINS and r[3] >= EXPLAINS
+        return r[2] >= EXPLAINS and r[3] >= KEPT
 
     def best(rs):
         return max(rs.items(), key=lambda kv: (kv[1][2], kv[1][3], -len(kv[0]))) if rs else None
 
     single = best({k: r for k, r in results.items() if explains(r)})
     left = int(single[1][4].sum()) if single else n_fail
-    if single is None or left >= 5:
+    if single is None or left > 0:
         pairs = {}
         for a, b in itertools.combinations([k for k in keys if k in effect], 2):
             if BY_KEY[a].group == BY_KEY[b].group:
                 continue
             if single is not None and single[0][0] not in (a, b):
                 continue
-            cover = effect[a] | effect[b]
-            need = failing if single is None else single[1][4]
-            if (need & ~cover).sum() > (1 - EXPLAINS) * need.sum():
-                continue  # neither alternative alone changes these pixels: the pair will not either
+            if single is None:
+                cover, need = effect[a] | effect[b], failing
+                if (need & ~cover).sum() > (1 - EXPLAINS) * need.sum():
+                    continue  # neither alternative alone changes these pixels: the pair will not either
+            else:  # the second must change at least half of what the first leaves unexplained
+                need = single[1][4]
+                if (need & effect[b if a == single[0][0] else a]).sum() < 0.5 * need.sum():
+                    continue
             conv = search.conventions_for((a, b))
             if conv is None:
                 continue
             img = search.image(conv)
             pairs[(a, b)] = (conv, img, *score(img))
         pair = best({k: r for k, r in pairs.items() if explains(r)})
-        if pair is not None and (single is None or int(pair[1][4].sum()) < 0.5 * left):
+        if pair is not None and (single is None or (int(pair[1][4].sum()) < 0.5 * left
+                                                    and pair[1][3] >= single[1][3])):
             single = pair
     if single is None:
         return None
-    keys_, (conv, _, explained, kept, _) = single
-    full = reshade(scene, conv, geo, engine=search.eng)  # the whole image, for the report
-    return Explanation(keys_, conv, explained, kept, n_fail, name, full, tried=search.tried + 1)
+    keys_, (conv, *_) = single
+    # The whole image, for the report; and the verdict on every failing and passing pixel.
+    full, explained, kept, miss = _verdict(scene, name, tracer, geo, conv, fail_map, region, search.eng)
+    if explained < EXPLAINS or kept < KEPT:
+        return None
+    tried = search.tried + 1
+    if len(keys_) == 1 and miss.sum() >= 3:
+        # A second convention may show only on pixels the sample left out: search the pairs on those.
+        better = _second(scene, name, tracer, geo, keys_[0], keys, effect, miss, flat_pass, search.eng)
+        tried += better[1]
+        if better[0] is not None:
+            pair_conv, pair_keys = better[0]
+            f2, e2, k2, _ = _verdict(scene, name, tracer, geo, pair_conv, fail_map, region, search.eng)
+            tried += 1
+            if e2 > explained and k2 >= kept:
+                keys_, conv, full, explained, kept = pair_keys, pair_conv, f2, e2, k2
+    return Explanation(keys_, conv, explained, kept, n_fail, name, full, tried=tried)
+
+
+def _verdict(scene, name, tracer, geo, conv, fail_map, region, eng):
+    """The whole re-shaded image, the explained and kept fractions on every pixel, and the unexplained ones."""
+    full = reshade(scene, conv, geo, engine=eng)
+    ok = shading_errors(scene, name, tracer, full)[0] <= 1.0
+    passing = region & ~fail_map
+    return full, float(ok[fail_map].mean()), float(ok[passing].mean()) if passing.any() else 1.0, fail_map & ~ok
+
+
+def _second(scene, name, tracer, geo, first, keys, effect, miss, flat_pass, eng):
+    """((conventions, keys) of the pair with ``first`` that best explains the ``miss`` pixels, or None; re-shades)."""
+    pixels = np.union1d(np.flatnonzero(miss), flat_pass)
+    search = _Search(scene, name, tracer.reshape(-1, 3)[pixels], geo, pixels)
+    search.eng = eng
+    on_miss = miss.reshape(-1)[pixels]
+    best, best_score = None, (0.5, KEPT)
+    for b in keys:
+        if b == first or BY_KEY[b].group == BY_KEY[first].group or b not in effect:
+            continue
+        if not effect[b].any():
+            continue  # it changes no pixel of the search sample
+        pair = tuple(k for k in (k.key for k in ALTERNATIVES) if k in (first, b))
+        conv = search.conventions_for(pair)
+        if conv is None:
+            continue
+        ok = search.units(search.image(conv)) <= 1.0
+        score = (float(ok[on_miss].mean()), float(ok[~on_miss].mean()) if (~on_miss).any() else 1.0)
+        if score[0] > best_score[0] and score[1] >= KEPT:
+            best, best_score = (conv, pair), score
+    return best, search.tried

@@ -21,7 +21,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from mutant_tracer import MUTANTS  # noqa: E402
+from mutant_tracer import MUTANTS, NAMED_BY  # noqa: E402
 
 from raycheck.reports.suite import BUILTIN_SUITE  # noqa: E402
 
@@ -88,6 +88,24 @@ def markdown(results: dict, scenes: list[str]) -> str:
         v = (r.get("summary") or {}).get("verdicts") or {}
         verdicts = ", ".join(f"{k} {n}" for k, n in v.items() if n) or "—"
         lines.append(f"| `{bug}` | {what} | {r['exit']} | {verdicts} | {len(catchers(r))} | {detail} |")
+    return "\n".join(lines) + "\n\n" + causes_markdown()
+
+
+def causes_markdown() -> str:
+    """The second table: which diagnosis names which planted mistake (static: tests assert each row)."""
+    lines = ["## Which likely cause names which planted mistake", "",
+             "A *rule* reads the pattern of the failure (reports/diagnosis/rules.py); *re-shading* re-shades the "
+             "reference's geometry under each classic shading convention and its pairs "
+             "(reports/diagnosis/reshade.py) and names the one the tracer's image matches, with a link to the line "
+             "of docs/shading.md that states the documented convention. Pairs are planted with "
+             "`mutant_tracer.py conventions:K=V,...` (tests/test_reshade.py: blinn + ambient absent, exponent + "
+             "sRGB, TIR dropped + ambient uncoloured, local terms unweighted + blinn, ior inverted + gamma 2.2, "
+             "energy conservation + ambient absent in shadow). Mistakes not listed (shadow acne, falloff ignored, "
+             "lit.K from 1, CSG normals) fail their gates but get no likely cause: nothing is guessed.", "",
+             "| planted mistake | what is planted | named by | rule / alternative | shown on | asserted in |",
+             "|---|---|---|---|---|---|"]
+    for bug, (how, name, scene, tests) in NAMED_BY.items():
+        lines.append(f"| `{bug}` | {MUTANTS[bug][1]} | {how} | `{name}` | {scene} | {tests} |")
     return "\n".join(lines) + "\n"
 
 

@@ -96,6 +96,35 @@ MUTANTS = {
     "srgb_output": ("convention", "sRGB-encoded output instead of linear"),
     "gamma22_output": ("convention", "gamma 2.2-encoded output instead of linear"),
 }
+# bug -> (the diagnosis that names it, the rule's or the alternative's name, the scene that shows it, the test that
+# asserts it). docs/mutation-matrix.md's second table (tests/mutants/matrix.py). Re-shading names an
+# ALTERNATIVES key of reports/diagnosis/reshade.py; a rule is a RULES key of reports/diagnosis/rules.py.
+NAMED_BY = {
+    "camera_fov_vertical": ("rule", "camera", "09_shadow", "test_diagnosis"),
+    "pixel_corners": ("rule", "camera", "09_shadow", "test_diagnosis, test_mutations"),
+    "rows_flipped": ("rule", "camera", "09_shadow", "test_diagnosis, test_mutations"),
+    "z_unnormalised": ("rule", "z_unnormalised", "02_sphere", "test_diagnosis, test_mutations"),
+    "normals_inverse": ("rule", "normals_inverse", "24_shear_matrix", "test_diagnosis"),
+    "feelers_past_light": ("rule", "feelers_past_light", "a light under a ball", "test_diagnosis"),
+    "depth_background": ("rule", "depth_background", "two mirrors", "test_diagnosis, test_mutations"),
+    "ambient_missing": ("rule + re-shading", "ambient_missing; ambient_absent", "09_shadow",
+                        "test_diagnosis, test_reshade"),
+    "blinn": ("re-shading", "blinn", "02_sphere", "test_reshade"),
+    "blinn_exponent4": ("re-shading", "blinn (exponent fitted: 4)", "09_shadow", "test_reshade"),
+    "exponent_doubled": ("re-shading", "exponent (fitted: 2)", "02_sphere", "test_reshade"),
+    "ambient_uncoloured": ("re-shading", "ambient_uncoloured", "09_shadow", "test_reshade"),
+    "ambient_absent_in_shadow": ("re-shading", "ambient_absent_in_shadow", "09_shadow", "test_reshade"),
+    "local_unweighted": ("re-shading", "local_unweighted", "16_filtered_shadows", "test_reshade"),
+    "highlight_weighted": ("re-shading", "highlight_weighted", "32_refraction_lens", "test_reshade"),
+    "weights_swapped": ("re-shading", "weights_swapped", "14_glass_sphere", "test_reshade"),
+    "conserve_energy": ("re-shading", "conserve_energy", "a reflecting glass ball", "test_reshade"),
+    "fresnel": ("re-shading", "fresnel", "36_depth_limit_mirrors", "test_reshade"),
+    "tir_ignored": ("re-shading", "tir_dropped", "15_glass_tir", "test_reshade"),
+    "tir_filtered": ("re-shading", "tir_filtered", "15_glass_tir", "test_reshade"),
+    "ior_inverted": ("re-shading", "ior_inverted", "32_refraction_lens", "test_reshade"),
+    "srgb_output": ("re-shading", "srgb", "02_sphere", "test_reshade"),
+    "gamma22_output": ("re-shading", "gamma22", "09_shadow", "test_reshade"),
+}
 CONVENTION_MUTANTS = {
     "blinn_exponent4": {"highlight": "blinn", "exponent_scale": 4.0}, "exponent_doubled": {"exponent_scale": 2.0},
     "ambient_uncoloured": {"ambient": "uncoloured"}, "ambient_absent_in_shadow": {"ambient": "absent_in_shadow"},
