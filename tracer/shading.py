@@ -45,7 +45,8 @@ from .offsets import feeler_t_max, offset_distance, spawn_ray
 from .plan import Plan
 from .spec import LIMITS
 
-__all__ = ["Integrator", "PrimaryInfo", "refract", "Conventions", "DOCUMENTED", "encode"]
+__all__ = ["Integrator", "PrimaryInfo", "refract", "Conventions", "DOCUMENTED", "CONVENTION_VALUES", "encode",
+           "decode"]
 
 NL_MIN = 1e-10  # POV-Ray's EPSILON for the N.L test
 MAX_SHADOW_CROSSINGS = 64  # filtered shadows: surfaces a feeler may cross
@@ -96,18 +97,27 @@ class Conventions:
     ior: str = "documented"
     encoding: str = "linear"
 
+    def __post_init__(self):
+        for name, values in CONVENTION_VALUES.items():
+            if getattr(self, name) not in values:
+                raise ValueError(f"Conventions.{name} must be one of {', '.join(values)}, not {getattr(self, name)!r}")
+        if not (isinstance(self.exponent_scale, int | float) and self.exponent_scale > 0):
+            raise ValueError(f"Conventions.exponent_scale must be a positive number, not {self.exponent_scale!r}")
+
     def changes(self) -> dict:
         """The fields that differ from the documented model: name -> value."""
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
                 if getattr(self, f.name) != getattr(DOCUMENTED, f.name)}
 
 
-DOCUMENTED = Conventions()
-CONVENTION_VALUES = {"highlight": ("phong", "blinn"), "ambient": ("coloured", "absent", "uncoloured", "absent_in_shadow"),
+# The values each switch takes (the first is the documented one).
+CONVENTION_VALUES = {"highlight": ("phong", "blinn"),
+                     "ambient": ("coloured", "absent", "uncoloured", "absent_in_shadow"),
                      "local_weight": ("opacity", "none", "all"),
                      "ray_weights": ("documented", "swapped", "conserve_energy", "fresnel"),
                      "tir": ("mirror", "dropped", "filtered"), "ior": ("documented", "inverted"),
                      "encoding": ("linear", "srgb", "gamma22")}
+DOCUMENTED = Conventions()
 
 
 def encode(rgb: np.ndarray, encoding: str) -> np.ndarray:

@@ -146,12 +146,11 @@ def conventions_of(bug: str):
         changes = CONVENTION_MUTANTS[bug]
     else:
         return None
-    conv = shading.Conventions(**changes)
-    for k, v in conv.changes().items():
-        if k in shading.CONVENTION_VALUES and v not in shading.CONVENTION_VALUES[k]:
-            print(f"mutant: {k}={v!r} is not a convention value; see tracer.shading.Conventions", file=sys.stderr)
-            raise SystemExit(PLANT_FAILED)
-    return conv
+    try:
+        return shading.Conventions(**changes)
+    except (TypeError, ValueError) as e:
+        print(f"mutant: {bug}: {e}", file=sys.stderr)
+        raise SystemExit(PLANT_FAILED) from None
 
 
 def patch_method(owner, names: tuple, old: str, new: str) -> None:
