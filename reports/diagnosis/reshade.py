@@ -337,11 +337,11 @@ class _Search:
     ``pixels`` (m,) are flat indices; ``tracer`` (m, 3) the tracer's colours there.
     """
 
-    def __init__(self, scene, reference, tracer, geometry, pixels):
+    def __init__(self, scene, reference, tracer, geometry, pixels, engine=None):
         self.scene, self.reference = scene, reference
         self.tracer, self.pixels = tracer, pixels
         self.geometry = geometry
-        self.eng = memo_engine(Engine(scene))
+        self.eng = engine if engine is not None else memo_engine(Engine(scene))
         self.images: dict = {}
         self.tried = 0
         self.plain = _plain_pixels(scene, np.asarray(geometry["id"]).reshape(-1)[pixels])
@@ -501,12 +501,14 @@ def _explain(scene, name, tracer, ref_rgb, geo, region, candidates) -> Explanati
 
     results: dict = {}
     effect: dict = {}
+    alone: dict = {}  # key -> (m,) bool: the pixels the alternative alone brings within tolerance
     for k in keys:
         conv = search.conventions_for((k,))
         if conv is None:
             continue
         img = search.image(conv)
         effect[k] = np.abs(img - base).max(-1) > 1e-6
+        alone[k] = search.units(img) <= 1.0
         if not (effect[k] & failing).any():
             continue
         results[(k,)] = (conv, img, *score(img))
@@ -530,6 +532,11 @@ def _explain(scene, name, tracer, ref_rgb, geo, region, candidates) -> Explanati
                 cover, need = effect[a] | effect[b], failing
                 if (need & ~cover).sum() > (1 - EXPLAINS) * need.sum():
                     continue  # neither alternative alone changes these pixels: the pair will not either
+                # Where only one of the two changes a failing pixel, that one alone must explain it.
+                if any((failing & effect[x] & ~effect[y]).sum() > 0
+                       and (alone[x] & failing & effect[x] & ~effect[y]).sum()
+                       < 0.9 * (failing & effect[x] & ~effect[y]).sum() for x, y in ((a, b), (b, a))):
+                    continue
             else:  # the second must change at least half of what the first leaves unexplained
                 need = single[1][4]
                 if (need & effect[b if a == single[0][0] else a]).sum() < 0.5 * need.sum():
@@ -575,8 +582,7 @@ def _verdict(scene, name, tracer, geo, conv, fail_map, region, eng):
 def _second(scene, name, tracer, geo, first, keys, effect, miss, flat_pass, eng):
     """((conventions, keys) of the pair with ``first`` that best explains the ``miss`` pixels, or None; re-shades)."""
     pixels = np.union1d(np.flatnonzero(miss), flat_pass)
-    search = _Search(scene, name, tracer.reshape(-1, 3)[pixels], geo, pixels)
-    search.eng = eng
+    search = _Search(scene, name, tracer.reshape(-1, 3)[pixels], geo, pixels, engine=eng)
     on_miss = miss.reshape(-1)[pixels]
     best, best_score = None, (0.5, KEPT)
     for b in keys:
