@@ -532,8 +532,9 @@ def _explain(scene, name, tracer, ref_rgb, geo, region, candidates) -> Explanati
                 cover, need = effect[a] | effect[b], failing
                 if (need & ~cover).sum() > (1 - EXPLAINS) * need.sum():
                     continue  # neither alternative alone changes these pixels: the pair will not either
-                # Where only one of the two changes a failing pixel, that one alone must explain it.
-                if any((failing & effect[x] & ~effect[y]).sum() > 0
+                # Where only one of the two changes a failing pixel, that one alone must explain it
+                # (not for an output encoding, which acts on every value the other one makes).
+                if "encoding" not in (BY_KEY[a].group, BY_KEY[b].group) and any((failing & effect[x] & ~effect[y]).sum() > 0
                        and (alone[x] & failing & effect[x] & ~effect[y]).sum()
                        < 0.9 * (failing & effect[x] & ~effect[y]).sum() for x, y in ((a, b), (b, a))):
                     continue
