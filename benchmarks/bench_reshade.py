@@ -9,7 +9,8 @@ the output encoding) and the re-shading search is timed as the pipeline runs it,
 image as the reference. "first" is the first search in the process (it loads the compiled
 intersection kernels the numpy shading path calls: once per process); "warm" is the median of
 three more, wall-clock and CPU seconds of this process (on a shared machine the CPU time is
-the steadier figure). The target (issue 23) is under 1 s per failing scene, warm. Speed lives here,
+the steadier figure). Where one of the two planted conventions is not named, this scene does not
+show it: the other alone explains every failing pixel within the gate's tolerance ("explains"). The target (issue 23) is under 1 s per failing scene, warm. Speed lives here,
 never in the tests.
 """
 
@@ -53,8 +54,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-k", default="")
     a = ap.parse_args()
-    print("| scene | size | planted | named | failing pixels | re-shades | first s | warm s | warm CPU s |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| scene | size | planted | named | explains | failing pixels | re-shades | first s | warm s | warm CPU s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     first_done = False
     for path in sorted(BUILTIN_SUITE.glob("*.yaml")):
         if a.k not in path.stem:
@@ -75,7 +76,7 @@ def main() -> int:
         nc, nr = scene.camera.resolution
         named = "+".join(found.keys) if found else "nothing"
         print(f"| {path.stem} | {nc}x{nr} | {', '.join(f'{k}={v}' for k, v in conv.changes().items())} | {named} | "
-              f"{found.failing if found else '—'} | {found.tried if found else '—'} | {first} | "
+              f"{f'{100 * found.explained:.1f}%' if found else '—'} | {found.failing if found else '—'} | {found.tried if found else '—'} | {first} | "
               f"{statistics.median(times[1:]):.3f} | {statistics.median(cpu[1:]):.3f} |", flush=True)
     return 0
 
