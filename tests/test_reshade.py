@@ -237,3 +237,26 @@ def test_the_mutation_matrix_table_matches_these_tests():
             assert "test_reshade" in tests and bug in SINGLES, bug
             assert SINGLES[bug][1][0] == name.split(";")[-1].split()[0].strip(), bug
     assert "## Which likely cause names which planted mistake" in (ROOT / "docs" / "mutation-matrix.md").read_text()
+
+
+def test_the_pipeline_hook_never_costs_the_verdict(tmp_path):
+    # A reference whose arrays cannot be read: the hook records the error and adds no cause.
+    from types import SimpleNamespace
+
+    from raycheck.reports.pipeline.reshading import add_shading_convention
+
+    p = _small(tmp_path, "09_shadow")
+    scene = load_scene(p)
+    honest = render(scene, aovs="all")
+    rgb = np.stack([honest[c] for c in "RGB"], -1)
+    broken = SimpleNamespace(frame={"id": honest["id"], "P.X": np.zeros(3), "P.Y": 0, "P.Z": 0, "N.X": 0,
+                                    "N.Y": 0, "N.Z": 0},
+                             shaded=rgb, occluded=None, shaded_ours=rgb)
+    res = SimpleNamespace(likely_causes=[], metrics={}, timings={})
+    out = SimpleNamespace(rgb={})
+    add_shading_convention(res, out, scene, honest, {"povray": broken}, FAILED)
+    assert res.likely_causes == [] and "error" in res.metrics["reshade"] and out.rgb == {}
+    # Without a failed shading gate the hook does nothing at all.
+    res = SimpleNamespace(likely_causes=[], metrics={}, timings={})
+    add_shading_convention(res, out, scene, honest, {"povray": broken}, ["positions[povray]"])
+    assert res.metrics == {} and res.timings == {}
