@@ -22,8 +22,7 @@ import yaml
 from conftest import require_reference
 
 from raycheck.reports.diagnosis import likely_causes
-from raycheck.reports.diagnosis.reshade import (ALTERNATIVES, DOCS_PAGE, explain_shading, relevant_alternatives,
-                                                reshade)
+from raycheck.reports.diagnosis.reshade import ALTERNATIVES, DOCS_PAGE, explain_shading, relevant_alternatives, reshade
 from raycheck.reports.gates.shading import shading_errors
 from raycheck.reports.suite import BUILTIN_SUITE
 from raycheck.tracer import load_scene, render
