@@ -11,6 +11,8 @@ from pathlib import Path
 
 from .services import baseline as B
 from .services.history import append, history_section, series, text_table
+from .pipeline.outputs import write_output
+from .services import preflight
 from .services.hooks import read_results, running
 from .suite import SuiteOptions, discover, print_summary, run_suite
 
@@ -21,15 +23,15 @@ __all__ = ["history_cli", "bless_cli"]
 
 
 def history_cli(a) -> int:
-    if a.add:
-        for f in a.add:
-            run = append(a.dir, read_results(f))
-            print(f"history: {f} appended as run {run}", file=sys.stderr)
+    records = preflight.check_history(a)  # every file checked (and a damaged database moved aside) first
+    for f, rec in zip(a.add or [], records):
+        run = append(a.dir, rec)
+        print(f"history: {f} appended as run {run}", file=sys.stderr)
     if a.html:
         hist = series(a.dir, last=a.last)
         page = f"<!doctype html><meta charset=utf-8><title>raycheck history</title><body>" \
                f"{history_section(hist, runs=a.last)}</body>"
-        Path(a.html).write_text(page)
+        write_output(a.html, page)
         print(f"history: wrote {a.html}", file=sys.stderr)
     if not a.add and not a.html:
         hist = series(a.dir, last=a.last)
@@ -44,7 +46,7 @@ def history_cli(a) -> int:
 
 def bless_cli(a) -> int:
     """Accept current values: from ``--results FILE``, or by running the named scenes now."""
-    base = B.load(a.baseline) if Path(a.baseline).exists() else None
+    preflight.check_bless(a)  # the baseline writable and valid, --results valid: before any scene runs
     if a.results:
         results = read_results(a.results)
         files = [Path(s.get("file", "")) for s in results["scenes"]]
@@ -60,8 +62,12 @@ def bless_cli(a) -> int:
             results = run_suite(paths, options, executor=ex).as_dict()
         print_summary(results)
         hashes = B.scene_hashes(paths)
-    new, changes = B.bless(base, results, hashes, filter=a.filter, force=a.force)
-    B.save(a.baseline, new)
+    # Read, merge and write under the baseline's lock: a second bless at once waits here,
+    # then merges into the file the first one wrote (no update is lost).
+    with B.locked(a.baseline):
+        base = B.load(a.baseline) if Path(a.baseline).exists() else None
+        new, changes = B.bless(base, results, hashes, filter=a.filter, force=a.force)
+        B.save(a.baseline, new)
     for line in changes:
         print(f"blessed {line}")
     print(f"bless: wrote {a.baseline} ({len(changes)} scene(s) accepted, "

@@ -23,7 +23,7 @@ from .pipeline import run_scene as _run_task
 from .pipeline import run_suite as _run_tasks
 from .pipeline.compare import scene_size
 from .pipeline.outputs import failure_lines, summary_line, write_json
-from .services import hooks
+from .services import hooks, preflight
 
 __all__ = ["BUILTIN_SUITE", "SuiteOptions", "discover", "run_scene", "run_suite", "run_suite_cli",
            "run_compare_cli", "scene_size", "REFERENCES", "print_summary"]
@@ -150,6 +150,7 @@ def _clear_images(options):
 
 def run_suite_cli(a) -> int:
     paths = discover(a.paths, filter=a.filter)
+    preflight.check_suite(a)  # every file option, before any scene runs (exit 2)
     options = _options(a)
     caps = _capabilities(a)
     _clear_images(options)
@@ -179,6 +180,7 @@ def _print_gate_table(sc: dict) -> None:
 
 
 def run_compare_cli(a) -> int:
+    preflight.check_suite(a)
     options = _options(a)
     options.error_vs_time = False
     _clear_images(options)

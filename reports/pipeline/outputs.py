@@ -7,14 +7,15 @@ reports.writers.formats and reports.writers.html; this module holds what they sh
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
+from raycheck.tracer.errors import RenderError
 from raycheck.tracer.imageio import write_image
+from raycheck.tracer.safeio import write_text
 
-__all__ = ["jsonable", "save_images", "write_json", "summary_line", "failure_lines"]
+__all__ = ["jsonable", "save_images", "write_json", "write_output", "summary_line", "failure_lines"]
 
 
 def jsonable(x):
@@ -55,13 +56,24 @@ def save_images(report_dir, name: str, *, rgb: dict, u8: dict) -> dict:
     return out
 
 
+def write_output(path, text: str) -> Path:
+    """Write one output file of a run: through a temporary file in the same folder, renamed at the end
+    (``tracer.safeio.write_text``), so no partial file is left, on a full disk either.
+
+    Raises
+    ------
+    RenderError
+        One line naming the file (the folders were checked before the run, so
+        this is a disk that filled up or a folder that went away meanwhile).
+    """
+    try:
+        return write_text(path, text)
+    except OSError as e:
+        raise RenderError(f"{path}: cannot write ({e.strerror or e}); nothing was written") from None
+
+
 def write_json(path, obj) -> Path:
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1))
-    os.replace(tmp, p)
-    return p
+    return write_output(path, json.dumps(obj, indent=1))
 
 
 def summary_line(summary: dict) -> str:

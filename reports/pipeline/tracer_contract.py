@@ -27,9 +27,12 @@ from pathlib import Path
 import numpy as np
 
 from raycheck.tracer.errors import TracerFailed, UsageError
+from raycheck.tracer.spec import F, ListOf, Str
+
+from .filespec import FILE_LIMITS, Const, Record, schema_of, validate
 
 __all__ = ["CONTRACT_VERSION", "ALL_SHAPES", "ALL_FEATURES", "ALL_AOVS", "Capabilities", "load_capabilities",
-           "parse_capabilities", "query_capabilities", "unsupported", "scene_features", "gates_lacking_aovs",
+           "parse_capabilities", "query_capabilities", "CAPABILITIES_SPEC", "capabilities_schema", "unsupported", "scene_features", "gates_lacking_aovs",
            "expected_channels", "TracerRun", "run_tracer", "split_command"]
 
 CONTRACT_VERSION = 1
@@ -40,7 +43,6 @@ ALL_AOVS = frozenset({"R", "G", "B", "Z", "P", "N", "id", "lit"})
 _PRECISIONS = ("float64", "float32")
 _IMAGE_OUTPUTS = ("exr", "npy")
 _SCENE_INPUTS = ("yaml", "json")
-_KEYS = ("contract", "name", "precision", "shapes", "features", "aovs", "image_output", "scene_input")
 STDERR_TAIL_LINES = 5
 
 
@@ -86,66 +88,68 @@ def _fail(source: str, field_: str, expected: str) -> UsageError:
     return UsageError(where + expected)
 
 
-def _names(doc: dict, key: str, allowed: frozenset, source: str) -> frozenset:
-    if key not in doc:
-        return allowed
-    val = doc[key]
-    if not isinstance(val, list) or not all(isinstance(x, str) for x in val):
-        raise _fail(source, key, f"expected a list of names from {', '.join(sorted(allowed))}")
-    bad = [x for x in val if x not in allowed]
-    if bad:
-        raise _fail(source, key, f"unknown name {bad[0]!r}; expected names from {', '.join(sorted(allowed))}")
-    return frozenset(val)
+# The capabilities file, declared like a scene file (reports.pipeline.filespec): one
+# declaration validates it (one line naming the key, with a "did you mean") and gives
+# the JSON Schema the fuzz tests generate files from.
+CAPABILITIES_SPEC = Record({
+    "contract": F(Const(CONTRACT_VERSION, f"this raycheck speaks contract {CONTRACT_VERSION}"),
+                  "The contract version the tracer speaks."),
+    "name": F(Str(max_len=200), "The tracer's own name and version, for the report."),
+    "precision": F(Str(_PRECISIONS), "The arithmetic the tracer computes in (chooses the tolerance class)."),
+    "shapes": F(ListOf(Str(tuple(sorted(ALL_SHAPES))), max_items=64), "Supported shapes and CSG operations."),
+    "features": F(ListOf(Str(tuple(sorted(ALL_FEATURES))), max_items=64), "Supported features."),
+    "aovs": F(ListOf(Str(tuple(sorted(ALL_AOVS))), max_items=64), "AOV groups written."),
+    "image_output": F(Str(_IMAGE_OUTPUTS), "exr ({out} ends in .exr) or npy ({out} is a .npyd folder)."),
+    "scene_input": F(Str(_SCENE_INPUTS), "yaml or json (informational)."),
+}, doc="What an external tracer declares (docs/tracer-contract.md).")
 
 
-def _choice(doc: dict, key: str, allowed: tuple, source: str) -> str:
-    val = doc.get(key, allowed[0])
-    if val not in allowed:
-        raise _fail(source, key, f"expected one of {', '.join(allowed)}, got {val!r}")
-    return val
+def capabilities_schema() -> dict:
+    """The JSON Schema of a capabilities file."""
+    return schema_of(CAPABILITIES_SPEC, title="raycheck tracer capabilities")
 
 
 def parse_capabilities(doc, *, source: str = "capabilities") -> Capabilities:
     """Capabilities from a parsed JSON/YAML object; bad input is one UsageError line naming the field."""
     if not isinstance(doc, dict):
         raise _fail(source, "", "expected a JSON object such as {\"contract\": 1, \"shapes\": [\"sphere\"]}")
-    unknown = [k for k in doc if k not in _KEYS]
-    if unknown:
-        raise _fail(source, str(unknown[0]), f"unknown key; expected keys from {', '.join(_KEYS)}")
-    if doc.get("contract", CONTRACT_VERSION) != CONTRACT_VERSION:
-        raise _fail(source, "contract", f"expected {CONTRACT_VERSION} (this raycheck speaks contract "
-                                        f"{CONTRACT_VERSION}), got {doc.get('contract')!r}")
-    name = doc.get("name", "")
-    if not isinstance(name, str):
-        raise _fail(source, "name", "expected a string")
-    return Capabilities(precision=_choice(doc, "precision", _PRECISIONS, source),
-                        shapes=_names(doc, "shapes", ALL_SHAPES, source),
-                        features=_names(doc, "features", ALL_FEATURES, source),
-                        aovs=_names(doc, "aovs", ALL_AOVS, source),
-                        declared=True, name=name,
-                        image_output=_choice(doc, "image_output", _IMAGE_OUTPUTS, source),
-                        scene_input=_choice(doc, "scene_input", _SCENE_INPUTS, source))
+    d = validate(CAPABILITIES_SPEC, doc, file=source)
+    return Capabilities(precision=d.get("precision", _PRECISIONS[0]),
+                        shapes=frozenset(d.get("shapes", ALL_SHAPES)),
+                        features=frozenset(d.get("features", ALL_FEATURES)),
+                        aovs=frozenset(d.get("aovs", ALL_AOVS)),
+                        declared=True, name=d.get("name", ""),
+                        image_output=d.get("image_output", _IMAGE_OUTPUTS[0]),
+                        scene_input=d.get("scene_input", _SCENE_INPUTS[0]))
 
 
 def _parse_text(text: str, source: str):
     try:
         return json.loads(text)
+    except RecursionError:
+        raise _fail(source, "", "expected a JSON or YAML object, got one nested too deeply") from None
     except json.JSONDecodeError:
         import yaml
 
         try:
             return yaml.safe_load(text)
+        except RecursionError:
+            raise _fail(source, "", "expected a JSON or YAML object, got one nested too deeply") from None
         except yaml.YAMLError as e:
             raise _fail(source, "", f"expected a JSON or YAML object ({' '.join(str(e).split())[:120]})") from None
 
 
 def load_capabilities(path) -> Capabilities:
-    """Read a capabilities file (JSON or YAML)."""
+    """Read a capabilities file (JSON or YAML): a bounded regular file, validated against :data:`CAPABILITIES_SPEC`."""
+    from raycheck.tracer.safeio import FileProblem, read_bytes
+
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise UsageError(f"{p}: cannot read the capabilities file ({getattr(e, 'strerror', None) or e})") from None
+        text = read_bytes(p, limit=FILE_LIMITS["capabilities"]).decode("utf-8")
+    except FileProblem as e:
+        raise UsageError(f"{p}: cannot read the capabilities file ({e})") from None
+    except UnicodeDecodeError:
+        raise UsageError(f"{p}: expected a capabilities file in UTF-8 JSON or YAML") from None
     return parse_capabilities(_parse_text(text, str(p)), source=str(p))
 
 

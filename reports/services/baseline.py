@@ -28,24 +28,29 @@ baseline dict), except :func:`scene_hashes`, :func:`load` and :func:`save`.
 
 from __future__ import annotations
 
+import contextlib
 import datetime
+import fcntl
 import fnmatch
 import hashlib
 import json
 import math
 import os
-import tempfile
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from raycheck.tracer.errors import UsageError
+from raycheck.tracer.errors import RenderError, UsageError
+from raycheck.tracer.safeio import dumps_json, write_text
+from raycheck.tracer.spec import F, MapOf, Num, Str
 
 from ..gates import GateResult
+from ..pipeline.filespec import Const, Nullable, Real, Record, read_json, schema_of, validate
 from ..pipeline.verdict import decide
 
 __all__ = ["FLOORS", "DEFAULT_FACTOR", "Regression", "Comparison", "provenance_of", "scene_hashes",
            "make_baseline", "compare", "apply_regressions", "regression_gate", "bless", "load", "save", "gate_key",
-           "floor_for"]
+           "floor_for", "BASELINE_SPEC", "baseline_schema", "locked", "lock_path"]
 
 DEFAULT_FACTOR = 2.0
 
@@ -98,14 +103,23 @@ def _now() -> str:
 
 
 def provenance_of(results: dict) -> dict:
-    """The run-wide provenance a baseline keeps: raycheck, POV-Ray and Mitsuba versions, the tracer."""
-    prov = results.get("provenance") or {}
+    """The run-wide provenance a baseline keeps: raycheck, POV-Ray and Mitsuba versions, the tracer.
+
+    Each is a string or None (a results record from elsewhere may hold anything).
+    """
+    prov = results.get("provenance")
+    prov = prov if isinstance(prov, dict) else {}
     pov = prov.get("povray") or None
     mit = prov.get("mitsuba") or None
-    return {"raycheck": results.get("raycheck_version"),
-            "povray": pov.get("version") if isinstance(pov, dict) else None,
-            "mitsuba": (f"{mit.get('version')} ({mit.get('variant')})" if isinstance(mit, dict) else None),
-            "tracer": (prov.get("settings") or {}).get("tracer")}
+    settings = prov.get("settings")
+    return {"raycheck": _str_or_none(results.get("raycheck_version")),
+            "povray": _str_or_none(pov.get("version")) if isinstance(pov, dict) else None,
+            "mitsuba": (f"{mit.get('version')} ({mit.get('variant')})"[:4096] if isinstance(mit, dict) else None),
+            "tracer": _str_or_none(settings.get("tracer")) if isinstance(settings, dict) else None}
+
+
+def _str_or_none(v) -> str | None:
+    return None if v is None else str(v)[:4096]
 
 
 def scene_hashes(paths) -> dict[str, str]:
@@ -350,32 +364,103 @@ def _f(v) -> str:
 # ---- files ---------------------------------------------------------------------------------
 
 
+# The baseline file, declared like a scene file (reports.pipeline.filespec): one declaration
+# validates it (FILE: scenes.NAME.gates: expected ..., with a "did you mean") and gives the
+# JSON Schema the fuzz tests generate baselines from.
+_OPT_TEXT = Nullable(Str(max_len=4096))
+_GATE_SPEC = Record({
+    "value": F(Nullable(Real()), "The gate's value in the run blessed (null: it had none)."),
+    "threshold": F(Nullable(Real()), "The gate's threshold then."),
+    "status": F(_OPT_TEXT, "The gate's status then (pass, fail, ...)."),
+    "op": F(Str(("<=", ">=")), "How the value is judged: <= (lower is better) or >= (the shortfall 1 - value)."),
+}, doc="One gate's value.")
+_PROVENANCE_SPEC = Record({k: F(_OPT_TEXT, doc) for k, doc in (
+    ("raycheck", "raycheck's version."), ("povray", "POV-Ray's version."),
+    ("mitsuba", "Mitsuba's version and variant."), ("tracer", "The --tracer command."),
+    ("scene_hash", "sha256 of the scene file."))}, doc="Where the values came from.")
+_SCENE_SPEC = Record({
+    "provenance": F(_PROVENANCE_SPEC, "Where the values came from."),
+    "status": F(_OPT_TEXT, "The scene's verdict then."),
+    "recorded": F(_OPT_TEXT, "When it was blessed (UTC)."),
+    "gates": F(MapOf(_GATE_SPEC, max_items=10_000), "Per gate[reference], its value.", required=True),
+}, doc="One scene of a baseline.")
+BASELINE_SPEC = Record({
+    "raycheck_baseline": F(Const(1, "the baseline format version"), "Format version.", required=True),
+    "created": F(_OPT_TEXT, "When the baseline was made (UTC)."),
+    "updated": F(_OPT_TEXT, "When it was last blessed (UTC)."),
+    "factor": F(Nullable(Num(minimum=1.0, exclusive_min=True)), "The regression factor (default 2)."),
+    "scenes": F(MapOf(_SCENE_SPEC, max_items=100_000), "Per scene, its gate values.", required=True),
+}, doc="A baseline (raycheck suite --save-baseline, raycheck bless).")
+
+
+def baseline_schema() -> dict:
+    """The JSON Schema of a baseline file."""
+    return schema_of(BASELINE_SPEC, title="raycheck baseline")
+
+
 def load(path) -> dict:
-    """Read a baseline file; a missing or malformed one is a UsageError naming it."""
+    """Read and validate a baseline file; a missing, unreadable or malformed one is one UsageError line naming it."""
     p = Path(path)
-    try:
-        doc = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise UsageError(f"{p}: no such baseline; make one with 'raycheck suite --save-baseline {p}'") from None
-    except (OSError, ValueError) as e:
-        raise UsageError(f"{p}: not a baseline file ({' '.join(str(e).split())})") from None
+    doc = read_json(p, kind="baseline", hint=f"make one with 'raycheck suite --save-baseline {p}'")
     if not isinstance(doc, dict) or doc.get("raycheck_baseline") != 1 or not isinstance(doc.get("scenes"), dict):
         raise UsageError(f"{p}: raycheck_baseline: expected 1 and a 'scenes' object (a file written by "
                          "--save-baseline)")
-    return doc
+    return validate(BASELINE_SPEC, doc, file=str(p))
+
+
+# How long a second bless or --save-baseline waits for the first one's lock.
+LOCK_TIMEOUT_S = 60.0
+
+
+def lock_path(path) -> Path:
+    """The lock file beside a baseline: ``baseline.json.lock`` (left in place; only its lock matters)."""
+    p = Path(path)
+    return p.with_name(p.name + ".lock")
+
+
+@contextlib.contextmanager
+def locked(path, *, timeout: float = LOCK_TIMEOUT_S):
+    """Hold the baseline's lock (``fcntl.flock`` on :func:`lock_path`) while reading, merging and writing it.
+
+    Two ``bless`` runs at once serialise here: the second reads the file the first
+    one wrote. One that waits past ``timeout`` refuses in one line (UsageError).
+    """
+    lp = lock_path(path)
+    try:
+        lp.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(lp, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+    except OSError as e:
+        raise UsageError(f"{lp}: cannot create the baseline's lock file ({e.strerror})") from None
+    try:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    raise UsageError(f"{path}: another raycheck has held its lock {lp.name} for {timeout:g} s; "
+                                     "try again when it has finished") from None
+                time.sleep(0.05)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def save(path, baseline: dict) -> Path:
-    """Write a baseline atomically (a reader never sees half a file)."""
+    """Write a baseline atomically: a temporary file in the same folder, fsync'd and renamed onto ``path``.
+
+    A writer killed at any point leaves the old file or the new one, never a
+    mixture; a full disk leaves the old one. Standard JSON (inf as "inf").
+
+    Raises
+    ------
+    RenderError
+        The file could not be written (one line; the old file is unchanged).
+    """
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=p.parent)
     try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(baseline, f, indent=1, sort_keys=True)
-            f.write("\n")
-        os.replace(tmp, p)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        write_text(p, dumps_json(baseline, indent=1, sort_keys=True) + "\n")
+    except OSError as e:
+        raise RenderError(f"{p}: cannot write the baseline ({e.strerror or e}); the old file is unchanged") from None
     return p

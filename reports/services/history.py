@@ -18,21 +18,33 @@ runs as small inline SVG sparklines (no script, no external file).
 
 from __future__ import annotations
 
+import datetime
+import errno
+import fcntl
 import html
 import math
+import os
 import sqlite3
-from contextlib import closing
+import stat
+import sys
+from contextlib import closing, contextmanager
 from pathlib import Path
 
-from raycheck.tracer.errors import UsageError
+from raycheck.tracer.errors import RenderError, UsageError
+from raycheck.tracer.spec import F, Num, Str
 
+from ..pipeline.outputs import write_output
+from ..pipeline.filespec import Nullable, Real, Record, schema_of, validate
 from .baseline import provenance_of
 
-__all__ = ["DB_NAME", "KEY_GATES", "append", "series", "sparkline_svg", "history_section", "text_table",
-           "add_to_report"]
+__all__ = ["DB_NAME", "KEY_GATES", "BUSY_TIMEOUT_S", "ROW_SPECS", "append", "series", "check", "history_schema",
+           "sparkline_svg", "history_section", "text_table", "add_to_report"]
 
 DB_NAME = "history.sqlite"
 KEY_GATES = ("hits", "positions", "normals", "shadows", "csg", "shading")
+# How long a writer waits for another one's transaction (SQLite's busy timeout): two
+# suites appending to one history at once both land, the second a moment later.
+BUSY_TIMEOUT_S = 60.0
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (id INTEGER PRIMARY KEY AUTOINCREMENT, created TEXT, command TEXT,
@@ -43,6 +55,36 @@ CREATE TABLE IF NOT EXISTS gates (run_id INTEGER REFERENCES runs(id), scene TEXT
 CREATE INDEX IF NOT EXISTS gates_scene ON gates(scene, run_id);
 """
 
+# The rows of each table, declared like a scene (reports.pipeline.filespec). The same
+# declarations check the database's columns, the types of its rows (SQLite stores any
+# type in any column) and give the schema the fuzz tests generate databases from.
+_TEXT = Str(max_len=1 << 20)
+_NAME = Str(max_len=4096)
+_OPT = Nullable(_NAME)
+_NUM = Nullable(Real(strings=False))
+ROW_SPECS: dict[str, Record] = {
+    "runs": Record({"id": F(Num(minimum=1, integer=True), "Run id.", required=True),
+                    "created": F(_OPT, "When the run was made (UTC, ISO 8601)."),
+                    "command": F(Nullable(_TEXT), "The command line."),
+                    "raycheck": F(_OPT, "raycheck's version."), "povray": F(_OPT, "POV-Ray's version."),
+                    "mitsuba": F(_OPT, "Mitsuba's version and variant."), "tracer": F(_OPT, "The --tracer."),
+                    "exit_status": F(Nullable(Num(integer=True)), "The run's exit status.")},
+                   doc="One run."),
+    "scenes": Record({"run_id": F(Num(minimum=1, integer=True), "Run id.", required=True),
+                      "scene": F(_NAME, "Scene name.", required=True), "status": F(_OPT, "Scene status."),
+                      "seconds": F(_NUM, "Seconds the scene took.")}, doc="One scene of one run."),
+    "gates": Record({"run_id": F(Num(minimum=1, integer=True), "Run id.", required=True),
+                     "scene": F(_NAME, "Scene name.", required=True), "gate": F(_OPT, "Gate name."),
+                     "reference": F(_OPT, "Reference renderer (empty: none)."), "status": F(_OPT, "Gate status."),
+                     "value": F(_NUM, "The gate's value."), "threshold": F(_NUM, "Its threshold.")},
+                    doc="One gate of one scene of one run."),
+}
+
+
+def history_schema() -> dict:
+    """The JSON Schema of the history's rows: ``{"runs": row schema, "scenes": ..., "gates": ...}`` (for tests)."""
+    return {t: schema_of(spec, title=f"raycheck history row: {t}") for t, spec in ROW_SPECS.items()}
+
 
 def _db(path) -> Path:
     p = Path(path)
@@ -51,14 +93,144 @@ def _db(path) -> Path:
     return p / DB_NAME
 
 
+def _sql_types(ftype) -> tuple[list[str], int | None]:
+    """SQLite ``typeof()`` names a column of this spec type may hold, and its longest text."""
+    nullable = isinstance(ftype, Nullable)
+    t = ftype.item if nullable else ftype
+    if isinstance(t, Str):
+        kinds, longest = ["text"], t.max_len
+    elif isinstance(t, Num) and t.integer:
+        kinds, longest = ["integer"], None
+    else:
+        kinds, longest = ["integer", "real"], None
+    return kinds + (["null"] if nullable else []), longest
+
+
+def _rows_problem(con, db: Path) -> str | None:
+    """The first row whose types the row declarations refuse, as ``table[rowid N].column: expected ...``."""
+    for table, spec in ROW_SPECS.items():
+        conds = []
+        for col, f in spec.fields.items():
+            kinds, longest = _sql_types(f.type)
+            conds.append(f"typeof({col}) NOT IN ({', '.join(repr(k) for k in kinds)})")
+            if longest is not None:
+                conds.append(f"length({col}) > {longest}")
+        cols = ", ".join(spec.fields)
+        row = con.execute(f"SELECT rowid, {cols} FROM {table} WHERE {' OR '.join(conds)} LIMIT 1").fetchone()
+        if row is None:
+            continue
+        doc = dict(zip(spec.fields, row[1:]))
+        try:
+            validate(spec, doc, file=f"{table}[rowid {row[0]}]")
+        except UsageError as e:
+            return str(e)
+        return f"{table}[rowid {row[0]}]: expected the column types of raycheck's history"
+    return None
+
+
+def _problem(db: Path) -> str | None:
+    """Why ``db`` is not a usable history (damaged, foreign, rows of the wrong type), or None."""
+    try:
+        with closing(sqlite3.connect(db, timeout=BUSY_TIMEOUT_S)) as con:
+            res = [r[0] for r in con.execute("PRAGMA quick_check").fetchall()]
+            if res != ["ok"]:
+                return f"damaged (SQLite's quick_check: {' '.join(str(res[0]).split())[:160]})"
+            tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            ours = [t for t in ROW_SPECS if t in tables]
+            if not ours:
+                others = sorted(t for t in tables if not t.startswith("sqlite_"))
+                return f"not a raycheck history (it holds the tables {', '.join(others)[:160]})" if others else None
+            for table, spec in ROW_SPECS.items():
+                cols = [r[1] for r in con.execute(f"PRAGMA table_info({table})")]
+                if cols != list(spec.fields):
+                    got = ", ".join(cols) if cols else "no such table"
+                    return (f"not a raycheck history (table {table}: expected the columns "
+                            f"{', '.join(spec.fields)}, got {got[:160]})")
+            return _rows_problem(con, db)
+    except sqlite3.OperationalError as e:
+        if "locked" in str(e):  # another writer held it past the busy timeout: not damage
+            raise RenderError(f"{db}: the history stayed locked by another run for {BUSY_TIMEOUT_S:g} s; "
+                              "try again") from None
+        return f"not a usable SQLite database ({' '.join(str(e).split())[:160]})"
+    except sqlite3.DatabaseError as e:
+        return f"not a SQLite database, or a damaged one ({' '.join(str(e).split())[:160]})"
+
+
+@contextmanager
+def _repair_lock(db: Path):
+    # Only the repair takes this lock: two runs finding one damaged file must not both
+    # move a file aside (the second would move the first one's fresh history).
+    fd = os.open(f"{db}.lock", os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def _stamp() -> str:
+    return datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%S.%fZ")
+
+
+def check(path, *, create: bool) -> Path:
+    """The history database of ``path`` (``DIR`` or a ``.sqlite`` file), checked before any work.
+
+    A database that is damaged, foreign (other tables or columns) or holds rows
+    of the wrong type is reported in one line on stderr, moved aside as
+    ``history.sqlite.damaged-TIMESTAMP`` (with its journal) and a fresh one is
+    started; nothing else is lost. Returns the database's path.
+
+    Raises
+    ------
+    UsageError
+        ``path`` is a file that is not a ``.sqlite``/``.db``, or the database
+        path is a folder or a special file, or (``create`` False) there is no
+        history yet.
+    """
+    p = Path(path)
+    db = _db(p)
+    if p.exists() and not p.is_dir() and p.suffix not in (".sqlite", ".db"):
+        raise UsageError(f"{p}: expected a history folder (or a .sqlite file), got a file")
+    try:
+        st = os.stat(db)
+    except FileNotFoundError:
+        if not create:
+            raise UsageError(f"{db}: no history yet; add a run with 'raycheck suite --history {path}' or "
+                             f"'raycheck history {path} --add results.json'") from None
+        return db
+    except OSError as e:
+        raise UsageError(f"{db}: cannot read the history ({e.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise UsageError(f"{db}: expected a SQLite file, got {'a folder' if stat.S_ISDIR(st.st_mode) else 'a special file'}")
+    why = _problem(db)
+    if why is None:
+        return db
+    with _repair_lock(db):
+        why = _problem(db)  # again, under the lock: another run may have repaired it meanwhile
+        if why is None:
+            return db
+        aside = db.with_name(f"{db.name}.damaged-{_stamp()}")
+        os.replace(db, aside)
+        for extra in ("-journal", "-wal", "-shm"):  # a stale journal must not meet the fresh database
+            if os.path.exists(f"{db}{extra}"):
+                os.replace(f"{db}{extra}", f"{aside}{extra}")
+        print(f"raycheck: history: {db}: {why}; moved it aside to {aside.name} and started a fresh history",
+              file=sys.stderr)
+    return db
+
+
 def _connect(path, *, create: bool) -> sqlite3.Connection:
-    db = _db(path)
-    if not create and not db.exists():
-        raise UsageError(f"{db}: no history yet; add a run with 'raycheck suite --history {path}' or "
-                         f"'raycheck history {path} --add results.json'")
+    db = check(path, create=create)
     db.parent.mkdir(parents=True, exist_ok=True)
-    con = sqlite3.connect(db, timeout=30)
-    con.executescript(_SCHEMA)
+    # isolation_level None: transactions are begun explicitly (BEGIN IMMEDIATE in append),
+    # so a writer takes the write lock at once and waits in the busy timeout, instead of
+    # failing with "database is locked" when it upgrades a read lock.
+    con = sqlite3.connect(db, timeout=BUSY_TIMEOUT_S, isolation_level=None)
+    try:
+        con.executescript(_SCHEMA)
+    except sqlite3.Error:
+        con.close()
+        raise
     return con
 
 
@@ -66,27 +238,66 @@ def _num(v):
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
 
 
+def _text(v, limit: int = 4096):
+    return v[:limit] if isinstance(v, str) else (None if v is None else str(v)[:limit])
+
+
+def _int(v):
+    return v if isinstance(v, int) and not isinstance(v, bool) and abs(v) < 2 ** 63 else None
+
+
 def append(path, results: dict) -> int:
-    """Append one run (a results record) to the store at ``path``; returns its run id."""
+    """Append one run (a results record) to the store at ``path``; returns its run id.
+
+    One transaction: a writer killed (``kill -9``) or stopped by a full disk
+    leaves the database as it was before (SQLite's rollback journal).
+
+    Raises
+    ------
+    RenderError
+        The database could not be written (a full disk, a lock held past
+        :data:`BUSY_TIMEOUT_S`); the history is unchanged.
+    """
     prov = provenance_of(results)
-    with closing(_connect(path, create=True)) as con, con:
-        cur = con.execute("INSERT INTO runs (created, command, raycheck, povray, mitsuba, tracer, exit_status) "
-                          "VALUES (?, ?, ?, ?, ?, ?, ?)",
-                          (results.get("created"), results.get("command"), prov["raycheck"], prov["povray"],
-                           prov["mitsuba"], prov["tracer"], (results.get("summary") or {}).get("exit_status")))
-        run = cur.lastrowid
-        for s in results.get("scenes", []):
-            secs = sum(v for v in (s.get("timings") or {}).values() if isinstance(v, (int, float)))
-            con.execute("INSERT INTO scenes VALUES (?, ?, ?, ?)", (run, s["name"], s.get("status"), secs))
-            con.executemany("INSERT INTO gates VALUES (?, ?, ?, ?, ?, ?, ?)",
-                            [(run, s["name"], g.get("name"), g.get("reference") or "", g.get("status"),
-                              _num(g.get("value")), _num(g.get("threshold")))
-                             for g in s.get("gates", []) if isinstance(g, dict)])
+    db = _db(path)
+    try:
+        with closing(_connect(path, create=True)) as con:
+            con.execute("BEGIN IMMEDIATE")
+            try:
+                cur = con.execute(
+                    "INSERT INTO runs (created, command, raycheck, povray, mitsuba, tracer, exit_status) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                    (_text(results.get("created")), _text(results.get("command"), 1 << 20), _text(prov["raycheck"]),
+                     _text(prov["povray"]), _text(prov["mitsuba"]), _text(prov["tracer"]),
+                     _int((results.get("summary") or {}).get("exit_status"))))
+                run = cur.lastrowid
+                for s in results.get("scenes", []):
+                    secs = sum(v for v in (s.get("timings") or {}).values() if _num(v) is not None)
+                    con.execute("INSERT INTO scenes VALUES (?, ?, ?, ?)",
+                                (run, _text(s["name"]), _text(s.get("status")), _num(secs)))
+                    con.executemany("INSERT INTO gates VALUES (?, ?, ?, ?, ?, ?, ?)",
+                                    [(run, _text(s["name"]), _text(g.get("name")), _text(g.get("reference")) or "",
+                                      _text(g.get("status")), _num(g.get("value")), _num(g.get("threshold")))
+                                     for g in s.get("gates", []) if isinstance(g, dict)])
+                con.execute("COMMIT")
+            except BaseException:
+                if con.in_transaction:
+                    con.execute("ROLLBACK")
+                raise
+    except sqlite3.Error as e:
+        raise RenderError(f"{db}: cannot append this run ({' '.join(str(e).split())}); the history is "
+                          "unchanged") from None
+    except OSError as e:
+        if e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+            raise RenderError(f"{db}: cannot append this run ({e.strerror}); the history is unchanged") from None
+        raise
     return int(run)
 
 
 def series(path, *, last: int = 20, scenes: list[str] | None = None) -> dict:
     """``{scene: {"gate[ref]": [(run_id, created, value or None, status), ...]}}`` over the last runs, oldest first."""
+    if not isinstance(last, int) or isinstance(last, bool) or last < 1:
+        raise UsageError(f"--last {last!r}: expected a number of runs of at least 1")
     with closing(_connect(path, create=False)) as con:
         ids = [r[0] for r in con.execute("SELECT id FROM runs ORDER BY id DESC LIMIT ?", (int(last),))]
         if not ids:
@@ -176,9 +387,7 @@ def add_to_report(index_html: Path, section: str) -> bool:
         text = text[:start] + text[end + len("</section>"):]
     at = text.rfind("</body>")
     text = text[:at] + section + text[at:] if at >= 0 else text + section
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(p)
+    write_output(p, text)
     return True
 
 

@@ -16,16 +16,16 @@ stays an orchestrator:
 from __future__ import annotations
 
 import contextlib
-import json
 import sys
 from pathlib import Path
 
-from raycheck.tracer.errors import UsageError
+from raycheck.tracer.errors import RenderError, UsageError
 
 from ..pipeline.progress import make_display
 from . import baseline as B
 from .executors import make_executor
 from .history import add_to_report, append, history_section, series
+from .preflight import read_results, save_baseline_path
 
 __all__ = ["running", "before_outputs", "after_outputs", "read_results"]
 
@@ -37,8 +37,6 @@ def _opt(a, name, default=None):
 def _check(a) -> None:
     if _opt(a, "fail_on_regression") and not _opt(a, "baseline"):
         raise UsageError("--fail-on-regression needs --baseline FILE (make one with --save-baseline FILE)")
-    if _opt(a, "baseline") and hasattr(a, "fail_on_regression"):  # suite (bless may create its baseline)
-        B.load(a.baseline)  # a missing or malformed baseline stops the run before it starts (exit 2)
     f = _opt(a, "regression_factor")
     if f is not None and not f > 1.0:
         raise UsageError(f"--regression-factor {f}: expected a factor above 1, e.g. 2")
@@ -87,35 +85,26 @@ def before_outputs(result, paths, a) -> dict:
         print(f"baseline {a.baseline}: {comp.compared} metrics compared, {len(comp.regressions)} regressed, "
               f"{len(comp.improved)} improved")
     if _opt(a, "history"):
-        run = append(a.history, results)
-        results.setdefault("history", {})["run_id"] = run
+        try:
+            run = append(a.history, results)
+        except RenderError as e:  # a full disk: one line; the run's own outputs are still written
+            print(f"raycheck: history: {e}", file=sys.stderr)
+        else:
+            results.setdefault("history", {})["run_id"] = run
     return results
 
 
 def after_outputs(results: dict, paths, a) -> None:
     """Write ``--save-baseline`` and add the history section to ``--report``."""
-    if _opt(a, "save_baseline"):
-        p = Path(a.save_baseline)
-        if p.is_dir() or a.save_baseline.endswith(("/", "\\")):
-            p = p / "baseline.json"
+    p = save_baseline_path(a)
+    if p is not None:
         base = B.make_baseline(results, B.scene_hashes(paths),
                                factor=_opt(a, "regression_factor") or B.DEFAULT_FACTOR)
-        B.save(p, base)
+        with B.locked(p):  # not while a bless writes it
+            B.save(p, base)
         n = sum(len(s["gates"]) for s in base["scenes"].values())
         print(f"baseline: wrote {p} ({len(base['scenes'])} scenes, {n} gate values)", file=sys.stderr)
     if _opt(a, "history") and _opt(a, "report"):
 
         last = _opt(a, "history_runs", 20) or 20
         add_to_report(Path(a.report) / "index.html", history_section(series(a.history, last=last), runs=last))
-
-
-def read_results(path) -> dict:
-    try:
-        doc = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise UsageError(f"{path}: no such results file (write one with 'raycheck suite --json FILE')") from None
-    except (OSError, ValueError) as e:
-        raise UsageError(f"{path}: not a results record ({' '.join(str(e).split())})") from None
-    if not isinstance(doc, dict) or not isinstance(doc.get("scenes"), list):
-        raise UsageError(f"{path}: scenes: expected the list of a results record (raycheck suite --json)")
-    return doc

@@ -28,6 +28,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from ..gates.base import gate_message
+from ..pipeline.outputs import write_output
 from .html import fmt
 
 __all__ = ["write_junit", "junit_xml", "markdown_summary", "write_markdown", "verdict", "scene_verdict",
@@ -248,13 +249,11 @@ _VERDICT_STATUS = {"PASS": "pass", "FAIL": "fail", "INCOMPLETE": "incomplete", "
 
 def write_junit(results: dict, path) -> Path:
     """Write the JUnit XML file and return its path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tree = junit_xml(results)
-    tmp = path.with_name("." + path.name + ".tmp")
-    tree.write(tmp, encoding="utf-8", xml_declaration=True)
-    tmp.replace(path)
-    return path
+    import io
+
+    buf = io.BytesIO()
+    junit_xml(results).write(buf, encoding="utf-8", xml_declaration=True)
+    return write_output(path, buf.getvalue().decode("utf-8"))
 
 
 def _md(s) -> str:
@@ -326,7 +325,4 @@ def markdown_summary(results: dict, *, only_problems: bool = False) -> str:
 
 def write_markdown(results: dict, path) -> Path:
     """Write ``markdown_summary(results)`` to ``path`` and return it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(markdown_summary(results), encoding="utf-8")
-    return path
+    return write_output(path, markdown_summary(results))

@@ -66,6 +66,7 @@ from functools import cache
 from pathlib import Path
 
 from ..gates.base import gate_message
+from ..pipeline.outputs import write_output
 from .html_common import (
     EXIT_MEANING,
     GROUP_ORDER,
@@ -716,10 +717,7 @@ def write_html(results: dict, out_dir, *, keep_images: bool = True) -> Path:
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "index.html"
-    tmp = out_dir / ".index.html.tmp"
-    tmp.write_text(render_html(results, out_dir), encoding="utf-8")
-    tmp.replace(path)
+    path = write_output(out_dir / "index.html", render_html(results, out_dir))
     if not keep_images and (out_dir / "img").is_dir():
         import shutil
 
