@@ -147,8 +147,10 @@ class Const:
         return {"const": self.value}
 
 
-def validate(spec, doc: Any, *, file: str) -> Any:
+def validate(spec, doc: Any, *, file: str, at: str = "") -> Any:
     """``doc`` checked against ``spec`` (a spec type); returns the validated copy.
+
+    ``at``: the key path of ``doc`` inside the file (e.g. ``gates[rowid 17]``).
 
     Raises
     ------
@@ -156,7 +158,7 @@ def validate(spec, doc: Any, *, file: str) -> Any:
         ``FILE: key.path: expected ...``: the first problem found.
     """
     try:
-        return spec.validate(doc, "", _Ctx(str(file)))
+        return spec.validate(doc, at, _Ctx(str(file)))
     except RecursionError:
         raise UsageError(f"{file}: expected a shallower document (nested too deeply)") from None
 

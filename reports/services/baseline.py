@@ -419,12 +419,13 @@ def lock_path(path) -> Path:
 
 
 @contextlib.contextmanager
-def locked(path, *, timeout: float = LOCK_TIMEOUT_S):
+def locked(path, *, timeout: float | None = None):
     """Hold the baseline's lock (``fcntl.flock`` on :func:`lock_path`) while reading, merging and writing it.
 
     Two ``bless`` runs at once serialise here: the second reads the file the first
     one wrote. One that waits past ``timeout`` refuses in one line (UsageError).
     """
+    timeout = LOCK_TIMEOUT_S if timeout is None else timeout
     lp = lock_path(path)
     try:
         lp.parent.mkdir(parents=True, exist_ok=True)

@@ -37,7 +37,7 @@ from ..pipeline.outputs import write_output
 from ..pipeline.filespec import Nullable, Real, Record, schema_of, validate
 from .baseline import provenance_of
 
-__all__ = ["DB_NAME", "KEY_GATES", "BUSY_TIMEOUT_S", "ROW_SPECS", "append", "series", "check", "history_schema",
+__all__ = ["DB_NAME", "KEY_GATES", "BUSY_TIMEOUT_S", "ROW_SPECS", "append", "series", "check", "db_path", "history_schema",
            "sparkline_svg", "history_section", "text_table", "add_to_report"]
 
 DB_NAME = "history.sqlite"
@@ -86,7 +86,8 @@ def history_schema() -> dict:
     return {t: schema_of(spec, title=f"raycheck history row: {t}") for t, spec in ROW_SPECS.items()}
 
 
-def _db(path) -> Path:
+def db_path(path) -> Path:
+    """The database of a history ``path``: ``DIR/history.sqlite``, or ``path`` itself if it ends in .sqlite/.db."""
     p = Path(path)
     if p.suffix in (".sqlite", ".db"):
         return p
@@ -121,9 +122,9 @@ def _rows_problem(con, db: Path) -> str | None:
             continue
         doc = dict(zip(spec.fields, row[1:]))
         try:
-            validate(spec, doc, file=f"{table}[rowid {row[0]}]")
+            validate(spec, doc, file="@", at=f"{table}[rowid {row[0]}]")
         except UsageError as e:
-            return str(e)
+            return str(e).removeprefix("@: ")
         return f"{table}[rowid {row[0]}]: expected the column types of raycheck's history"
     return None
 
@@ -188,7 +189,7 @@ def check(path, *, create: bool) -> Path:
         history yet.
     """
     p = Path(path)
-    db = _db(p)
+    db = db_path(p)
     if p.exists() and not p.is_dir() and p.suffix not in (".sqlite", ".db"):
         raise UsageError(f"{p}: expected a history folder (or a .sqlite file), got a file")
     try:
@@ -214,6 +215,8 @@ def check(path, *, create: bool) -> Path:
         for extra in ("-journal", "-wal", "-shm"):  # a stale journal must not meet the fresh database
             if os.path.exists(f"{db}{extra}"):
                 os.replace(f"{db}{extra}", f"{aside}{extra}")
+        with closing(sqlite3.connect(db, timeout=BUSY_TIMEOUT_S)) as con:
+            con.executescript(_SCHEMA)  # the fresh history, so that a reader finds one too
         print(f"raycheck: history: {db}: {why}; moved it aside to {aside.name} and started a fresh history",
               file=sys.stderr)
     return db
@@ -259,7 +262,7 @@ def append(path, results: dict) -> int:
         :data:`BUSY_TIMEOUT_S`); the history is unchanged.
     """
     prov = provenance_of(results)
-    db = _db(path)
+    db = db_path(path)
     try:
         with closing(_connect(path, create=True)) as con:
             con.execute("BEGIN IMMEDIATE")

@@ -83,8 +83,9 @@ def check_suite(a) -> None:
         B.load(a.baseline)  # a missing or malformed baseline stops the run before it starts
     if _opt(a, "history"):
         _history_runs("--history-runs", _opt(a, "history_runs"))
-        db = H.check(a.history, create=True)  # damaged or foreign: reported once, moved aside
-        _writable(db, "--history")
+        if not (Path(a.history).is_file() and Path(a.history).suffix not in (".sqlite", ".db")):
+            _writable(H.db_path(a.history), "--history")
+        H.check(a.history, create=True)  # damaged or foreign: reported once, moved aside
 
 
 def check_bless(a) -> None:
@@ -104,9 +105,9 @@ def check_history(a) -> list[dict]:
     if _opt(a, "html"):
         _writable(a.html, "--html")
     records = [read_results(f) for f in (_opt(a, "add") or [])]
-    db = H.check(a.dir, create=bool(records))
-    if records:
-        _writable(db, "history")
+    if records and not (Path(a.dir).is_file() and Path(a.dir).suffix not in (".sqlite", ".db")):
+        _writable(H.db_path(a.dir), "history")
+    H.check(a.dir, create=bool(records))
     return records
 
 
