@@ -311,8 +311,8 @@ def series(path, *, last: int = 20, scenes: list[str] | None = None) -> dict:
                            f"ORDER BY g.run_id", ids).fetchall()
     out: dict[str, dict[str, list]] = {}
     for scene, gate, ref, run, created, value, status in rows:
-        if scenes is not None and scene not in scenes:
-            continue
+        if gate is None or (scenes is not None and scene not in scenes):
+            continue  # a row without a gate name has nothing to plot
         key = f"{gate}[{ref}]" if ref else gate
         out.setdefault(scene, {}).setdefault(key, []).append((run, created, value, status))
     return out
