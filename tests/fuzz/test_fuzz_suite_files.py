@@ -16,6 +16,7 @@ Examples: 200 per test by default (CI); more with ``RAYCHECK_FUZZ_EXAMPLES=2000`
 from __future__ import annotations
 
 import contextlib
+import copy
 import json
 import os
 import sqlite3
@@ -60,7 +61,7 @@ def from_schema(s: dict, key: str = "") -> st.SearchStrategy:
         extra = s.get("additionalProperties")
         if isinstance(extra, dict):
             return st.dictionaries(KEYS, from_schema(extra, key), max_size=3)
-        return st.just({})
+        return st.builds(dict)
     if t == "array":
         return st.lists(from_schema(s["items"], key), max_size=4, unique=True)
     if t in ("number", "integer"):
@@ -94,7 +95,10 @@ def _paths(doc, prefix=()):
 
 
 def mutate(doc, data):
-    """Up to three mutations: replace a value with a hostile one, delete a key, misspell it, add one."""
+    """Up to three mutations: replace a value with a hostile one, delete a key, misspell it, add one.
+
+    On a copy: a drawn value may be shared between examples (``st.just({})``)."""
+    doc = copy.deepcopy(doc)
     for _ in range(data.draw(st.integers(0, 3), label="mutations")):
         paths = list(_paths(doc))[1:]
         if not paths:
@@ -107,7 +111,7 @@ def mutate(doc, data):
             last = path[-1]
             what = data.draw(st.sampled_from(["replace", "replace", "delete", "typo", "add"]), label="op")
             if what == "replace":
-                parent[last] = data.draw(HOSTILE, label="value")
+                parent[last] = copy.deepcopy(data.draw(HOSTILE, label="value"))  # the list is shared
             elif what == "delete":
                 del parent[last]
             elif what == "typo" and isinstance(parent, dict):
