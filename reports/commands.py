@@ -9,10 +9,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .services import baseline as B
-from .services.history import append, history_section, series, text_table
 from .pipeline.outputs import write_output
+from .services import baseline as B
 from .services import preflight
+from .services.history import append, history_section, series, text_table
 from .services.hooks import read_results, running
 from .suite import SuiteOptions, discover, print_summary, run_suite
 
@@ -24,7 +24,7 @@ __all__ = ["history_cli", "bless_cli"]
 
 def history_cli(a) -> int:
     records = preflight.check_history(a)  # every file checked (and a damaged database moved aside) first
-    for f, rec in zip(a.add or [], records):
+    for f, rec in zip(a.add or [], records, strict=True):
         run = append(a.dir, rec)
         print(f"history: {f} appended as run {run}", file=sys.stderr)
     if a.html:
@@ -51,7 +51,7 @@ def bless_cli(a) -> int:
         results = read_results(a.results)
         files = [Path(s.get("file", "")) for s in results["scenes"]]
         hashes = B.scene_hashes([f for f in files if f.is_file()])
-        missing = [s["name"] for s, f in zip(results["scenes"], files) if not f.is_file()]
+        missing = [s["name"] for s, f in zip(results["scenes"], files, strict=True) if not f.is_file()]
         if missing:
             print(f"bless: scene files not found for {', '.join(missing)}: their hash is not recorded",
                   file=sys.stderr)

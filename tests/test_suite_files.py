@@ -40,8 +40,8 @@ def results(n_scenes: int = 2, *, gates: int = 3, value: float = 0.0, prefix: st
     return {"raycheck_version": "0.1.0", "created": "2026-01-01T00:00:00Z", "command": "raycheck suite",
             "summary": {"exit_status": 0},
             "scenes": [{"name": f"{prefix}{i:05d}", "status": "pass", "verdict": "PASS", "timings": {"render": 0.1},
-                        "gates": [{"name": H.KEY_GATES[j % 6], "reference": f"povray{j // 6}", "status": "pass", "value": value + j,
-                                   "threshold": 1e-3} for j in range(gates)]}
+                        "gates": [{"name": H.KEY_GATES[j % 6], "reference": f"povray{j // 6}", "status": "pass",
+                                   "value": value + j, "threshold": 1e-3} for j in range(gates)]}
                        for i in range(n_scenes)]}
 
 

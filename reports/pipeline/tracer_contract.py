@@ -32,7 +32,8 @@ from raycheck.tracer.spec import F, ListOf, Str
 from .filespec import FILE_LIMITS, Const, Record, schema_of, validate
 
 __all__ = ["CONTRACT_VERSION", "ALL_SHAPES", "ALL_FEATURES", "ALL_AOVS", "Capabilities", "load_capabilities",
-           "parse_capabilities", "query_capabilities", "CAPABILITIES_SPEC", "capabilities_schema", "unsupported", "scene_features", "gates_lacking_aovs",
+           "parse_capabilities", "query_capabilities", "CAPABILITIES_SPEC",
+           "capabilities_schema", "unsupported", "scene_features", "gates_lacking_aovs",
            "expected_channels", "TracerRun", "run_tracer", "split_command"]
 
 CONTRACT_VERSION = 1

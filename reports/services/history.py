@@ -33,12 +33,12 @@ from pathlib import Path
 from raycheck.tracer.errors import RenderError, UsageError
 from raycheck.tracer.spec import F, Num, Str
 
-from ..pipeline.outputs import write_output
 from ..pipeline.filespec import Nullable, Real, Record, schema_of, validate
+from ..pipeline.outputs import write_output
 from .baseline import provenance_of
 
-__all__ = ["DB_NAME", "KEY_GATES", "BUSY_TIMEOUT_S", "ROW_SPECS", "append", "series", "check", "db_path", "history_schema",
-           "sparkline_svg", "history_section", "text_table", "add_to_report"]
+__all__ = ["DB_NAME", "KEY_GATES", "BUSY_TIMEOUT_S", "ROW_SPECS", "append", "series", "check", "db_path",
+           "history_schema", "sparkline_svg", "history_section", "text_table", "add_to_report"]
 
 DB_NAME = "history.sqlite"
 KEY_GATES = ("hits", "positions", "normals", "shadows", "csg", "shading")
@@ -120,7 +120,7 @@ def _rows_problem(con, db: Path) -> str | None:
         row = con.execute(f"SELECT rowid, {cols} FROM {table} WHERE {' OR '.join(conds)} LIMIT 1").fetchone()
         if row is None:
             continue
-        doc = dict(zip(spec.fields, row[1:]))
+        doc = dict(zip(spec.fields, row[1:], strict=True))
         try:
             validate(spec, doc, file="@", at=f"{table}[rowid {row[0]}]")
         except UsageError as e:
@@ -202,7 +202,8 @@ def check(path, *, create: bool) -> Path:
     except OSError as e:
         raise UsageError(f"{db}: cannot read the history ({e.strerror})") from None
     if not stat.S_ISREG(st.st_mode):
-        raise UsageError(f"{db}: expected a SQLite file, got {'a folder' if stat.S_ISDIR(st.st_mode) else 'a special file'}")
+        got = "a folder" if stat.S_ISDIR(st.st_mode) else "a special file"
+        raise UsageError(f"{db}: expected a SQLite file, got {got}")
     why = _problem(db)
     if why is None:
         return db
