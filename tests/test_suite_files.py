@@ -447,3 +447,37 @@ def test_save_baseline_rlimit_child_leaves_the_old_file(tmp_path):
     assert "cannot write the baseline" in p.stderr and "old file is unchanged" in p.stderr, p.stderr
     assert base.read_bytes() == old and not list(tmp_path.glob(".tmp-*"))
     assert resource.getrlimit(resource.RLIMIT_FSIZE)  # the limit was the child's only
+
+
+# ---- 5. the declared schemas agree with what raycheck writes ------------------------------------
+
+
+def test_the_declared_schemas_are_json_schemas_that_the_written_files_meet(tmp_path):
+    """An independent check of the declarations: jsonschema (not raycheck's validator) reads the schemas,
+    accepts what raycheck itself writes and refuses the issue's malformed baseline."""
+    jsonschema = pytest.importorskip("jsonschema")
+    from raycheck.reports.pipeline.tracer_contract import Capabilities, capabilities_schema
+
+    bs = B.baseline_schema()
+    jsonschema.Draft202012Validator.check_schema(bs)
+    rec = results(3)
+    rec["scenes"][0]["gates"][0]["value"] = float("inf")
+    B.save(tmp_path / "b.json", B.make_baseline(rec, {"s00000": "0" * 64}))
+    written = json.loads((tmp_path / "b.json").read_text())
+    jsonschema.validate(written, bs)
+    assert written["scenes"]["s00000"]["gates"]["hits[povray0]"]["value"] == "inf"
+    assert B.load(tmp_path / "b.json")["scenes"]["s00000"]["gates"]["hits[povray0]"]["value"] == float("inf")
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({"raycheck_baseline": 1, "scenes": {"02_sphere": {"gates": "oops"}}}, bs)
+    cs = capabilities_schema()
+    jsonschema.Draft202012Validator.check_schema(cs)
+    caps = Capabilities(shapes=frozenset({"sphere"}), declared=True, name="t").as_dict()
+    caps.pop("declared")
+    jsonschema.validate(caps, cs)
+    H.append(tmp_path, rec)
+    with contextlib.closing(sqlite3.connect(tmp_path / H.DB_NAME)) as con:
+        for table, schema in H.history_schema().items():
+            jsonschema.Draft202012Validator.check_schema(schema)
+            cols = list(H.ROW_SPECS[table].fields)
+            for row in con.execute(f"SELECT {', '.join(cols)} FROM {table}"):
+                jsonschema.validate({k: v for k, v in zip(cols, row, strict=True) if v is not None}, schema)
