@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import html
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -212,11 +211,9 @@ band around the silhouette, and the worst position error relative to the radius.
 {''.join(reg_rows)}</table>
 <p>Limits the conformance suite keeps inside (from the notes, checked by the sweeps):</p><ul>{lim}</ul>
 </body></html>"""
-    path = out / "index.html"
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(page)
-    os.replace(tmp, path)
-    return path
+    from .pipeline.outputs import write_output
+
+    return write_output(out / "index.html", page)
 
 
 def run_stability_cli(a) -> int:
@@ -228,6 +225,9 @@ def run_stability_cli(a) -> int:
         if c not in CASES:
             raise UsageError(f"--cases: unknown case {c!r}; known: {', '.join(CASES)}")
     precisions = ("float64", "float32") if a.precision == "both" else (a.precision,)
+    from .services.preflight import check_suite
+
+    check_suite(a)  # --json and --report writable, before the cases run (exit 2)
     rec = run_stability(cases=cases, precisions=precisions, fast=a.fast, regimes=bool(a.report or a.json))
     for r in rec["cases"]:
         status = "SKIP" if r["passed"] is None else ("PASS" if r["passed"] else "FAIL")
@@ -246,9 +246,9 @@ def run_stability_cli(a) -> int:
     s = rec["summary"]
     print(f"{s['passed']} passed, {len(s['failed'])} failed, {s['skipped']} skipped")
     if a.json:
-        p = Path(a.json)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(json.dumps(rec, indent=1))
+        from .pipeline.outputs import write_output
+
+        write_output(a.json, json.dumps(rec, indent=1))
     if a.report:
         print(f"report: {write_html(rec, a.report)}", file=sys.stderr)
     return s["exit_status"]

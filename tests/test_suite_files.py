@@ -115,6 +115,15 @@ def test_compare_checks_its_outputs_first(tmp_path, capsys, monkeypatch):
     _one_line_2(capsys, ["compare", str(scene), "--json", "/proc/c.json"], "/proc/c.json")
 
 
+def test_stability_checks_its_outputs_first(tmp_path, capsys, monkeypatch):
+    from raycheck.reports import stability
+
+    monkeypatch.setattr(stability, "run_stability", lambda **k: pytest.fail("the cases ran"))
+    (tmp_path / "rfile").write_text("x")
+    _one_line_2(capsys, ["stability", "--fast", "--json", "/proc/s.json"], "/proc/s.json", "--json")
+    _one_line_2(capsys, ["stability", "--fast", "--report", str(tmp_path / "rfile")], "expected a folder")
+
+
 def test_bless_and_history_check_their_files_first(tmp_path, capsys, no_run):
     r = _write(tmp_path / "r.json", results(1))
     _one_line_2(capsys, ["bless", "-k", "02_", "--baseline", "/proc/b.json"], "/proc/b.json", "--baseline")
