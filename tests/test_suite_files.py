@@ -490,3 +490,13 @@ def test_the_declared_schemas_are_json_schemas_that_the_written_files_meet(tmp_p
             cols = list(H.ROW_SPECS[table].fields)
             for row in con.execute(f"SELECT {', '.join(cols)} FROM {table}"):
                 jsonschema.validate({k: v for k, v in zip(cols, row, strict=True) if v is not None}, schema)
+
+
+def test_a_damaged_history_on_a_read_only_mount_is_one_line(tmp_path, capsys):
+    with full_disk(tmp_path, "256k") as d:
+        if d is None:
+            pytest.skip("needs root to mount a small tmpfs")
+        (d / H.DB_NAME).write_text("not a database at all\n")
+        assert subprocess.run(["mount", "-o", "remount,ro", str(d)]).returncode == 0
+        _one_line_2(capsys, ["history", str(d)], H.DB_NAME, "not a SQLite database", "cannot move it aside")
+        assert (d / H.DB_NAME).read_text() == "not a database at all\n"

@@ -207,19 +207,23 @@ def check(path, *, create: bool) -> Path:
     why = _problem(db)
     if why is None:
         return db
-    with _repair_lock(db):
-        why = _problem(db)  # again, under the lock: another run may have repaired it meanwhile
-        if why is None:
-            return db
-        aside = db.with_name(f"{db.name}.damaged-{_stamp()}")
-        os.replace(db, aside)
-        for extra in ("-journal", "-wal", "-shm"):  # a stale journal must not meet the fresh database
-            if os.path.exists(f"{db}{extra}"):
-                os.replace(f"{db}{extra}", f"{aside}{extra}")
-        with closing(sqlite3.connect(db, timeout=BUSY_TIMEOUT_S)) as con:
-            con.executescript(_SCHEMA)  # the fresh history, so that a reader finds one too
-        print(f"raycheck: history: {db}: {why}; moved it aside to {aside.name} and started a fresh history",
-              file=sys.stderr)
+    try:
+        with _repair_lock(db):
+            why = _problem(db)  # again, under the lock: another run may have repaired it meanwhile
+            if why is None:
+                return db
+            aside = db.with_name(f"{db.name}.damaged-{_stamp()}")
+            os.replace(db, aside)
+            for extra in ("-journal", "-wal", "-shm"):  # a stale journal must not meet the fresh database
+                if os.path.exists(f"{db}{extra}"):
+                    os.replace(f"{db}{extra}", f"{aside}{extra}")
+            with closing(sqlite3.connect(db, timeout=BUSY_TIMEOUT_S)) as con:
+                con.executescript(_SCHEMA)  # the fresh history, so that a reader finds one too
+    except (OSError, sqlite3.Error) as e:  # e.g. a read-only folder (a CI artefact)
+        raise UsageError(f"{db}: {why}; cannot move it aside ({getattr(e, 'strerror', None) or e}); "
+                         "move or delete it by hand") from None
+    print(f"raycheck: history: {db}: {why}; moved it aside to {aside.name} and started a fresh history",
+          file=sys.stderr)
     return db
 
 
@@ -302,14 +306,17 @@ def series(path, *, last: int = 20, scenes: list[str] | None = None) -> dict:
     """``{scene: {"gate[ref]": [(run_id, created, value or None, status), ...]}}`` over the last runs, oldest first."""
     if not isinstance(last, int) or isinstance(last, bool) or last < 1:
         raise UsageError(f"--last {last!r}: expected a number of runs of at least 1")
-    with closing(_connect(path, create=False)) as con:
-        ids = [r[0] for r in con.execute("SELECT id FROM runs ORDER BY id DESC LIMIT ?", (int(last),))]
-        if not ids:
-            return {}
-        marks = ",".join("?" * len(ids))
-        rows = con.execute(f"SELECT g.scene, g.gate, g.reference, g.run_id, r.created, g.value, g.status "
-                           f"FROM gates g JOIN runs r ON r.id = g.run_id WHERE g.run_id IN ({marks}) "
-                           f"ORDER BY g.run_id", ids).fetchall()
+    try:
+        with closing(_connect(path, create=False)) as con:
+            ids = [r[0] for r in con.execute("SELECT id FROM runs ORDER BY id DESC LIMIT ?", (int(last),))]
+            if not ids:
+                return {}
+            marks = ",".join("?" * len(ids))
+            rows = con.execute(f"SELECT g.scene, g.gate, g.reference, g.run_id, r.created, g.value, g.status "
+                               f"FROM gates g JOIN runs r ON r.id = g.run_id WHERE g.run_id IN ({marks}) "
+                               f"ORDER BY g.run_id", ids).fetchall()
+    except sqlite3.Error as e:  # checked a moment ago: a lock held too long, a read-only file, a disk error
+        raise RenderError(f"{db_path(path)}: cannot read the history ({' '.join(str(e).split())})") from None
     out: dict[str, dict[str, list]] = {}
     for scene, gate, ref, run, created, value, status in rows:
         if gate is None or (scenes is not None and scene not in scenes):
