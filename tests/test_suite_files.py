@@ -53,9 +53,12 @@ def _write(path: Path, obj) -> Path:
 @pytest.fixture
 def no_run(monkeypatch):
     """The suite's run, replaced by a failure: a check that passes this fixture ran before any scene."""
+    from raycheck.reports import commands  # imported before the patch: it binds run_suite at import
+
     def ran(*a, **k):
         raise AssertionError("a scene ran before the file options were checked")
     monkeypatch.setattr(S, "run_suite", ran)
+    monkeypatch.setattr(commands, "run_suite", ran)
 
 
 def _one_line_2(capsys, argv, *names) -> str:
@@ -107,8 +110,7 @@ def test_every_suite_file_option_is_checked_before_any_scene_runs(tmp_path, caps
     assert not list(tmp_path.rglob(".tmp-*")) and not (tmp_path / "D.json").exists()
 
 
-def test_compare_checks_its_outputs_first(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(S, "run_suite", lambda *a, **k: pytest.fail("ran"))
+def test_compare_checks_its_outputs_first(tmp_path, capsys, no_run):
     scene = S.BUILTIN_SUITE / "02_sphere.yaml"
     (tmp_path / "rfile").write_text("x")
     _one_line_2(capsys, ["compare", str(scene), "--report", str(tmp_path / "rfile")], "expected a folder")
