@@ -94,6 +94,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -308,7 +309,7 @@ def _bsdf(mat: Material, shading: str, where: str, mismatches: list[str], factor
     refl = min(mat.reflect, 1.0)
     if mat.reflect > 1.0:
         mismatches.append(f"{where}: reflect {mat.reflect:g} clamped to 1 (Mitsuba reflectances lie in [0, 1])")
-    delta = None
+    delta: dict[str, Any] | None = None
     if mat.transmit > 0.0:
         delta = {"type": "dielectric", "int_ior": float(mat.ior), "ext_ior": 1.0,
                  "specular_reflectance": _rgb([refl] * 3), "specular_transmittance": _rgb([mat.transmit] * 3)}
@@ -354,8 +355,8 @@ def _scene_extent(scene: Scene) -> tuple[np.ndarray, float, float, float]:
     """
     eye = np.asarray(scene.camera.eye, float)
     boxes = [b for b in (_leaf_box(l) for l in scene.leaves()) if b is not None]
-    pts = [eye[None]] + [np.stack(b) for b in boxes] + [np.asarray(l.position, float)[None] for l in scene.lights]
-    pts = np.concatenate(pts)
+    pieces = [eye[None]] + [np.stack(b) for b in boxes] + [np.asarray(l.position, float)[None] for l in scene.lights]
+    pts = np.concatenate(pieces)
     lo, hi = pts.min(0), pts.max(0)
     centre = (lo + hi) / 2
     radius = float(np.linalg.norm(hi - lo) / 2)
@@ -538,7 +539,7 @@ def to_dict(scene: Scene, *, shading: str = "full", spp: int = 1, tolerance: flo
         key = f"light{j:03d}"
         sd[key] = {"type": "point", "position": [float(x) for x in light.position],
                    "intensity": _rgb([math.pi * exp.radiance_scale * c for c in light.color])}
-        exp.lights.append(LightInfo(key, j, tuple(light.position), tuple(light.color), light.falloff))
+        exp.lights.append(LightInfo(key, j, tuple(light.position), tuple(light.color), light.falloff))  # type: ignore[arg-type]  # 3 each
         if light.falloff != "inverse_square":
             mismatches.append(f"lights[{j}]: falloff {light.falloff!r}; Mitsuba's point light always falls off as "
                               "1/d**2 (render_direct undoes it per pixel at 1 spp from the hit position)")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -219,7 +220,9 @@ def _cached_tess(key: tuple) -> _Tess:
     # Object-space tessellations depend only on the shape's parameters and the target: a union of
     # many equal spheres tessellates once. The arrays are shared, so callers never write to them.
     kind, *args = key
-    t = {"sphere": _sphere_tess, "tapered_cylinder": _frustum_tess, "torus": _torus_tess}[kind](*args)
+    makers: dict[str, Callable[..., _Tess]] = {"sphere": _sphere_tess, "tapered_cylinder": _frustum_tess,
+                                              "torus": _torus_tess}
+    t = makers[kind](*args)
     for x in (t.vertices, t.faces):
         x.flags.writeable = False
     return t
@@ -361,12 +364,12 @@ def _node_box(node: Node) -> tuple[np.ndarray, np.ndarray] | None:
     if node.shape == "union":
         if any(b is None for b in boxes):
             return None
-        return np.min([b[0] for b in boxes], 0), np.max([b[1] for b in boxes], 0)
+        return np.min([b[0] for b in boxes], 0), np.max([b[1] for b in boxes], 0)  # type: ignore[index]  # no None
     if node.shape == "intersection":
-        boxes = [b for b in boxes if b is not None]
-        if not boxes:
+        given = [b for b in boxes if b is not None]
+        if not given:
             return None
-        return np.max([b[0] for b in boxes], 0), np.min([b[1] for b in boxes], 0)
+        return np.max([b[0] for b in given], 0), np.min([b[1] for b in given], 0)
     return boxes[0]
 
 

@@ -249,8 +249,8 @@ def cmd_export(a) -> int:
     else:
         from raycheck.exporters.mitsuba import to_dict, to_xml
 
-        exp = to_dict(scene)  # once: the XML and the list of differences come from the same export
-        xml, files = to_xml(exp)
+        mexp = to_dict(scene)  # once: the XML and the list of differences come from the same export
+        xml, files = to_xml(mexp)
         out = Path(a.output)
         from raycheck.tracer.errors import RenderError
         from raycheck.tracer.safeio import write_bytes
@@ -261,7 +261,7 @@ def cmd_export(a) -> int:
             except OSError as e:
                 raise RenderError(f"{out.parent / name}: cannot write ({e.strerror or e})") from None
         _write_text(a.output, xml)
-        mismatches = exp.mismatches
+        mismatches = mexp.mismatches
     for m in mismatches:
         print(f"raycheck: export differs: {m}", file=sys.stderr)
     return 0

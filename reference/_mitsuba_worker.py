@@ -20,6 +20,7 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -113,7 +114,7 @@ def _convert(value, jobdir: Path):
     import mitsuba as mi
 
     if isinstance(value, dict):
-        out = {}
+        out: dict[str, Any] = {}
         for k, v in value.items():
             if k == "to_world":
                 out[k] = mi.ScalarTransform4f(np.asarray(v, float).tolist())
@@ -320,7 +321,7 @@ def op_shadow(job: dict, jobdir: Path, arrays: dict) -> tuple[dict, dict]:
         if scalar:
             for i in range(n):
                 ray = mi.Ray3f(mi.Point3f(*o[i].tolist()), mi.Vector3f(*dd[i].tolist()))
-                ray.maxt = float(maxt[i])
+                ray.maxt = float(maxt[i])  # type: ignore[assignment]  # the stub says drjit Float; a float converts
                 occluded[i, j] = bool(scene.ray_test(ray))
         else:
             t1 = time.perf_counter()
@@ -388,7 +389,7 @@ class _Geometry:
             for i in range(n):
                 ray = mi.Ray3f(mi.Point3f(*o[i].tolist()), mi.Vector3f(*d[i].tolist()))
                 if maxt is not None:
-                    ray.maxt = float(maxt[i])
+                    ray.maxt = float(maxt[i])  # type: ignore[assignment]  # the stub says drjit Float; a float converts
                 si = self.scene.ray_intersect(ray)
                 if si.is_valid():
                     out["t"][i] = si.t
@@ -424,7 +425,7 @@ class _Geometry:
             res = np.zeros(len(o), bool)
             for i in range(len(o)):
                 ray = mi.Ray3f(mi.Point3f(*o[i].tolist()), mi.Vector3f(*d[i].tolist()))
-                ray.maxt = float(maxt[i])
+                ray.maxt = float(maxt[i])  # type: ignore[assignment]  # the stub says drjit Float; a float converts
                 res[i] = bool(self.scene.ray_test(ray))
         else:
             ray = _rays(mi, dr, o, d)
@@ -504,7 +505,7 @@ def op_whitted(job: dict, jobdir: Path, arrays: dict) -> tuple[dict, dict]:
     while len(gen["o"]):
         generations += 1
         rays += len(gen["o"])
-        nxt = {k: [] for k in gen}
+        nxt: dict[str, list] = {k: [] for k in gen}
         h = geo.intersect(gen["o"], gen["d"])
         hit = h["shape"] >= 0
         np.add.at(img, gen["pix"][~hit], gen["mult"][~hit, None] * background)

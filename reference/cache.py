@@ -97,7 +97,7 @@ def max_size() -> int | None:
         raise UsageError(f"RAYCHECK_CACHE_MAX_SIZE: {e}") from None
 
 
-def _fmt_size(n: int) -> str:
+def _fmt_size(n: float) -> str:
     for unit in ("B", "KiB", "MiB", "GiB"):
         if n < 1024 or unit == "GiB":
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
@@ -161,7 +161,8 @@ def _write(path: Path, result: dict, meta: dict) -> None:
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=_SUFFIX, dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays, **{META: np.array(json.dumps(full, sort_keys=True, default=str))})
+            # numpy's stub reads a ** mapping as possibly holding its bool keyword allow_pickle.
+            np.savez(f, **arrays, **{META: np.array(json.dumps(full, sort_keys=True, default=str))})  # type: ignore[arg-type]
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -258,7 +259,7 @@ class CacheInfo:
 
 
 def _entries(root: Path) -> list[tuple[Path, os.stat_result]]:
-    out = []
+    out: list[tuple[Path, os.stat_result]] = []
     try:
         it = list(os.scandir(root))
     except FileNotFoundError:

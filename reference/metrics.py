@@ -29,6 +29,7 @@ The image metrics (shading, idiff, Delta E 2000, FLIP, report images) live in
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from scipy import ndimage
@@ -81,7 +82,7 @@ __all__ = [
 # 1. boundary band
 # ---------------------------------------------------------------------------
 
-def boundary_band(ids, *, width=1):
+def boundary_band(ids: np.ndarray, *, width: int = 1) -> np.ndarray:
     """Pixels within ``width`` pixels of an id change.
 
     A pixel ``p`` is in the band when some pixel ``q`` with a different id
@@ -154,7 +155,8 @@ def _angle(a, b):
     return np.arctan2(cross, dot)
 
 
-def hit_metrics(ref, test, *, scene_size=1.0, band_width=1):
+def hit_metrics(ref: dict[str, Any], test: dict[str, Any], *, scene_size: float = 1.0,
+                band_width: int = 1) -> dict[str, Any]:
     """Compare the geometry AOVs of two renders.
 
     The pixels are split into the boundary ``band`` (``boundary_band`` of the
@@ -281,7 +283,8 @@ def hit_metrics(ref, test, *, scene_size=1.0, band_width=1):
 # 3. shadows
 # ---------------------------------------------------------------------------
 
-def shadow_metrics(lit_ref, lit_test, *, hit_mask, threshold=0.5):
+def shadow_metrics(lit_ref: np.ndarray, lit_test: np.ndarray, *, hit_mask: np.ndarray,
+                   threshold: float = 0.5) -> dict[str, Any]:
     """Compare one light's shadow masks.
 
     Each mask is binarised as ``lit = value >= threshold``; only pixels in
@@ -345,7 +348,7 @@ def _boundary(mask):
     return mask & ~ndimage.binary_erosion(mask, border_value=0)
 
 
-def silhouette_metrics(mask_ref, mask_test):
+def silhouette_metrics(mask_ref: np.ndarray, mask_test: np.ndarray) -> dict[str, Any]:
     """Compare two silhouettes (object coverage masks).
 
     Parameters
@@ -409,7 +412,8 @@ def _intervals(x, name):
     return a[order]
 
 
-def tlist_agreement(intervals_ref, intervals_test, *, rtol=1e-9, atol=0.0):
+def tlist_agreement(intervals_ref: Any, intervals_test: Any, *, rtol: float = 1e-9,
+                    atol: float = 0.0) -> dict[str, Any]:
     """Compare per-ray lists of (entry, exit) intervals.
 
     Each ray's intervals are sorted by entry (then exit) t before they are

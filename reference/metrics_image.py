@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from typing import Any
 
 import numpy as np
 
@@ -31,7 +32,8 @@ def _psnr(rmse, data_range):
     return float(min(PSNR_CAP_DB, 20.0 * math.log10(data_range / rmse)))
 
 
-def shading_metrics(ref, test, *, threshold=2 / 65535, data_range=1.0):
+def shading_metrics(ref: np.ndarray, test: np.ndarray, *, threshold: float = 2 / 65535,
+                    data_range: float = 1.0) -> dict[str, Any]:
     """Pixel differences between two linear RGB images.
 
     Parameters

@@ -246,7 +246,8 @@ def select_variant(*, llvm_path: str | None = None, refresh: bool = False,
     if not refresh and key in _VARIANTS:
         return _VARIANTS[key]
     env = _worker_env(llvm_path)
-    reasons = []
+    reasons: list[str] = []
+    why: str | None  # a probe's reason; None: no remembered probe
     if forced not in (None, "", SCALAR_VARIANT):
         ok, why = _probe(forced, env, timeout)
         if not ok:
@@ -267,7 +268,7 @@ def select_variant(*, llvm_path: str | None = None, refresh: bool = False,
                     decision = (LLVM_VARIANT, f"{why} at {llvm_path}")
                     _VARIANTS[key] = decision
                     return decision
-                reasons.append(why)
+                reasons.append(why)  # type: ignore[arg-type]  # a failed probe says why
             else:
                 reasons.append("no libLLVM found (apt-get install libllvm19)")
         ok, why = _probe(SCALAR_VARIANT, env, timeout)

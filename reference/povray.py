@@ -631,7 +631,7 @@ def tlist_intervals(t: np.ndarray, entering: np.ndarray, count: np.ndarray) -> l
     """
     out = []
     for ti, ei, c in zip(t, entering, count):
-        iv = []
+        iv: list[tuple[float, float]] = []
         start = None
         for j in range(int(c)):
             if ei[j]:

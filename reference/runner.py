@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -29,7 +30,7 @@ def oracle_frame(scene, renderer: str, *, no_cache: bool = False) -> dict:
         z = np.where(hit, np.asarray(res["t"]) * np.linalg.norm(d, axis=1), np.inf)
         frame = {"Z": z.reshape(shape), "id": np.where(hit, res["object"], -1).reshape(shape)}
         P, N = np.asarray(res["P"]), np.asarray(res["N"])
-        occ_fn = povray.shadow_oracle
+        occ_fn: Callable[..., np.ndarray] = povray.shadow_oracle
     elif renderer == "mitsuba":
         from raycheck.reference import mitsuba
 
@@ -77,9 +78,9 @@ def reference_frame(scene, *, renderer: str, oracle: bool = False, samples: int 
 
         if samples < 1:
             raise UsageError("samples must be at least 1")
-        r = mitsuba.render_direct(scene, spp=samples * samples, no_cache=no_cache)
-        frame = dict(r.frame)
-        info.update(version=r.version, variant=r.variant, note="direct light and ambient only")
+        mr = mitsuba.render_direct(scene, spp=samples * samples, no_cache=no_cache)
+        frame = dict(mr.frame)
+        info.update(version=mr.version, variant=mr.variant, note="direct light and ambient only")
     else:
         raise UsageError(f"unknown renderer {renderer!r}; use povray or mitsuba")
     info["wall_time"] = time.perf_counter() - t0

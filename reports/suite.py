@@ -59,7 +59,7 @@ def run_scene(path: Path, options: SuiteOptions, *, tracer: Callable | None = No
     from raycheck.reports.gates import validate_suite_block
     from raycheck.tracer import load_scene
 
-    validate_suite_block(load_scene(path), path)
+    validate_suite_block(load_scene(path), str(path))
     return _run_task(SceneTask(str(path), options, tracer=tracer, caps=caps)).as_dict()
 
 

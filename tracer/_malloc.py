@@ -36,7 +36,7 @@ _RENDER_TRIM = 1 << 30
 
 _lock = threading.Lock()
 _depth = [0]
-_libc = []
+_libc: list = []  # [malloc_trim, the libc handle], filled on first use
 
 
 def _mallopt():

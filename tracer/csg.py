@@ -17,6 +17,7 @@ that short are closed, so tangent contacts never open or split an interval.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +26,7 @@ __all__ = ["TList", "combine", "combine_all", "first_hit", "OPS"]
 
 INF = np.inf
 
-OPS = {
+OPS: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {
     "union": np.logical_or,
     "intersection": np.logical_and,
     "difference": lambda a, b: a & ~b,

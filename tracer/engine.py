@@ -26,6 +26,7 @@ from . import transforms as tf
 from .bvh import Bvh, build_bvh
 from .csg import TList, combine_all, first_hit
 from .errors import RenderError, UsageError
+from .hits import Hits  # re-exported: its home is tracer.hits, below the kernels
 from .scene import Node, Scene
 from .shapes import Shape, make_shape
 
@@ -45,30 +46,6 @@ def default_backend() -> str:
 INF = np.inf
 MATERIAL_FIELDS = ("ambient", "diffuse", "specular", "shininess", "reflect", "transmit", "ior")
 FLOAT32_MAX_CONDITION = 1e6  # ~ 1 / (16 eps32): beyond it float32 object-space rays carry no correct digit
-
-
-@dataclass
-class Hits:
-    """Nearest hits of a batch of rays (structure of arrays).
-
-    Attributes
-    ----------
-    t : (n,) float, inf on a miss
-    obj : (n,) int, top-level object index, -1 on a miss
-    leaf : (n,) int, leaf primitive index, -1 on a miss
-    part : (n,) int, surface part of that leaf, -1 on a miss
-    sign : (n,) int8, +1 or -1 (a CSG-subtracted surface faces the other way)
-    """
-
-    t: np.ndarray
-    obj: np.ndarray
-    leaf: np.ndarray
-    part: np.ndarray
-    sign: np.ndarray
-
-    @property
-    def hit(self) -> np.ndarray:
-        return self.obj >= 0
 
 
 @dataclass
@@ -97,7 +74,7 @@ class ObjectStats:
         if self.t_extent == 0 and self.t_primitive == 0 and self.primitive_tests:
             # Counted by the compiled kernels, which do not time single tests: no T, no m
             # (raycheck render --extents-report times them on the numpy path).
-            m = predicted = None
+            m = predicted = None  # type: ignore[assignment]  # reported as null: not timed
         return {"N": self.rays, "f": f, "m": m, "predicted_speedup": predicted, "extent_hits": self.extent_hits,
                 "t_extent_s": self.t_extent, "t_primitive_s": self.t_primitive,
                 "primitive_tests": self.primitive_tests}
@@ -514,7 +491,7 @@ def _build_bvh(objs: list) -> _ObjectBvh | None:
     lo = np.array([o.lo for o in objs], float).reshape(-1, 3)
     hi = np.array([o.hi for o in objs], float).reshape(-1, 3)
     lo, hi = _pad(lo, hi, objs[0].lo.dtype)
-    return _ObjectBvh(build_bvh(lo, hi), list(objs))
+    return _ObjectBvh(build_bvh(lo, hi), list(objs))  # type: ignore[arg-type]  # objs is not empty: a tree
 
 
 class _Query:

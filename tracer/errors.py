@@ -95,7 +95,7 @@ class TracerFailed(RaycheckError):
 
     exit_status = 1
 
-    def __init__(self, message: str, *, stderr: str = "", argv: list | None = None, returncode: int | None = None):
+    def __init__(self, message: str, *, stderr: str = "", argv: list[str] | None = None, returncode: int | None = None):
         super().__init__(message)
         self.stderr = stderr
         self.argv = list(argv or [])

@@ -68,7 +68,7 @@ def frame_channels(scene, aovs=None) -> int:
     if aovs is None:
         return 3
     names = [a.strip() for a in aovs.split(",")] if isinstance(aovs, str) else list(aovs)
-    chosen = set()
+    chosen: set[str] = set()
     for a in names:
         if a == "all":
             chosen.update(groups)

@@ -101,7 +101,8 @@ def _index(tok, n_verts: int) -> int:
 
 
 def _read_obj(data: bytes):
-    verts, polys = [], []
+    verts: list = []
+    polys: list = []
     face_limit = LIMITS["face_vertices"]
     for lineno, raw in enumerate(data.split(b"\n"), 1):
         # At most face_limit + 1 fields are split off: a 30 M-index polygon is refused
@@ -180,14 +181,14 @@ def _read_ply(data: bytes):
         if count and not props:
             raise ValueError(f"the PLY element {name!r} declares {count} rows but no properties")
         if fmt == "ascii":
-            row = 2 * len(props)  # a token and a separator each
+            row_bytes = 2 * len(props)  # a token and a separator each
         else:
-            row = sum(np.dtype(p[2]).itemsize if p[1] == "list" else np.dtype(p[1]).itemsize for p in props)
-        need += count * row
+            row_bytes = sum(np.dtype(p[2]).itemsize if p[1] == "list" else np.dtype(p[1]).itemsize for p in props)
+        need += count * row_bytes
     if need > len(body):
         raise ValueError(f"the PLY header declares {', '.join(f'{c} {n}' for n, c, _ in elements)}, which need at "
                          f"least {need} bytes; the file has {len(body)} after the header")
-    verts = None
+    verts: np.ndarray | None = None
     polys: list[list[int]] = []
     if fmt == "ascii":
         tokens = body.decode("ascii").split()
@@ -195,7 +196,7 @@ def _read_ply(data: bytes):
         for name, count, props in elements:
             rows = []
             for _ in range(count):
-                row = []
+                row: list = []
                 for pname, ptype, ctype, itype in props:
                     if ptype == "list":
                         n = _check_count("face vertices", int(tokens[pos]))
@@ -237,7 +238,7 @@ def _read_ply(data: bytes):
                     else:
                         pos += np.dtype(ptype).itemsize
                 if name == "face":
-                    polys.append(row_list)
+                    polys.append(row_list)  # type: ignore[arg-type]  # None only for a face without a list property
     if verts is None:
         raise ValueError("the PLY file has no vertex element with x, y, z")
     return verts, _fan(polys)

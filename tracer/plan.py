@@ -89,7 +89,7 @@ def make_plan(scene: Scene, *, aovs: tuple[str, ...] = (), full: bool = False) -
     """
     objs = scene.objects
     leaves = scene.leaves()
-    mats = [l.material for l in leaves]
+    mats = [l.material for l in leaves if l.material is not None]  # every leaf has one (the builder's default)
     lit_terms = any(m.diffuse > 0 or m.specular > 0 for m in mats)
     blockable = len(objs) > 1 or any(_can_self_shadow(o) for o in objs)
     runs: list[tuple[str, str]] = []

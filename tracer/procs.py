@@ -176,7 +176,7 @@ def _alive(pid: int, start: str | None) -> bool:
 
 def _direct_children(pid: int) -> list[int]:
     """Pids whose parent is ``pid`` (a /proc walk; empty where /proc is missing)."""
-    out = []
+    out: list[int] = []
     try:
         names = os.listdir("/proc")
     except OSError:
@@ -448,7 +448,8 @@ def run(argv, *, timeout: float | None, limits: ChildLimits | None = None, input
         except subprocess.TimeoutExpired:
             kill_group(proc.pid)
             out, err = proc.communicate()
-            raise subprocess.TimeoutExpired(proc.args, timeout, output=out, stderr=err) from None
+            # Only a given timeout expires, so it is a float here.
+            raise subprocess.TimeoutExpired(proc.args, timeout, output=out, stderr=err) from None  # type: ignore[arg-type]
         # The leader is done; anything it left in its group goes now.
         kill_group(proc.pid)
         return subprocess.CompletedProcess(argv, proc.returncode, out, err)
@@ -548,7 +549,7 @@ def sweep_stale_run_folders(root: str | os.PathLike | None = None) -> list[str]:
     considered; a live owner (same pid and start time) keeps its folder.
     """
     base = Path(root or tempfile.gettempdir())
-    removed = []
+    removed: list[str] = []
     ns = _pid_ns()
     try:
         entries = list(base.iterdir())

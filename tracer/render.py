@@ -77,7 +77,7 @@ def _parse_aovs(aovs) -> tuple[str, ...]:
         return ()
     if isinstance(aovs, str):
         aovs = [a.strip() for a in aovs.split(",") if a.strip()]
-    out = []
+    out: list[str] = []
     for a in aovs:
         if a == "all":
             out.extend(AOV_GROUPS)
@@ -365,6 +365,7 @@ class _TileJob:
 
 def _aovs(n_pix, info: PrimaryInfo, eng: Engine, d_world) -> dict:
     h = info.hits
+    assert h is not None  # the primary pass has filled it in
     hit = h.obj >= 0
     shape = (n_pix,)
     dl = np.sqrt(np.einsum("ij,ij->i", d_world, d_world))

@@ -210,7 +210,7 @@ def json_safe(obj: Any) -> Any:
     try:
         import numpy as np
     except ImportError:  # pragma: no cover
-        np = None
+        np = None  # type: ignore[assignment]  # safeio stays importable without numpy
     if np is not None:
         if isinstance(obj, np.ndarray):
             obj = obj.tolist()

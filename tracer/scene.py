@@ -95,7 +95,7 @@ class Camera:
         nc, nr = self.resolution
         uc = self.half_width * (2.0 * cols / nc - 1.0)
         vr = self.half_height * (1.0 - 2.0 * rows / nr)
-        return uc[:, None] * u + vr[:, None] * v - self.distance * n
+        return np.asarray(uc[:, None] * u + vr[:, None] * v - self.distance * n)
 
 
 @dataclass(frozen=True)
@@ -150,7 +150,7 @@ class Node:
     parent_from_object: np.ndarray
     world_from_object: np.ndarray
     material: Material | None
-    params: dict = field(default_factory=dict)
+    params: dict[str, Any] = field(default_factory=dict)
     children: list[Node] = field(default_factory=list)
     path: str = ""
     leaf_index: int = -1
@@ -185,7 +185,7 @@ class Scene:
     materials: dict[str, Material]
     objects: list[Node]
     source: str = "<dict>"
-    suite: dict = field(default_factory=dict)
+    suite: dict[str, Any] = field(default_factory=dict)
 
     def leaves(self) -> list[Node]:
         return [leaf for o in self.objects for leaf in o.leaves()]
@@ -221,15 +221,16 @@ class _Resolver(yaml.resolver.Resolver):
     libyaml does the parsing.
     """
 
-    def resolve(self, kind, value, implicit):
+    def resolve(self, kind: type[yaml.Node], value: Any, implicit: tuple[bool, bool]) -> str:
         if kind is yaml.ScalarNode and implicit[0] and not self.yaml_path_resolvers:
-            cache = self.__dict__.setdefault("_tag_cache", {})
+            cache: dict[tuple[Any, bool], str] = self.__dict__.setdefault("_tag_cache", {})
             key = (value, implicit[1])
             tag = cache.get(key)
             if tag is None:
-                tag = cache[key] = super().resolve(kind, value, implicit)
+                tag = cache[key] = super().resolve(kind, value, implicit)  # type: ignore[no-untyped-call]  # (stub)
             return tag
-        return super().resolve(kind, value, implicit)
+        resolved: str = super().resolve(kind, value, implicit)  # type: ignore[no-untyped-call]  # (stub)
+        return resolved
 
 
 _Resolver.yaml_implicit_resolvers = {
@@ -245,7 +246,7 @@ class _Constructor(yaml.constructor.SafeConstructor):
     """The safe constructor, plus: duplicate keys are errors, and a value that does not
     fit its tag (`!!int 1.5`, a 5,000-digit integer) is a marked error, not a ValueError."""
 
-    def construct_object(self, node, deep=False):
+    def construct_object(self, node: yaml.Node, deep: bool = False) -> Any:
         try:
             return super().construct_object(node, deep=deep)
         except (ValueError, OverflowError, TypeError) as e:
@@ -253,7 +254,7 @@ class _Constructor(yaml.constructor.SafeConstructor):
                 None, None, f"cannot read {node.value!r} as {node.tag.rsplit(':', 1)[-1]} ({e})",
                 node.start_mark) from None
 
-    def construct_yaml_int(self, node):
+    def construct_yaml_int(self, node: yaml.ScalarNode) -> int:
         value = self.construct_scalar(node).replace("_", "")
         if node.tag == _INT_TAG and _INT_RE.match(value):
             sign = -1 if value.startswith("-") else 1
@@ -262,10 +263,10 @@ class _Constructor(yaml.constructor.SafeConstructor):
             return sign * int(body[2:] if base != 10 else body, base)
         return super().construct_yaml_int(node)
 
-    def construct_mapping(self, node, deep=False):
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
         # Explicit keys only: keys that a merge (<<) brings in may be overridden.
         if isinstance(node, yaml.MappingNode):
-            seen: dict = {}
+            seen: dict[Any, str] = {}
             for key_node, _ in node.value:
                 if key_node.tag == "tag:yaml.org,2002:merge" or not isinstance(key_node, yaml.ScalarNode):
                     continue
@@ -277,11 +278,11 @@ class _Constructor(yaml.constructor.SafeConstructor):
         return super().construct_mapping(node, deep=deep)
 
 
-_Constructor.add_constructor(_INT_TAG, _Constructor.construct_yaml_int)
+_Constructor.add_constructor(_INT_TAG, _Constructor.construct_yaml_int)  # type: ignore[type-var]  # types-PyYAML's bound wants a BaseConstructor subclass it cannot see through
 
 
 class _DuplicateKey(Exception):
-    def __init__(self, key, line: int, first_line: str):
+    def __init__(self, key: Any, line: int, first_line: str) -> None:
         super().__init__(key)
         self.key, self.line, self.first_line = key, line, first_line
 
@@ -290,7 +291,7 @@ class _PyLoader(yaml.reader.Reader, yaml.scanner.Scanner, yaml.parser.Parser, ya
                 _Constructor, _Resolver):
     """The pure-Python loader (where PyYAML was built without libyaml)."""
 
-    def __init__(self, stream):
+    def __init__(self, stream: str) -> None:
         yaml.reader.Reader.__init__(self, stream)
         yaml.scanner.Scanner.__init__(self)
         yaml.parser.Parser.__init__(self)
@@ -303,15 +304,15 @@ try:  # libyaml's C parser and composer; resolution and construction stay ours (
     from yaml._yaml import CParser as _CParser
 
     class _CLoader(_CParser, _Constructor, _Resolver):
-        def __init__(self, stream):
+        def __init__(self, stream: str) -> None:
             _CParser.__init__(self, stream)
             _Constructor.__init__(self)
             _Resolver.__init__(self)
 except ImportError:  # pragma: no cover - PyYAML built without libyaml
-    _CLoader = None
+    _CLoader = None  # type: ignore[misc, assignment]  # None marks libyaml's absence
 
 
-def _check_nodes(root, file: str) -> None:
+def _check_nodes(root: yaml.Node, file: str) -> None:
     """Refuse an alias bomb, a recursive alias or too deep a document before construction.
 
     Aliases share nodes, so expanded sizes are computed once per node (iteratively:
@@ -361,7 +362,7 @@ _STR_TAG = "tag:yaml.org,2002:str"
 _MERGE_TAG = "tag:yaml.org,2002:merge"
 
 
-def _construct(loader, root, *, merges: bool = True):
+def _construct(loader: Any, root: yaml.Node, *, merges: bool = True) -> Any:
     """The document of ``root``: plain lists, dicts and scalars built in one iterative pass.
 
     PyYAML's constructor spends most of a large scene's load time in its generic
@@ -402,8 +403,8 @@ def _construct(loader, root, *, merges: bool = True):
         if node.tag == _SEQ_TAG:
             memo[key] = [memo[id(c)] for c in node.value]
             continue
-        out: dict = {}
-        first: dict = {}
+        out: dict[Any, Any] = {}
+        first: dict[Any, str] = {}
         for kn, vn in node.value:
             k = memo[id(kn)]
             try:
@@ -418,7 +419,7 @@ def _construct(loader, root, *, merges: bool = True):
     return memo[id(root)]
 
 
-def _scalar(loader, node):
+def _scalar(loader: Any, node: yaml.ScalarNode) -> Any:
     try:
         if node.tag == _INT_TAG:
             return loader.construct_yaml_int(node)
@@ -429,8 +430,8 @@ def _scalar(loader, node):
             node.start_mark) from None
 
 
-def _json_pairs(pairs):
-    seen = {}
+def _json_pairs(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    seen: dict[str, Any] = {}
     for k, v in pairs:
         if k in seen:
             raise _DuplicateKey(k, 0, "")
@@ -455,7 +456,7 @@ def _parse_text(text: str, file: str, *, is_json: bool) -> Any:
     # libyaml refuses nesting past its own depth limit (1000) before composing, so
     # deep documents cannot exhaust the C stack; the pure-Python loader raises
     # RecursionError there instead (caught below).
-    loader = (_CLoader or _PyLoader)(text)
+    loader = (_CLoader or _PyLoader)(text)  # type: ignore[truthy-function]  # _CLoader is None without libyaml
     try:
         node = loader.get_single_node()
         if node is None:
@@ -480,7 +481,7 @@ def _parse_text(text: str, file: str, *, is_json: bool) -> Any:
         loader.dispose()
 
 
-def load_scene(path: str | os.PathLike) -> Scene:
+def load_scene(path: str | os.PathLike[str]) -> Scene:
     """Load, validate and build a scene from a YAML or JSON file.
 
     The file is read through :func:`tracer.safeio.read_bytes`: a regular file of at
@@ -514,7 +515,7 @@ def load_scene(path: str | os.PathLike) -> Scene:
 
 
 
-def scene_from_dict(doc: Any, *, file: str = "<dict>", base_dir: str | os.PathLike | None = None) -> Scene:
+def scene_from_dict(doc: Any, *, file: str = "<dict>", base_dir: str | os.PathLike[str] | None = None) -> Scene:
     """Build a scene from an already parsed document (same rules as files).
 
     Checks, in order: nesting depth, the format (tracer.spec), the geometry that
@@ -526,7 +527,7 @@ def scene_from_dict(doc: Any, *, file: str = "<dict>", base_dir: str | os.PathLi
         return _scene_from_dict(doc, file=file, base_dir=base_dir)
 
 
-def _scene_from_dict(doc: Any, *, file: str, base_dir) -> Scene:
+def _scene_from_dict(doc: Any, *, file: str, base_dir: str | os.PathLike[str] | None) -> Scene:
     check_document(doc, file=file)
     d = validate_document(doc, file=file)
     base = Path(os.path.realpath(base_dir)) if base_dir is not None else None
@@ -547,7 +548,7 @@ def _scene_from_dict(doc: Any, *, file: str, base_dir) -> Scene:
     return scene
 
 
-def _build_camera(c: dict, file: str) -> Camera:
+def _build_camera(c: dict[str, Any], file: str) -> Camera:
     eye = np.asarray(c["eye"])
     view = eye - np.asarray(c["look_at"])
     with np.errstate(all="ignore"):
@@ -599,7 +600,7 @@ def _conditioning(m: np.ndarray) -> tuple[float, float]:
         sv = sorted((math.sqrt(n0), math.sqrt(n1), math.sqrt(n2)), reverse=True)
     else:
         try:
-            sv = np.linalg.svd(m[:3, :3], compute_uv=False)
+            sv = np.linalg.svd(m[:3, :3], compute_uv=False)  # type: ignore[assignment]  # sv is indexed only
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             return math.inf, math.inf
     smax, smin = float(sv[0]), float(sv[-1])
@@ -619,7 +620,7 @@ class _Builder:
     def fail(self, path: str, expected: str) -> SceneError:
         return SceneError(self.file, path, expected)
 
-    def matrix(self, steps: list[dict], path: str) -> np.ndarray:
+    def matrix(self, steps: list[dict[str, Any]], path: str) -> np.ndarray:
         mats = []
         for i, step in enumerate(steps):
             sub = f"{path}.transform[{i}]"
@@ -651,7 +652,7 @@ class _Builder:
             raise self.fail(f"{path}.material", f"undefined material {name!r}{extra}")
         return self.materials[name]
 
-    def node(self, o: dict, path: str, world_from_parent: np.ndarray, inherited: Material | None,
+    def node(self, o: dict[str, Any], path: str, world_from_parent: np.ndarray, inherited: Material | None,
              depth: int) -> Node:
         if depth > LIMITS["csg_depth"]:
             raise self.fail(path, f"CSG nested deeper than {LIMITS['csg_depth']} levels")
@@ -677,7 +678,7 @@ class _Builder:
                     raise self.fail(f"{child.path}.open", "expected false: an open cylinder is not a solid and "
                                                           "cannot be a CSG operand")
             return Node(shape, name, m, world, mat, {}, children, path)
-        params: dict = {}
+        params: dict[str, Any] = {}
         if shape == "tapered_cylinder":
             params = {"s": o["s"], "open": o["open"]}
         elif shape == "torus":
@@ -689,7 +690,7 @@ class _Builder:
             params = self.mesh(o, path)
         return Node(shape, name, m, world, mat or DEFAULT_MATERIAL, params, [], path)
 
-    def mesh(self, o: dict, path: str) -> dict:
+    def mesh(self, o: dict[str, Any], path: str) -> dict[str, Any]:
         from .meshio import read_mesh
 
         inline = o["vertices"] is not None or o["faces"] is not None

@@ -42,13 +42,12 @@ from .engine import Engine, Hits
 from .errors import RenderError
 from .offsets import feeler_t_max, offset_distance, spawn_ray
 from .plan import Plan
-from .spec import LIMITS
+from .spec import LIMITS, MAX_CONTINUATIONS
 
 __all__ = ["Integrator", "PrimaryInfo", "refract"]
 
 NL_MIN = 1e-10  # POV-Ray's EPSILON for the N.L test
 MAX_SHADOW_CROSSINGS = 64  # filtered shadows: surfaces a feeler may cross
-MAX_CONTINUATIONS = 64  # ior = 1 pass-throughs along one path
 
 
 def refract(d: np.ndarray, n: np.ndarray, eta) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -120,7 +119,7 @@ class Integrator:
         self.transparent_shadows = rs.transparent_shadows
         self.lights = [(engine.to_local(np.asarray(l.position)[None])[0], np.asarray(l.color, float),
                         l.falloff == "inverse_square") for l in self.scene.lights]
-        self.rays = Counter()
+        self.rays: Counter[str] = Counter()
         self.adc_bailout = float(getattr(rs, "adc_bailout", 1 / 255))
         # Work and time limits of one render (LIMITS): counted over this
         # integrator's life, which ``rays`` (cleared per chunk) is not.
@@ -236,7 +235,7 @@ class Integrator:
         C = mat[:, 0:3]
         ka, kd, ks, shin, kr, kt, ior = (mat[:, 3 + i] for i in range(7))
         alpha = 1.0 - kt
-        locals_ = [] if record is not None else None
+        locals_: list | None = [] if record is not None else None
         # Stages 3 and 4 (ambient, then each light through its feeler): the numpy
         # reference below, or the same formulas compiled (tracer/kernels/shade.py).
         local = self._local_compiled if self._compiled_local(record) else self._local

@@ -31,7 +31,8 @@ __all__ = [
 # machine; raise them here (and only here) if a real scene needs more. Every one
 # is checked before anything of that size is allocated (tracer/limits.py,
 # tracer/meshio.py), and docs/scene-format.md lists them with LIMIT_DOCS.
-LIMITS = {
+# Typed Any: the counts are ints, `magnitude` and `condition_number` floats; each caller knows which.
+LIMITS: dict[str, Any] = {
     "scene_file_bytes": 8 * 1024 * 1024,
     "mesh_file_bytes": 256 * 1024 * 1024,
     "yaml_nodes": 200_000,
@@ -61,6 +62,9 @@ LIMITS = {
     "light_tree_nodes": 2**16,
     "trace_work": 2**36,
 }
+
+# ior = 1 pass-throughs along one path (tracer/shading.py and its compiled twin, tracer/kernels/tree.py).
+MAX_CONTINUATIONS = 64
 
 LIMIT_DOCS = {
     "scene_file_bytes": "Bytes of a scene file (read at most this plus one).",

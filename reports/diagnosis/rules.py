@@ -159,6 +159,8 @@ def rule_normals_inverse(scene, ours, refs, failed) -> str | None:
     if ref is None or n_a is None or hit is None:
         return None
     n_b = _vec(ref, "N")
+    if n_b is None:
+        return None
     same = hit & (np.asarray(ref["id"]) == np.asarray(ours["id"]))
     cos = np.einsum("...i,...i", n_a, n_b)
     bad = same & (cos < np.cos(1e-3))
@@ -258,8 +260,8 @@ def rule_grazing_offset(scene, ours, refs, failed) -> str | None:
     return None
 
 
-def _ambient_map(scene, ids: np.ndarray) -> np.ndarray | None:
-    """(rows, cols, 3) alpha*C*ka*ambient_light per pixel, or None where an object's leaves differ."""
+def _ambient_map(scene, ids: np.ndarray) -> np.ndarray:
+    """(rows, cols, 3) alpha*C*ka*ambient_light per pixel; NaN where an object's leaves' materials differ."""
     table = np.zeros((len(scene.objects) + 1, 3))
     for j, ob in enumerate(scene.objects):
         mats = {id(l.material): l.material for l in ob.leaves()}
@@ -278,6 +280,7 @@ def rule_ambient_missing(scene, ours, refs, failed) -> str | None:
     if ref is None or a is None or hit is None:
         return None
     b = _rgb(ref)
+    assert b is not None  # _first_ref chose a frame with R, G and B
     amb = _ambient_map(scene, np.asarray(ours["id"]))
     # Opaque, non-mirror objects only: their colour is their own local light.
     plain = np.array([all(l.material.reflect == 0 and l.material.transmit == 0 for l in ob.leaves())

@@ -10,8 +10,13 @@ reference names there are bad input (``validate_suite_block``).
 from __future__ import annotations
 
 import difflib
+from collections.abc import Iterable
+from typing import TYPE_CHECKING, Any
 
 from raycheck.tracer.errors import SceneError
+
+if TYPE_CHECKING:
+    from raycheck.tracer.scene import Scene
 
 from .base import PRECISIONS, STATUSES, Gate, GateInputs, GateResult, gate_message, judge, threshold
 from .csg import CSG, CSG_MIN_IOU, CSG_TLISTS
@@ -34,9 +39,9 @@ DEFAULTS = {**{n: dict(g.thresholds) for n, g in REGISTRY.items() if n != "shadi
             "shading": {k: v for k, v in SHADING_TOLERANCE.items()}, "shading_outliers": dict(SHADING.thresholds)}
 
 
-def missing_aovs(gate: Gate, frame: dict, n_lights: int) -> list[str]:
+def missing_aovs(gate: Gate, frame: dict[str, Any], n_lights: int) -> list[str]:
     """The channels ``gate`` reads that ``frame`` lacks (``lit`` means ``lit.0 .. lit.{n_lights-1}``)."""
-    out = []
+    out: list[str] = []
     for a in gate.aovs:
         if a == "lit":
             out += [f"lit.{k}" for k in range(n_lights) if f"lit.{k}" not in frame]
@@ -47,12 +52,12 @@ def missing_aovs(gate: Gate, frame: dict, n_lights: int) -> list[str]:
     return out
 
 
-def _close(word, options) -> str:
+def _close(word: object, options: Iterable[str]) -> str:
     m = difflib.get_close_matches(str(word), list(options), n=1, cutoff=0.5)
     return f" (did you mean {m[0]!r}?)" if m else ""
 
 
-def validate_suite_block(scene, file) -> None:
+def validate_suite_block(scene: Scene, file: str) -> None:
     """Raise SceneError (exit 2) for unknown gate or reference names in the scene's ``suite:`` block."""
     suite = getattr(scene, "suite", None) or {}
     refs = suite.get("references")

@@ -11,10 +11,14 @@ gates a scene needs; the compare stage evaluates exactly those.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-__all__ = ["GateResult", "Gate", "GateInputs", "threshold", "STATUSES", "PRECISIONS", "judge"]
+if TYPE_CHECKING:  # annotations only: importing the gates does not load the tracer package
+    from raycheck.tracer.scene import Scene
+
+__all__ = ["GateResult", "Gate", "GateInputs", "Comparison", "threshold", "STATUSES", "PRECISIONS", "judge"]
 
 # pass / fail: the gate ran; incomplete: it was needed but could not run (or
 # compared too little); not_supported: the tracer declares it lacks what the
@@ -40,12 +44,12 @@ class GateResult:
     value: float | None = None
     threshold: float | None = None
     why: str = ""
-    details: dict = field(default_factory=dict)
+    details: dict[str, Any] = field(default_factory=dict)
     op: str = "<="
     allowance: str = ""
     pixels: int | None = None
     min_pixels: int | None = None
-    worst_pixels: list = field(default_factory=list)  # [[row, col], ...], worst first
+    worst_pixels: list[list[int]] = field(default_factory=list)  # [[row, col], ...], worst first
     repro: str = ""  # a command that explains the worst pixel (raycheck probe SCENE --pixel R C)
     unit: str = "pixels"  # what ``pixels`` counts (``rays`` for the t-list gate)
 
@@ -57,7 +61,7 @@ class GateResult:
         """One line: the gate, its value against its threshold (same metric), the allowance and why."""
         return gate_message(self.as_dict())
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
         for k in ("value", "threshold"):
             if d[k] is not None:
@@ -65,7 +69,7 @@ class GateResult:
         return d
 
 
-def _g(x) -> str:
+def _g(x: Any) -> str:
     if x is None:
         return "-"
     try:
@@ -77,7 +81,7 @@ def _g(x) -> str:
     return f"{x:.3g}"
 
 
-def gate_message(g: dict) -> str:
+def gate_message(g: dict[str, Any]) -> str:
     """The one-line message of a gate record (a ``GateResult.as_dict()``); shared by every output."""
     name = str(g.get("name") or "?")
     ref = g.get("reference")
@@ -106,7 +110,7 @@ def gate_message(g: dict) -> str:
     return " ".join(parts)
 
 
-def threshold(scene, gate: str, reference: str, defaults: dict) -> float:
+def threshold(scene: Scene, gate: str, reference: str, defaults: dict[str, float]) -> float:
     """The gate's threshold for this scene: the scene's ``suite.gates`` override or ``defaults[reference]``."""
     over = (getattr(scene, "suite", None) or {}).get("gates") or {}
     if gate in over and isinstance(over[gate], dict) and reference in over[gate]:
@@ -114,9 +118,33 @@ def threshold(scene, gate: str, reference: str, defaults: dict) -> float:
     return float(defaults[reference])
 
 
-def judge(name, ref, metric, value, thr, *, op="<=", **kw) -> GateResult:
+def judge(name: str, ref: str, metric: str, value: float, thr: float, *, op: str = "<=", **kw: Any) -> GateResult:
     ok = value >= thr if op == ">=" else value <= thr
     return GateResult(name, ref, "pass" if ok else "fail", metric, float(value), float(thr), op=op, **kw)
+
+
+@dataclass
+class Comparison:
+    """The pixel classification shared by every gate of one (tracer, reference) pair.
+
+    Arrays have shape (rows, cols); ``P_*``/``N_*`` (rows, cols, 3) or None when a channel is missing.
+    """
+
+    id_ours: np.ndarray
+    id_ref: np.ndarray
+    band: np.ndarray
+    interior: np.ndarray
+    same: np.ndarray          # interior, both hit, same object
+    P_ours: np.ndarray | None
+    P_ref: np.ndarray | None
+    N_ours: np.ndarray | None
+    N_ref: np.ndarray | None
+    Z_ours: np.ndarray | None
+    Z_ref: np.ndarray | None
+    scale: np.ndarray | float  # divisor of position errors (scene size, or Z/|cos| for float32 classes)
+    scale_label: str
+    allowed: np.ndarray | None  # extra allowed position error per pixel, world units
+    report: dict[str, Any]
 
 
 @dataclass
@@ -138,13 +166,18 @@ class GateInputs:
         Stage-specific data a gate needs (shadow verdicts, renders, t-lists).
     """
 
-    scene: object
+    scene: Scene
     reference: str
-    ours: dict
-    ref: dict
-    compare: object = None
+    ours: dict[str, Any]
+    ref: dict[str, Any]
+    compare: Comparison | None = None
     precision: str = "float64"
-    extra: dict = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def comparison(self) -> Comparison:
+        """``compare``, which the compare stage computes before any gate that reads it runs."""
+        assert self.compare is not None, "the compare stage sets compare before the geometry gates run"
+        return self.compare
 
 
 @dataclass(frozen=True)
@@ -171,20 +204,20 @@ class Gate:
     """
 
     name: str
-    references: tuple
-    aovs: tuple
+    references: tuple[str, ...]
+    aovs: tuple[str, ...]
     min_pixels: int
-    thresholds: dict
+    thresholds: dict[str, float]
     doc: str
-    float32: dict = field(default_factory=dict)
+    float32: dict[str, float] = field(default_factory=dict)
     op: str = "<="
     unit: str = "pixels"
 
-    def threshold(self, scene, reference: str, precision: str = "float64") -> float:
+    def threshold(self, scene: Scene, reference: str, precision: str = "float64") -> float:
         table = self.float32 if precision == "float32" and reference in self.float32 else self.thresholds
         return threshold(scene, self.name, reference, table)
 
-    def result(self, inp: GateInputs, metric: str, value: float, *, pixels: int, **kw) -> GateResult:
+    def result(self, inp: GateInputs, metric: str, value: float, *, pixels: int, **kw: Any) -> GateResult:
         """Judge ``value`` against this gate's threshold; INCOMPLETE under the minimum pixel count."""
         thr = self.threshold(inp.scene, inp.reference, inp.precision)
         g = judge(self.name, inp.reference, metric, value, thr, op=self.op, pixels=int(pixels),

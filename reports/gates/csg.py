@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from raycheck.reference import metrics
@@ -46,7 +48,7 @@ class _Csg(Gate):
         return g
 
 
-def _min_gap(intervals) -> float:
+def _min_gap(intervals: Any) -> float:
     ends = np.sort(np.ravel(np.asarray(intervals, float)))
     ends = ends[np.isfinite(ends)]
     gaps = np.diff(ends)

@@ -8,18 +8,21 @@ gated.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from raycheck.reference import metrics
 
-from .base import Gate, GateInputs, GateResult
+if TYPE_CHECKING:
+    from raycheck.tracer.scene import Scene
+
+from .base import Comparison, Gate, GateInputs, GateResult
 
 __all__ = ["Comparison", "compare_frames", "HITS", "OBJECTS", "POSITIONS", "DEPTH", "NORMALS", "worst_pixels"]
 
 
-def worst_pixels(err: np.ndarray, mask: np.ndarray, n: int = 3) -> list:
+def worst_pixels(err: np.ndarray, mask: np.ndarray, n: int = 3) -> list[list[int]]:
     """Up to ``n`` (row, col) pixels of ``mask`` with the largest ``err`` (shape (rows, cols)), worst first."""
     if not mask.any():
         return []
@@ -28,39 +31,16 @@ def worst_pixels(err: np.ndarray, mask: np.ndarray, n: int = 3) -> list:
     return [[int(i // err.shape[1]), int(i % err.shape[1])] for i in idx if np.isfinite(e[i])]
 
 
-def _vec(frame: dict, name: str):
+def _vec(frame: dict[str, Any], name: str) -> np.ndarray | None:
     keys = [f"{name}.{c}" for c in "XYZ"]
     if not all(k in frame for k in keys):
         return None
     return np.stack([np.asarray(frame[k], float) for k in keys], -1)
 
 
-@dataclass
-class Comparison:
-    """The pixel classification shared by every gate of one (tracer, reference) pair.
-
-    Arrays have shape (rows, cols); ``P_*``/``N_*`` (rows, cols, 3) or None when a channel is missing.
-    """
-
-    id_ours: np.ndarray
-    id_ref: np.ndarray
-    band: np.ndarray
-    interior: np.ndarray
-    same: np.ndarray          # interior, both hit, same object
-    P_ours: np.ndarray | None
-    P_ref: np.ndarray | None
-    N_ours: np.ndarray | None
-    N_ref: np.ndarray | None
-    Z_ours: np.ndarray | None
-    Z_ref: np.ndarray | None
-    scale: np.ndarray | float  # divisor of position errors (scene size, or Z/|cos| for float32 classes)
-    scale_label: str
-    allowed: np.ndarray | None  # extra allowed position error per pixel, world units
-    report: dict
-
-
-def compare_frames(scene, ours: dict, ref: dict, *, scene_size: float, relative_to: str = "scene",
-                   tolerance_map=None, ref_normals: str = "N") -> Comparison:
+def compare_frames(scene: Scene, ours: dict[str, Any], ref: dict[str, Any], *, scene_size: float,
+                   relative_to: str = "scene", tolerance_map: np.ndarray | None = None,
+                   ref_normals: str = "N") -> Comparison:
     """Classify pixels once: band, interior, same object; and the position scale.
 
     relative_to : {'scene', 'distance'}
@@ -77,7 +57,7 @@ def compare_frames(scene, ours: dict, ref: dict, *, scene_size: float, relative_
     na, nb = _vec(ours, "N"), _vec(ref, ref_normals)
     za = np.asarray(ours["Z"], float) if "Z" in ours else None
     zb = np.asarray(ref["Z"], float) if "Z" in ref else None
-    report = {}
+    report: dict[str, Any] = {}
     if pa is not None and na is not None and za is not None:
         report = metrics.hit_metrics({"id": ib, "Z": zb, "P": pb, "N": nb}, {"id": ia, "Z": za, "P": pa, "N": na},
                                      scene_size=scene_size)
@@ -94,7 +74,7 @@ def compare_frames(scene, ours: dict, ref: dict, *, scene_size: float, relative_
 
 class _HitMiss(Gate):
     def evaluate(self, inp: GateInputs) -> GateResult:
-        c = inp.compare
+        c = inp.comparison()
         bad = c.interior & ((c.id_ours >= 0) != (c.id_ref >= 0))
         n = int(c.interior.sum())
         return self.result(inp, "interior pixels where one renderer hits and the other misses (fraction)",
@@ -107,11 +87,11 @@ class _HitMiss(Gate):
 
 class _Objects(Gate):
     def evaluate(self, inp: GateInputs) -> GateResult:
-        c = inp.compare
+        c = inp.comparison()
         both = c.interior & (c.id_ours >= 0) & (c.id_ref >= 0)
         bad = both & (c.id_ours != c.id_ref)
         n = int(both.sum())
-        pairs = {}
+        pairs: dict[str, int] = {}
         for a, b in zip(c.id_ours[bad].tolist(), c.id_ref[bad].tolist()):
             pairs[f"{a}->{b}"] = pairs.get(f"{a}->{b}", 0) + 1
         why = ""
@@ -129,7 +109,8 @@ def _allowance(inp: GateInputs) -> str:
 
 class _Positions(Gate):
     def evaluate(self, inp: GateInputs) -> GateResult:
-        c = inp.compare
+        c = inp.comparison()
+        assert c.P_ours is not None and c.P_ref is not None  # this gate's AOVs: missing_aovs checked them
         err = np.linalg.norm(c.P_ours - c.P_ref, axis=-1)
         allowed = 0.0 if c.allowed is None else c.allowed
         excess = np.where(c.same, np.maximum(err - allowed, 0.0) / c.scale, 0.0)
@@ -142,7 +123,8 @@ class _Positions(Gate):
 
 class _Depth(Gate):
     def evaluate(self, inp: GateInputs) -> GateResult:
-        c = inp.compare
+        c = inp.comparison()
+        assert c.Z_ours is not None and c.Z_ref is not None  # this gate's AOVs: missing_aovs checked them
         finite = c.same & np.isfinite(c.Z_ours) & np.isfinite(c.Z_ref)
         err = np.abs(np.where(finite, c.Z_ours, 0.0) - np.where(finite, c.Z_ref, 0.0))
         allowed = 0.0 if c.allowed is None else c.allowed
@@ -166,11 +148,12 @@ class _Depth(Gate):
 
 class _Normals(Gate):
     def evaluate(self, inp: GateInputs) -> GateResult:
-        c = inp.compare
+        c = inp.comparison()
         exact = inp.extra.get("exact_normals")
         judged = c.same if exact is None else c.same & exact
         # atan2 of |a x b| and a.b: arccos of a dot product near 1 would turn float32
         # rounding (1e-8) into a 1e-4 rad "error".
+        assert c.N_ours is not None and c.N_ref is not None  # this gate's AOVs: missing_aovs checked them
         sin = np.linalg.norm(np.cross(c.N_ours, c.N_ref), axis=-1)
         ang = np.where(judged, np.arctan2(sin, np.einsum("...i,...i", c.N_ours, c.N_ref)), 0.0)
         n = int(judged.sum())

@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
 from raycheck.reference import metrics
 
 from .base import Gate, GateInputs, GateResult, threshold
 from .geometry import worst_pixels
+
+if TYPE_CHECKING:
+    from raycheck.tracer.scene import Scene
 
 __all__ = ["SHADING", "SHADING_WHITTED", "SHADING_TOLERANCE", "shading_errors"]
 
@@ -16,7 +21,8 @@ __all__ = ["SHADING", "SHADING_WHITTED", "SHADING_TOLERANCE", "shading_errors"]
 SHADING_TOLERANCE = {"povray": 2.0 / 65535.0, "mitsuba": 1e-4, "mitsuba_whitted": 1e-4}
 
 
-def shading_errors(scene, reference: str, ours_rgb: np.ndarray, ref_rgb: np.ndarray):
+def shading_errors(scene: Scene, reference: str, ours_rgb: np.ndarray,
+                   ref_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
     """Per-pixel error in units of the tolerance (>1 is over), (rows, cols); and a description of the unit."""
     tol = threshold(scene, "shading", reference, SHADING_TOLERANCE)
     if reference == "povray":
@@ -33,7 +39,7 @@ def shading_errors(scene, reference: str, ours_rgb: np.ndarray, ref_rgb: np.ndar
 class _Shading(Gate):
     """``extra``: ``ours_rgb``, ``ref_rgb`` (rows, cols, 3) and ``region`` (rows, cols) bool."""
 
-    def threshold(self, scene, reference, precision="float64"):
+    def threshold(self, scene: Scene, reference: str, precision: str = "float64") -> float:
         return threshold(scene, "shading_outliers", reference, self.thresholds)
 
     def evaluate(self, inp: GateInputs) -> GateResult:
@@ -41,7 +47,7 @@ class _Shading(Gate):
         units, raw, unit_text = shading_errors(inp.scene, inp.reference, ours_rgb, ref_rgb)
         over = region & (units > 1.0)
         n = int(region.sum())
-        details = {"worst_in_tolerances": float(units[region].max()) if n else 0.0,
+        details: dict[str, Any] = {"worst_in_tolerances": float(units[region].max()) if n else 0.0,
                    "pixels_over": int(over.sum()), "interior_pixels": n,
                    ("max_steps" if inp.reference == "povray" else "max_relative"): float(raw[region].max()) if n else 0.0}
         if inp.reference == "povray":

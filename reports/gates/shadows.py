@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
 from raycheck.reference import metrics
@@ -9,10 +11,13 @@ from raycheck.reference import metrics
 from .base import Gate, GateInputs, GateResult
 from .geometry import worst_pixels
 
+if TYPE_CHECKING:
+    from raycheck.tracer.scene import Scene
+
 __all__ = ["SHADOWS", "SHADOWS_ON_OFF", "plain_objects"]
 
 
-def _lit(ours: dict, k: int) -> np.ndarray:
+def _lit(ours: dict[str, Any], k: int) -> np.ndarray:
     return np.asarray(ours[f"lit.{k}"], float)
 
 
@@ -20,12 +25,15 @@ class _Shadows(Gate):
     """``extra['occluded']``: (rows, cols, L) bool, the reference's verdict for the feeler from our hit point."""
 
     def evaluate(self, inp: GateInputs) -> GateResult:
-        scene, ours, c = inp.scene, inp.ours, inp.compare
+        scene, ours, c = inp.scene, inp.ours, inp.comparison()
         occluded = inp.extra["occluded"]
         exact = inp.extra.get("exact_normals")
         p, n = c.P_ours, c.N_ours
+        assert p is not None and n is not None  # this gate's AOVs: missing_aovs checked them
         eye = np.asarray(scene.camera.eye, float)
-        per_light, total, worst_map, masks = [], 0, None, {}
+        per_light: list[dict[str, Any]] = []
+        total, masks = 0, {}
+        worst_map: np.ndarray | None = None
         for k, light in enumerate(scene.lights):
             to_l = np.asarray(light.position) - p
             # Only where the surface faces the light does a feeler exist at all.
@@ -49,6 +57,7 @@ class _Shadows(Gate):
             return GateResult(self.name, inp.reference, "skip", pixels=0, min_pixels=self.min_pixels,
                               why="every object seen here is tessellated for this reference: its shadows are "
                                   "facet-limited")
+        assert worst_map is not None  # at least one light (max() above)
         g = self.result(inp, "worst light: mismatched shadow verdicts (fraction of lit-facing interior pixels)",
                         worst["fraction"], pixels=total, details={"lights": per_light},
                         worst_pixels=worst_pixels(worst_map.astype(float), worst_map))
@@ -56,11 +65,11 @@ class _Shadows(Gate):
         return g
 
 
-def plain_objects(scene) -> np.ndarray:
+def plain_objects(scene: Scene) -> np.ndarray:
     """(len(objects) + 1,) bool: objects whose colour holds nothing but their own local light (last: background)."""
     plain = np.zeros(len(scene.objects) + 1, bool)
     for j, ob in enumerate(scene.objects):
-        mats = [leaf.material for leaf in ob.leaves()]
+        mats = [leaf.material for leaf in ob.leaves() if leaf.material is not None]  # (every leaf has one)
         plain[j] = all(m.diffuse > 0 and m.reflect == 0 and m.transmit == 0 for m in mats)
     return plain
 
@@ -78,11 +87,12 @@ class _ShadowsOnOff(Gate):
     """
 
     def evaluate(self, inp: GateInputs) -> GateResult:
-        scene, ours, c = inp.scene, inp.ours, inp.compare
+        scene, ours, c = inp.scene, inp.ours, inp.comparison()
         ids = c.id_ours
         own = plain_objects(scene)[np.where(ids >= 0, ids, len(scene.objects))]
         c0 = inp.extra["onoff"]["dark"]
-        worst, rows, total, masks, worst_map = 0.0, [], 0, {}, None
+        worst, rows, total, masks = 0.0, [], 0, {}
+        worst_map: np.ndarray | None = None
         for k, (b, a) in enumerate(inp.extra["onoff"]["lights"]):
             lit_part = (b - c0).max(-1)
             region = c.interior & c.same & own & (lit_part > 16 / 65535) & (b.max(-1) < 0.999)
@@ -97,6 +107,7 @@ class _ShadowsOnOff(Gate):
             total += int(region.sum())
             worst = max(worst, frac)
             worst_map = diff if worst_map is None else worst_map | diff
+        assert worst_map is not None, "POV-Ray's lights-on/off renders of no light"
         g = self.result(inp, "worst light: pixels whose occlusion differs by over 0.1 from POV-Ray's lights-on/off "
                              "renders (fraction)", worst, pixels=total, details={"lights": rows},
                         worst_pixels=worst_pixels(worst_map.astype(float), worst_map))

@@ -10,6 +10,7 @@ arrays here and written by the outputs stage.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -95,7 +96,7 @@ def _comparison(scene, ours, data, size, precision):
 
 
 def _extra(name, data: RefData, comp, ours, out: CompareOutput):
-    ex = {"position_allowance": _allowance(data, ours)}
+    ex: dict[str, Any] = {"position_allowance": _allowance(data, ours)}
     if data.name == "mitsuba":
         ex["exact_normals"] = data.exact
     if name == "shadows":
@@ -174,8 +175,8 @@ def compare(scene, plan: ScenePlan, ours: OursOutput, refs: dict, *, caps=None, 
             if gname == "csg_tlists" and not (data.tlists or {}).get("ours_lists"):
                 out.gates.append(G.GateResult(gname, name, "incomplete", why="no pixel sees a CSG object"))
                 continue
-            inp = G.GateInputs(scene, name, ours.frame, data.frame, comp, plan.precision,
-                               _extra(gname, data, comp, ours, out))
+            inp = G.GateInputs(scene, name, ours.frame, data.frame, comp, plan.precision,  # type: ignore[arg-type]
+                               _extra(gname, data, comp, ours, out))  # (a reference that reached the gates has a frame)
             g = _gate_one(gate, inp, name, out)
             if gname == "shading" and name == "povray" and data.exceeds_one:
                 g.why = "values above 1 were compared through POV-Ray's half-float EXR (precision 2^-11)"

@@ -50,7 +50,7 @@ def error_vs_time(scene, plan, *, no_cache: bool = False) -> list:
         p.reflection = p.refraction = False
         conv_local = stack_rgb(render(scene, samples=EVT_CONVERGED, plan=p))
         for k in EVT_SAMPLES:
-            r = mitsuba.render_direct(scene, spp=k * k, no_cache=no_cache)
-            out.append({"renderer": "mitsuba", "samples": k, "seconds": r.wall_time, "cached": bool(r.cache_hit),
-                        "error": float(np.sqrt(np.mean((stack_rgb(r.frame) - conv_local) ** 2)))})
+            mr = mitsuba.render_direct(scene, spp=k * k, no_cache=no_cache)
+            out.append({"renderer": "mitsuba", "samples": k, "seconds": mr.wall_time, "cached": bool(mr.cache_hit),
+                        "error": float(np.sqrt(np.mean((stack_rgb(mr.frame) - conv_local) ** 2)))})
     return out

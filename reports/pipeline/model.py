@@ -9,9 +9,15 @@ summary line, JSON, JUnit, HTML and Markdown all read ``SuiteResult``.
 from __future__ import annotations
 
 import enum
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # annotations only: the records stay importable without numpy
+    from raycheck.reports.gates.base import GateResult
+
+    from .tracer_contract import Capabilities
 
 __all__ = ["Verdict", "SuiteOptions", "SceneTask", "SceneResult", "SuiteResult", "REFERENCES",
            "scene_verdict", "run_verdict", "exit_status", "EXIT_MEANING"]
@@ -72,7 +78,7 @@ class SuiteOptions:
         Seconds the tracer under test may take per scene.
     """
 
-    references: tuple = REFERENCES
+    references: tuple[str, ...] = REFERENCES
     allow_incomplete: bool = False
     strict: bool = False
     no_cache: bool = False
@@ -95,10 +101,10 @@ class SceneTask:
 
     path: str
     options: SuiteOptions
-    tracer: Callable | None = None
-    caps: object = None
+    tracer: Callable[..., Any] | None = None
+    caps: Capabilities | None = None
     index: int = 0
-    available: dict | None = None  # reference -> (ok, reason), probed once by run_suite; None: probe here
+    available: dict[str, Any] | None = None  # reference -> (ok, reason), probed once by run_suite; None: probe here
 
 
 @dataclass
@@ -108,34 +114,34 @@ class SceneResult:
     name: str
     file: str
     verdict: Verdict = Verdict.PASS
-    reasons: list = field(default_factory=list)     # why the verdict is not PASS, one line each
-    gates: list = field(default_factory=list)       # GateResult
+    reasons: list[Any] = field(default_factory=list)  # why the verdict is not PASS, one line each
+    gates: list[GateResult] = field(default_factory=list)
     description: str = ""
-    plan: dict = field(default_factory=dict)
-    left_out: list = field(default_factory=list)    # {"what", "why"}
-    references: dict = field(default_factory=dict)  # name -> {"status", "reason", "version", ...}
+    plan: dict[str, Any] = field(default_factory=dict)
+    left_out: list[Any] = field(default_factory=list)  # {"what", "why"}
+    references: dict[str, Any] = field(default_factory=dict)  # name -> {"status", "reason", "version", ...}
     outlier: str | None = None
-    timings: dict = field(default_factory=dict)
-    images: dict = field(default_factory=dict)
-    metrics: dict = field(default_factory=dict)
-    error_vs_time: list = field(default_factory=list)
+    timings: dict[str, Any] = field(default_factory=dict)
+    images: dict[str, Any] = field(default_factory=dict)
+    metrics: dict[str, Any] = field(default_factory=dict)
+    error_vs_time: list[Any] = field(default_factory=list)
     precision: str = "float64"
     precision_note: str = ""
-    tracer: dict = field(default_factory=dict)      # {"command", "argv", "stderr", "seconds"} for external tracers
-    likely_causes: list = field(default_factory=list)
+    tracer: dict[str, Any] = field(default_factory=dict)  # {"command", "argv", "stderr", "seconds"}: external
+    likely_causes: list[Any] = field(default_factory=list)
     error: str = ""
 
     @property
     def status(self) -> str:
         return self.verdict.status
 
-    def count(self) -> dict:
-        c: dict = {}
+    def count(self) -> dict[str, int]:
+        c: dict[str, int] = {}
         for g in self.gates:
             c[g.status] = c.get(g.status, 0) + 1
         return c
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         from .outputs import jsonable
 
         d = {k: getattr(self, k) for k in ("name", "file", "description", "plan", "left_out", "references",
@@ -146,7 +152,8 @@ class SceneResult:
         d["gates"] = [g.as_dict() for g in self.gates]
         if self.error:
             d["error"] = self.error
-        return jsonable(d)
+        out: dict[str, Any] = jsonable(d)
+        return out
 
 
 def scene_verdict(res: SceneResult) -> Verdict:
@@ -172,7 +179,7 @@ def scene_verdict(res: SceneResult) -> Verdict:
     return Verdict.PASS
 
 
-def run_verdict(verdicts) -> Verdict:
+def run_verdict(verdicts: Iterable[Verdict]) -> Verdict:
     """FAIL, else ERROR, else INCOMPLETE; else PASS (NOT SUPPORTED when no scene passed)."""
     vs = set(verdicts)
     for v in (Verdict.FAIL, Verdict.ERROR, Verdict.INCOMPLETE):
@@ -181,7 +188,7 @@ def run_verdict(verdicts) -> Verdict:
     return Verdict.PASS if Verdict.PASS in vs or not vs else Verdict.NOT_SUPPORTED
 
 
-def exit_status(verdicts, *, allow_incomplete: bool = False) -> int:
+def exit_status(verdicts: Iterable[Verdict], *, allow_incomplete: bool = False) -> int:
     """0 only when everything is PASS or NOT SUPPORTED; 1 on any FAIL; 3 on INCOMPLETE or ERROR without FAIL."""
     vs = set(verdicts)
     if Verdict.FAIL in vs:
@@ -197,8 +204,8 @@ def exit_status(verdicts, *, allow_incomplete: bool = False) -> int:
 class SuiteResult:
     """Every scene's result, the provenance and the timing of a run: built once, read by every output."""
 
-    scenes: list                      # SceneResult, in the order of the tasks
-    provenance: dict = field(default_factory=dict)
+    scenes: list[SceneResult]         # in the order of the tasks
+    provenance: dict[str, Any] = field(default_factory=dict)
     seconds: float = 0.0
     created: str = ""
     command: str = ""
@@ -213,20 +220,20 @@ class SuiteResult:
     def exit_status(self) -> int:
         return exit_status([s.verdict for s in self.scenes], allow_incomplete=self.allow_incomplete)
 
-    def verdict_counts(self) -> dict:
+    def verdict_counts(self) -> dict[str, int]:
         c = {v.value: 0 for v in Verdict}
         for s in self.scenes:
             c[s.verdict.value] += 1
         return c
 
-    def gate_counts(self) -> dict:
-        c: dict = {}
+    def gate_counts(self) -> dict[str, int]:
+        c: dict[str, int] = {}
         for s in self.scenes:
             for k, n in s.count().items():
                 c[k] = c.get(k, 0) + n
         return c
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         v = self.verdict_counts()
         return {"scenes": len(self.scenes), "verdict": self.verdict.value, "verdicts": v,
                 "passed": v["PASS"], "failed": v["FAIL"], "incomplete": v["INCOMPLETE"], "errors": v["ERROR"],
@@ -235,7 +242,7 @@ class SuiteResult:
                 "missing_references": sorted({r for s in self.scenes for r, i in s.references.items()
                                               if i.get("status") == "missing"})}
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return {"raycheck_version": self.raycheck_version, "created": self.created, "command": self.command,
                 "provenance": self.provenance, "summary": self.summary(),
                 "scenes": [s.as_dict() for s in self.scenes]}

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -17,7 +18,7 @@ from raycheck.tracer.imageio import write_image
 __all__ = ["jsonable", "save_images", "write_json", "summary_line", "failure_lines"]
 
 
-def jsonable(x):
+def jsonable(x: Any) -> Any:
     """Plain JSON data: numpy scalars and arrays converted, non-finite floats clamped (strict JSON)."""
     if isinstance(x, dict):
         return {str(k): jsonable(v) for k, v in x.items()}

@@ -93,9 +93,9 @@ class _Base:
             entry["stage"] = info.get("stage", "")
             entry["stage_since"] = now
         elif kind == "done":
-            entry = self.running.pop(key, None)
+            finished = self.running.pop(key, None)
             self.done += 1
-            info = dict(info, seconds=now - entry["since"] if entry else 0.0)
+            info = dict(info, seconds=now - finished["since"] if finished else 0.0)
         return info
 
     def show(self, kind, key, info):

@@ -123,7 +123,8 @@ def run_scene(task: SceneTask) -> SceneResult:
         res.error = str(e)
         if getattr(e, "stderr", None) is not None and task.options.tracer_cmd:  # a crashed tracer's stderr
             res.tracer = {"command": task.options.tracer_cmd, "argv": list(getattr(e, "argv", []) or []),
-                          "stderr": str(e.stderr)[-20000:], "returncode": getattr(e, "returncode", None)}
+                          "stderr": str(e.stderr)[-20000:],  # type: ignore[attr-defined]  # getattr above
+                          "returncode": getattr(e, "returncode", None)}
     except Exception as e:  # a bug must not lose the run: this scene is ERROR, with the cause
         if os.environ.get("RAYCHECK_DEBUG"):
             raise

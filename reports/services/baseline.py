@@ -37,6 +37,7 @@ import os
 import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 from raycheck.tracer.errors import UsageError
 
@@ -301,7 +302,7 @@ def bless(baseline: dict | None, results: dict, hashes: dict[str, str], *, filte
     Refuses (UsageError) while any named scene is FAIL or ERROR, unless ``force``.
     Returns the new baseline and one line per change.
     """
-    new = json.loads(json.dumps(baseline)) if baseline else {"raycheck_baseline": 1, "created": _now(),
+    new: dict[str, Any] = json.loads(json.dumps(baseline)) if baseline else {"raycheck_baseline": 1, "created": _now(),
                                                                "factor": DEFAULT_FACTOR, "scenes": {}}
     chosen = [s for s in results.get("scenes", []) if _matches(s["name"], filter)]
     if not chosen:

@@ -326,7 +326,7 @@ class PoolExecutor(Executor):
 # ---- Dask ----------------------------------------------------------------------------
 
 
-def parse_dask(spec: str) -> tuple[str, int | None]:
+def parse_dask(spec: str) -> tuple[str, int | str | None]:
     """``--dask`` values: ``("local", N or None)`` or ``("address", "tcp://HOST:PORT")``."""
     m = re.fullmatch(r"local(?::(\d+))?", spec.strip())
     if m:

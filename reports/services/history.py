@@ -82,7 +82,7 @@ def append(path, results: dict) -> int:
                             [(run, s["name"], g.get("name"), g.get("reference") or "", g.get("status"),
                               _num(g.get("value")), _num(g.get("threshold")))
                              for g in s.get("gates", []) if isinstance(g, dict)])
-    return int(run)
+    return int(run)  # type: ignore[arg-type]  # lastrowid is set after an INSERT
 
 
 def series(path, *, last: int = 20, scenes: list[str] | None = None) -> dict:

@@ -115,7 +115,7 @@ def _svg_plot(series, *, title, width=520, height=330, labels=True, note="", fai
     if show_title:
         out.append(f'<text class="ptitle" x="{ml}" y="15">{esc(title)}</text>')
     # legend
-    lx = ml
+    lx: float = ml
     names = []
     for name, _ in list(series) + list(faint):
         if name not in names:
@@ -186,7 +186,8 @@ def _ordered(by):
 def _combined_plot(scenes, ids) -> str:
     """Every scene thin; bold, per renderer, the geometric mean over its scenes at the sample
     counts that all of them have (so each bold point averages the same scenes)."""
-    faint, agg = [], {}
+    faint: list = []
+    agg: dict = {}
     for i, sc in enumerate(scenes):
         for r, pts in _evt_points(sc).items():
             for p in pts:

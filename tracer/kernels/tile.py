@@ -102,7 +102,7 @@ def direct_stages(integ, o, d, *, primary=None):
     hits : Hits of all n rays; idx (m,) the rays that hit; p, n_out (m, 3); mat (m, 10);
     D, N (m, 3), cos_out (m,), Dn (m, 3), delta (m,), I (m, 3): as Integrator._local.
     """
-    from ..engine import Hits
+    from ..hits import Hits
     from ..offsets import feeler_t_max
 
     eng = integ.engine

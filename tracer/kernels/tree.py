@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._jit import njit
-from ..shading import MAX_CONTINUATIONS
+from ..spec import MAX_CONTINUATIONS
 from .prims import dot3
 from .shade import spawn_origin
 
