@@ -396,6 +396,11 @@ configuration: [tool.raycheck] in the nearest pyproject.toml; precedence: option
 [tool.raycheck] > defaults. Shell completion: eval "$(raycheck completion bash)" (or zsh).
 """
 
+# The tracer contract (docs/tracer-contract.md): what a --tracer command is given and must write.
+_TRACER_HELP = ("the tracer to check: a command with {scene} (the scene file) or {scene_json} (the scene as "
+                "canonical JSON), and {out}, where it writes a multi-channel EXR, or a .npyd folder when its "
+                "capabilities say image_output: npy (docs/tracer-contract.md)")
+
 # Help for options that a command block adds without any (the text every such option gets).
 _DEFAULT_HELP = {
     "scene": "the scene file (YAML or JSON; docs/scene-format.md), or --example NAME",
@@ -403,7 +408,7 @@ _DEFAULT_HELP = {
     "--json": "write JSON (to this file where the option takes one)",
     "--report": "write an HTML report into this folder",
     "--strict": "a missing reference is a failure (exit 3), not a skip",
-    "--tracer": "the tracer to check: a command with {scene} and {out} that renders a scene to EXR",
+    "--tracer": _TRACER_HELP,
     "--no-cache": "recompute reference results instead of reading the reference-render cache",
     "-j": "scenes to run at once (processes; default 1, or jobs in [tool.raycheck])",
     "--samples": "k: k x k rays per pixel",
@@ -589,7 +594,7 @@ def _parser() -> argparse.ArgumentParser:
     su.add_argument("--markdown", help="write a Markdown summary")
     su.add_argument("--strict", action="store_true",
                     help="kept for compatibility: INCOMPLETE already exits 3 unless --allow-incomplete")
-    su.add_argument("--tracer", help="command with {scene} and {out} that renders a scene to EXR")
+    su.add_argument("--tracer", help=_TRACER_HELP)
     su.add_argument("--no-cache", action="store_true")
     _suite_verdict_arguments(su)
     _add_distributed_and_baseline_args(su)
