@@ -91,8 +91,8 @@ def main(argv=None):
         paths = make_scenes(tmp, a.scenes, samples=a.samples)
         refs = ("povray", "mitsuba") if a.with_references else ()
         options = SuiteOptions(references=refs, error_vs_time=False, quiet=True)
-        print(f"{a.scenes} scenes of 64x48 at {a.samples}x{a.samples} rays per pixel, references: {', '.join(refs) or 'none (our tracer and the plan only)'}; "
-              f"{os.cpu_count()} cores")
+        print(f"{a.scenes} scenes of 64x48 at {a.samples}x{a.samples} rays per pixel, references: "
+              f"{', '.join(refs) or 'none (our tracer and the plan only)'}; {os.cpu_count()} cores")
         if a.with_references:
             t0 = time.perf_counter()
             run_suite(paths, options, executor=PoolExecutor(2))

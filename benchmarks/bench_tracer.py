@@ -21,7 +21,7 @@ from raycheck.tracer import RenderStats, render, scene_from_dict
 def ten_spheres(res=(512, 512), samples=1):
     rng = np.random.default_rng(7)
     objects = [{"shape": "plane", "material": "floor", "transform": [{"translate": [0, -1, 0]}]}]
-    for i in range(10):
+    for _i in range(10):
         x, z = rng.uniform(-3, 3), rng.uniform(-3, 1)
         sx, sy, sz = rng.uniform(0.3, 0.7, 3)
         objects.append({"shape": "sphere", "material": "ball",

@@ -172,7 +172,8 @@ d["camera"]["resolution"] = [1920, 1080]
 scene = scene_from_dict(d)
 t0 = time.perf_counter()
 frame = render(scene, samples=4, aovs="all")
-print(f"{{time.perf_counter() - t0:.1f}} {{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f}} {{len(frame)}}")
+rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(f"{{time.perf_counter() - t0:.1f}} {{rss_mib:.0f}} {{len(frame)}}")
 """
 
 

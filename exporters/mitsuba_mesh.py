@@ -281,7 +281,8 @@ def _object_normals(node: Node, p: np.ndarray, face_n: np.ndarray, face_c: np.nd
         return p - core
     if shape == "tapered_cylinder":
         s = float(node.params["s"])
-        xy = np.where((np.hypot(p[:, 0], p[:, 1]) < 1e-9)[:, None], face_c[:, :2], p[:, :2])  # apex: the facet's azimuth
+        # At the apex: the facet's azimuth.
+        xy = np.where((np.hypot(p[:, 0], p[:, 1]) < 1e-9)[:, None], face_c[:, :2], p[:, :2])
         r = np.maximum(np.hypot(xy[:, 0], xy[:, 1]), 1e-300)
         side = np.stack([xy[:, 0] / r, xy[:, 1] / r, np.full(len(p), 1.0 - s)], -1)
         fz = face_n[:, 2] / np.maximum(np.linalg.norm(face_n, axis=1), 1e-300)

@@ -50,7 +50,8 @@ def _xml_value(name: str, value, indent: str) -> list[str]:
         return _xml_object(value, indent, name)
     if name == "to_world":
         flat = " ".join(_num(x) for row in value for x in row)
-        return [f'{indent}<transform name="to_world">', f'{indent}    <matrix value="{flat}"/>', f"{indent}</transform>"]
+        return [f'{indent}<transform name="to_world">', f'{indent}    <matrix value="{flat}"/>',
+                f"{indent}</transform>"]
     if isinstance(value, bool):
         return [f'{indent}<boolean name="{name}" value="{"true" if value else "false"}"/>']
     if isinstance(value, int):

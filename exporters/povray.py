@@ -105,7 +105,7 @@ def fmt_num(x) -> str:
         raise ValueError(f"cannot write a non-finite number to SDL: {v!r}")
     if v == 0.0:
         return "0"
-    s = "%.17g" % v
+    s = f"{v:.17g}"
     # POV-Ray's tokenizer reads 1e+20 and 1e-05 alike; keep the exponent short.
     if "e" in s:
         mant, exp = s.split("e")
@@ -251,7 +251,8 @@ class _Writer:
                         f"{node.path or 'a mesh'} (leaf {node.leaf_index}): a mesh used as an operand of "
                         "intersection/difference needs POV-Ray's mesh (inside_vector), which stores vertices "
                         "as float32: hit points there are good to about 1e-7 relative, not 1e-15")
-                return [f"{indent}mesh {{"] + [inner + t for t in tris] + [f"{inner}inside_vector {_vec(INSIDE_VECTOR)}"]
+                return ([f"{indent}mesh {{"] + [inner + t for t in tris]
+                        + [f"{inner}inside_vector {_vec(INSIDE_VECTOR)}"])
             if len(tris) == 1:
                 return [indent + tris[0][:-2]]  # the triangle itself, its closing brace comes later
             return [f"{indent}union {{"] + [inner + t for t in tris]

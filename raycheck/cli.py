@@ -428,13 +428,14 @@ def verbosity(args) -> int:
 def _conventions(p: argparse.ArgumentParser, sub) -> None:
     from raycheck import config
 
-    for name, sp in sub.choices.items():
+    for _name, sp in sub.choices.items():
         sp.formatter_class = argparse.RawDescriptionHelpFormatter
         sp.epilog = sp.epilog or _EPILOG
         have = sp._option_string_actions
         if "-v" not in have:
             sp.add_argument("-v", "--verbose", action="count", default=0,
-                            help="more output where a command has more to say; -vv also: tracebacks of unexpected errors")
+                            help="more output where a command has more to say; "
+                                 "-vv also: tracebacks of unexpected errors")
         if "-q" not in have:
             sp.add_argument("-q", "--quiet", action="count", default=0,
                             help="less output (no progress lines); -qq: errors only (nothing on stdout)")
@@ -664,7 +665,8 @@ def _add_history_and_bless(sub) -> None:
     bl.add_argument("--tracer", help="as for suite: the tracer command to run")
     bl.add_argument("--no-cache", action="store_true")
     bl.add_argument("-j", dest="jobs", type=int, default=1)
-    bl.add_argument("--dask", metavar="ADDRESS", help="as for suite: run the scenes on Dask (tcp://HOST:PORT or local[:N])")
+    bl.add_argument("--dask", metavar="ADDRESS",
+                    help="as for suite: run the scenes on Dask (tcp://HOST:PORT or local[:N])")
     bl.set_defaults(func=cmd_bless)
 
 

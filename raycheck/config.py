@@ -200,7 +200,8 @@ def markdown_table() -> str:
     """The settings as a Markdown table (docs/configuration.md embeds it; a test keeps it current)."""
     rows = ["| key | type | environment variable | option | default | meaning |",
             "| --- | --- | --- | --- | --- | --- |"]
-    opt = {"strict": "`--strict`", "allow_incomplete": "`--allow-incomplete`", "jobs": "`-j N`", "tracer": "`--tracer CMD`"}
+    opt = {"strict": "`--strict`", "allow_incomplete": "`--allow-incomplete`", "jobs": "`-j N`",
+           "tracer": "`--tracer CMD`"}
     for s in SETTINGS:
         default = "see meaning" if s.default is None else f"`{str(s.default).lower() if s.kind is bool else s.default}`"
         rows.append(f"| `{s.key}` | {s.kind.__name__} | {f'`{s.env}`' if s.env else '-'} | {opt.get(s.key, '-')} "

@@ -573,7 +573,8 @@ def render_direct(scene: Scene, *, spp: int = 1, timeout: float = DEFAULT_TIMEOU
     frame = {"R": rgb[..., 0], "G": rgb[..., 1], "B": rgb[..., 2]}
     return ReferenceRender(frame=frame, variant=variant, version=version(), spp=spp,
                            wall_time=float(res["wall_s"]), trace_time=float(res["render_s"]),
-                           load_time=float(res["load_s"]), light_times=[float(x) for x in np.atleast_1d(res["light_s"])],
+                           load_time=float(res["load_s"]),
+                           light_times=[float(x) for x in np.atleast_1d(res["light_s"])],
                            mismatches=mismatches, notes=notes, cached=hit)
 
 

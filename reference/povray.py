@@ -279,7 +279,7 @@ def _write_vec(name: str) -> str:
 
 def _rays_file(origins: np.ndarray, directions: np.ndarray) -> str:
     rows = np.concatenate([origins, directions], axis=1)
-    return "".join("<%s,%s,%s>,<%s,%s,%s>,\n" % tuple(fmt_num(v) for v in r) for r in rows)
+    return "".join("<{},{},{}>,<{},{},{}>,\n".format(*tuple(fmt_num(v) for v in r)) for r in rows)
 
 
 def _nearest_sdl(n_objects: int, object_ids: list[str]) -> str:

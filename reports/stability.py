@@ -185,7 +185,8 @@ def write_html(rec: dict, out_dir) -> Path:
                 cells.append(f"<td class='{'pass' if ok else 'fail'}'>{v['hit_agreement'] * 100:.1f}% · "
                              f"{v['position_error_rel']:.2g}</td>")
         ra = g.get("povray_render_agreement")
-        cells.append("<td>—</td>" if ra is None else f"<td class='{'pass' if ra == 1.0 else 'fail'}'>{ra * 100:.1f}%</td>")
+        cells.append("<td>—</td>" if ra is None
+                     else f"<td class='{'pass' if ra == 1.0 else 'fail'}'>{ra * 100:.1f}%</td>")
         reg_rows.append(f"<tr><td>{esc(g['regime'])}</td><td>{g['value']:g}</td><td>{g['exact_hits']}/{g['rays']}"
                         f"</td>{''.join(cells)}</tr>")
     lim = "".join(f"<li>{esc(n)}: " + ", ".join(f"{esc(k)} {v:g}" for k, v in d.items()) + "</li>"
@@ -239,7 +240,8 @@ def run_stability_cli(a) -> int:
         parts = []
         for name in ("ours", "povray", "mitsuba"):
             v = g.get(name)
-            parts.append(f"{name} " + ("—" if v is None else f"{v['hit_agreement'] * 100:.1f}%/{v['position_error_rel']:.1g}"))
+            parts.append(f"{name} " + ("—" if v is None
+                                       else f"{v['hit_agreement'] * 100:.1f}%/{v['position_error_rel']:.1g}"))
         ra = g.get("povray_render_agreement")
         parts.append("povray-render " + ("—" if ra is None else f"{ra * 100:.1f}%"))
         print(f"regime {g['regime']:<8} {g['value']:<8g} " + "  ".join(parts))

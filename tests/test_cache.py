@@ -18,6 +18,7 @@ from conftest import require_reference
 
 from raycheck.cli import main
 from raycheck.reference import cache
+from raycheck.tracer.errors import UsageError
 
 SUITE = Path(__file__).resolve().parents[1] / "reports" / "suites" / "default"
 RAYCHECK = str(Path(sys.executable).with_name("raycheck"))
@@ -204,7 +205,7 @@ def test_parse_size():
     assert cache.parse_size("123") == 123
     assert cache.parse_size("none") is None and cache.parse_size("0") is None
     for bad in ("", "-1M", "5X", "M"):
-        with pytest.raises(Exception):
+        with pytest.raises(UsageError):
             cache.parse_size(bad)
 
 

@@ -37,7 +37,7 @@ def _lint(tree: Path) -> subprocess.CompletedProcess:
 def _planted(installed: Path, tmp_path: Path, module: str, line: str) -> Path:
     tree = tmp_path / "site"
     shutil.copytree(installed / "raycheck", tree / "raycheck")
-    path = tree / "raycheck" / module
+    path = tree / "raycheck" / module  # installed paths: raycheck/tracer/..., raycheck/cli.py
     path.write_text(path.read_text() + f"\n{line}\n")
     return tree
 
@@ -54,7 +54,7 @@ def test_contracts_hold(installed):
     # Inside reports: a gate importing the pipeline that runs it.
     ("reports/gates/csg.py", "import raycheck.reports.pipeline.plan", "Inside reports"),
     # The CLI reaching past the entry modules into the gates.
-    ("raycheck/cli.py", "import raycheck.reports.gates.base", "The CLI uses the reports' entry modules"),
+    ("cli.py", "import raycheck.reports.gates.base", "The CLI uses the reports' entry modules"),
     # A circle inside one layer: spec is imported by shading, and would import it back.
     ("tracer/spec.py", "import raycheck.tracer.shading", "No import circles"),
 ])

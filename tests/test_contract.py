@@ -173,7 +173,8 @@ def test_no_image_wrong_size_and_missing_aovs(tmp_path):
     assert run.unexpected == ["lit.2"] and run.storage == "float32"
     small = tmp_path / "small.npyd"
     write_npyd(small, {c: np.zeros((3, 4)) for c in "RGB"})
-    copy = _script(tmp_path, f"import shutil\nshutil.rmtree(sys.argv[1])\nshutil.copytree({str(small)!r}, sys.argv[1])\n")
+    copy = _script(tmp_path,
+                   f"import shutil\nshutil.rmtree(sys.argv[1])\nshutil.copytree({str(small)!r}, sys.argv[1])\n")
     with pytest.raises(TracerFailed, match=f"4x3 image, expected {nc}x{nr}"):
         run_tracer(copy + " {out} {scene}", "s.yaml", scene, timeout=30, workdir=tmp_path / "c",
                    caps=Capabilities(image_output="npy"))

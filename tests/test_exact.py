@@ -324,7 +324,10 @@ def test_plane():
 
 def _cube_mesh():
     V = np.array([[x, y, z] for x in (-1.0, 1.0) for y in (-1.0, 1.0) for z in (-1.0, 1.0)])
-    i = lambda x, y, z: (x > 0) * 4 + (y > 0) * 2 + (z > 0)
+
+    def i(x, y, z):
+        return (x > 0) * 4 + (y > 0) * 2 + (z > 0)
+
     F = []
     for a, b, c, d in [(i(1, -1, -1), i(1, 1, -1), i(1, 1, 1), i(1, -1, 1)),
                        (i(-1, -1, -1), i(-1, -1, 1), i(-1, 1, 1), i(-1, 1, -1)),
@@ -466,7 +469,7 @@ def test_critical_angle_and_total_internal_reflection():
     d = [[math.sqrt(1 - c * c), -c, 0.0] for c in (above, below, 1.0, 0.0)]
     out, tir, k = X.exact_refraction(d, [[0.0, 1.0, 0.0]] * 4, eta)
     np.testing.assert_array_equal(tir, [False, True, False, True])
-    for i, c in enumerate((above, below, 1.0, 0.0)):
+    for i, _c in enumerate((above, below, 1.0, 0.0)):
         s2 = mp.mpf(d[i][0]) ** 2 + mp.mpf(d[i][1]) ** 2
         want = 1 + mp.mpf(eta) ** 2 * (mp.mpf(d[i][1]) ** 2 / s2 - 1)
         assert k[i] == float(want)

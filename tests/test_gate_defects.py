@@ -41,7 +41,8 @@ def _run(name, tracer=None):
 def _moved(scene, index, delta):
     node = scene.objects[index]
     m = tf.translate(delta) @ node.parent_from_object
-    moved = dataclasses.replace(node, parent_from_object=m, world_from_object=tf.translate(delta) @ node.world_from_object)
+    moved = dataclasses.replace(node, parent_from_object=m,
+                                world_from_object=tf.translate(delta) @ node.world_from_object)
     objects = list(scene.objects)
     objects[index] = moved
     return dataclasses.replace(scene, objects=objects)

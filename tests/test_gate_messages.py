@@ -105,7 +105,8 @@ def test_shadow_and_shading_messages():
     _check_message(g)
     rgb = stack_rgb(ours)
     for reference in ("povray", "mitsuba"):
-        inp = _inputs(scene, ours, ref, reference, ours_rgb=rgb, ref_rgb=rgb * 1.01, region=np.ones(rgb.shape[:2], bool))
+        inp = _inputs(scene, ours, ref, reference, ours_rgb=rgb, ref_rgb=rgb * 1.01,
+                      region=np.ones(rgb.shape[:2], bool))
         g = G.SHADING.evaluate(inp)
         msg = _check_message(g)
         assert g.status == "fail" and "of pixels may exceed the per-pixel tolerance" in g.allowance, msg

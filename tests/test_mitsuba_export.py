@@ -315,7 +315,7 @@ def test12_csg_difference_normals_point_out_of_the_result():
     s = make_scene([{"shape": "difference", "children": [
         {"shape": "cube"}, {"shape": "sphere", "transform": [{"scale": 0.6}, {"translate": [0, 0, 1]}]}]}])
     exp = mx.to_dict(s, rel_tolerance=1e-3)
-    for key, idx in exp.shape_ids.items():
+    for key, _idx in exp.shape_ids.items():
         mesh = exp.meshes[key]
         t = mesh.vertices[mesh.faces.astype(int)]
         fn = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])

@@ -46,7 +46,8 @@ CASES: dict[str, list[str]] = {
 }
 # The likely cause the suite must print for the bug (reports.diagnosis through the pipeline), where the
 # references' data carry what the rule reads (geometry, shaded renders and shadow verdicts).
-EXPECTED_CAUSE = {"pixel_corners": "pixel centres or half-pixel shift", "z_unnormalised": "Z along the unnormalised ray",
+EXPECTED_CAUSE = {"pixel_corners": "pixel centres or half-pixel shift",
+                  "z_unnormalised": "Z along the unnormalised ray",
                   "camera_fov_vertical": "field of view or W/H convention", "rows_flipped": "row order or handedness",
                   "ambient_missing": "ambient term missing",
                   "depth_background": "depth limit returns background, expected black"}

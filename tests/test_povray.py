@@ -1,4 +1,6 @@
-"""Real POV-Ray 3.7 checks: sandbox, limits and the trace(), t-list and shadow oracles (renders: test_povray_renders.py).
+"""Real POV-Ray 3.7 checks: sandbox, limits and the trace(), t-list and shadow oracles.
+
+Renders are in test_povray_renders.py.
 
 Every check here runs the real ``povray`` (never a mock). The ``povray``
 fixture skips when POV-Ray is missing, and fails instead when
@@ -182,7 +184,8 @@ def test_mesh_precision_triangles_vs_float32_mesh(povray, rng):
     tetra = {"shape": "mesh", **TETRA, "transform": tf}
     doc = {"camera": _cam(), "objects": [
         tetra,
-        {"shape": "intersection", "children": [copy.deepcopy(tetra), {"shape": "sphere", "transform": [{"scale": 50}]}]},
+        {"shape": "intersection",
+         "children": [copy.deepcopy(tetra), {"shape": "sphere", "transform": [{"scale": 50}]}]},
     ]}
     scene = scene_from_dict(doc)
     node = scene.objects[0]

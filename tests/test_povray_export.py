@@ -226,7 +226,10 @@ def test_samples_and_size_in_header():
     exp2 = to_sdl(scene, width=7, height=5)
     assert (exp2.width, exp2.height) == (7, 5)
     # the camera does not depend on the image size
-    cam = lambda t: t[t.index("camera"):t.index("// light")]
+
+    def cam(t):
+        return t[t.index("camera"):t.index("// light")]
+
     assert cam(exp.text) == cam(exp2.text)
 
 

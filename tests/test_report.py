@@ -378,7 +378,8 @@ def test_junit_verdicts_other_than_pass_and_fail(tmp_path):
     root = ET.parse(write_junit(results, tmp_path / "j.xml")).getroot()
     assert (root.get("tests"), root.get("failures"), root.get("skipped"), root.get("errors")) == \
         ("5", "1", "1", "3")
-    assert "the tracer lacks: shape torus" in root.find("testcase[@classname='raycheck.suite.b']/skipped").get("message")
+    skipped = root.find("testcase[@classname='raycheck.suite.b']/skipped")
+    assert "the tracer lacks: shape torus" in skipped.get("message")
     assert root.find("testcase[@classname='raycheck.suite.c'][@name='hits']/error") is not None
     inc = root.find("testcase[@classname='raycheck.suite.d']/error")
     assert inc.get("type") == "Incomplete" and "povray is missing" in inc.get("message")

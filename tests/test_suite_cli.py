@@ -102,7 +102,8 @@ def test_without_a_renderer_every_scene_says_incomplete(tmp_path, capsys, monkey
     ({"gates": {"hitz": {"povray": 0.0}}}, "suite.gates.hitz: unknown gate (did you mean 'hits'?)"),
     ({"gates": {"positions": {"povary": 1e-9}}}, "suite.gates.positions.povary: unknown reference for this gate "
                                                  "(did you mean 'povray'?)"),
-    ({"references": ["mitsuba", "povary"]}, "suite.references[1]: expected one of 'povray', 'mitsuba', got 'povary' (did you mean 'povray'?)"),
+    ({"references": ["mitsuba", "povary"]},
+     "suite.references[1]: expected one of 'povray', 'mitsuba', got 'povary' (did you mean 'povray'?)"),
 ])
 def test_unknown_gate_or_reference_in_the_suite_block_is_bad_input(tmp_path, capsys, block, expected):
     scene = _scene(tmp_path, **block)

@@ -81,7 +81,8 @@ def test_wheel_holds_every_module_and_data_file(wheel):
     expected = set()
     for folder, target in PACKAGE_DIRS.items():
         for f in (ROOT / folder).rglob("*"):
-            if f.is_file() and "__pycache__" not in f.parts and f.suffix in (".py", ".yaml", ".ply", ".typed", ".css", ".js"):
+            if f.is_file() and "__pycache__" not in f.parts \
+                    and f.suffix in (".py", ".yaml", ".ply", ".typed", ".css", ".js"):
                 expected.add(f"{target}/{f.relative_to(ROOT / folder).as_posix()}")
     missing = sorted(expected - names)
     assert not missing, f"not in the wheel (declare the package or its data in pyproject.toml): {missing}"

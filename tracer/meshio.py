@@ -197,7 +197,7 @@ def _read_ply(data: bytes):
             rows = []
             for _ in range(count):
                 row: list = []
-                for pname, ptype, ctype, itype in props:
+                for _pname, ptype, _ctype, _itype in props:
                     if ptype == "list":
                         n = _check_count("face vertices", int(tokens[pos]))
                         pos += 1
@@ -227,7 +227,7 @@ def _read_ply(data: bytes):
                 continue
             for _ in range(count):
                 row_list = None
-                for pname, ptype, ctype, itype in props:
+                for _pname, ptype, ctype, itype in props:
                     if ptype == "list":
                         cdt = np.dtype(order + ctype)
                         n = _check_count("face vertices", int(np.frombuffer(body, cdt, 1, pos)[0]))

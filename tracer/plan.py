@@ -96,7 +96,7 @@ def make_plan(scene: Scene, *, aovs: tuple[str, ...] = (), full: bool = False) -
     left: list[tuple[str, str]] = []
     feel = []
     want_lit = "lit" in aovs
-    for k, light in enumerate(scene.lights):
+    for k, _light in enumerate(scene.lights):
         if full or (blockable and (lit_terms or want_lit)):
             feel.append(True)
             runs.append((f"shadow feelers to light {k}", "objects can block it"))

@@ -81,7 +81,10 @@ def _gen_s18(rng, *, n, precision):
     tgt = rng.uniform(-1.8, 1.8, (n, 3))
     o = 6.0 * _rand_unit(rng, n)
     o, d = _round_rays(o, tgt - o, (0.0, 0.0, 0.0), precision)
-    mk = lambda sh, m: _node(sh, m)
+
+    def mk(sh, m):
+        return _node(sh, m)
+
     scenes = {
         "A": _scene([mk("sphere", Sa)], precision=precision),
         "A-A": _scene([_node("difference", children=[mk("sphere", Sa), mk("sphere", Sa)])], precision=precision),

@@ -258,7 +258,7 @@ def _check_s09(ci, tr):
             base = r["scales"][0]
             diff = 0
             nonf = 0
-            for k, rk in r["scales"].items():
+            for _k, rk in r["scales"].items():
                 diff += int(np.count_nonzero(np.asarray(rk["hit"], bool) != np.asarray(base["hit"], bool)))
                 nonf += _nonfinite_hits(rk)
             wrong_oracle = (np.asarray(base["hit"], bool) != c.exact["hit"]) & (

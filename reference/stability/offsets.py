@@ -205,7 +205,10 @@ _S04_H = (1e-9, 1e-6, 1e-3, 1.0, 1e3)
 
 def _gen_s04(rng, *, n, precision):
     side = max(8, int(round(math.sqrt(n))))
-    plane = lambda: _node("plane")
+
+    def plane():
+        return _node("plane")
+
     configs = []
     eye = (0.0, 3.0, 2.0)
     for h in _S04_H:

@@ -107,7 +107,8 @@ def gates_markdown() -> str:
              "Each gate declares the AOVs it reads and the fewest pixels (or rays) it must compare: under that "
              "minimum it is INCOMPLETE, never PASS; a needed AOV that the tracer did not write fails it (or makes "
              "it NOT SUPPORTED when the tracer's capabilities say it does not write that AOV).",
-             "", "| gate | POV-Ray | Mitsuba | AOVs | min. pixels (rays) | what it measures |", "|---|---|---|---|---|---|"]
+             "", "| gate | POV-Ray | Mitsuba | AOVs | min. pixels (rays) | what it measures |",
+             "|---|---|---|---|---|---|"]
     for g in REGISTRY.values():
         lines.append(f"| `{g.name}` | {_cell(g, 'povray')} | {_cell(g, 'mitsuba')} | {', '.join(g.aovs) or '—'} | "
                      f"{g.min_pixels} | {g.doc} |")
@@ -138,7 +139,8 @@ def gates_markdown() -> str:
               "direct light, or the tracer can render its local terms.",
               "- No Mitsuba at all for non-square pixels. Mitsuba normals only on objects it represents exactly "
               "(not tessellated).",
-              "- Every omission is listed in the scene's `left_out` with the reason, in the report and the JSON record.",
+              "- Every omission is listed in the scene's `left_out` with the reason, in the report and the JSON "
+              "record.",
               "", "## Overriding a threshold", "", "```yaml", "suite:", "  gates:", "    positions: {mitsuba: 5e-5}",
               "    shading: {povray: 3.0e-5}", "```", "",
               "An unknown gate or reference name there is bad input (exit status 2), with the closest known name.",

@@ -49,7 +49,8 @@ class _Shading(Gate):
         n = int(region.sum())
         details: dict[str, Any] = {"worst_in_tolerances": float(units[region].max()) if n else 0.0,
                    "pixels_over": int(over.sum()), "interior_pixels": n,
-                   ("max_steps" if inp.reference == "povray" else "max_relative"): float(raw[region].max()) if n else 0.0}
+                   ("max_steps" if inp.reference == "povray" else "max_relative"):
+                       float(raw[region].max()) if n else 0.0}
         if inp.reference == "povray":
             tol = threshold(inp.scene, "shading", "povray", SHADING_TOLERANCE)
             details["all_pixels"] = metrics.shading_metrics(np.clip(ref_rgb, 0, 1), np.clip(ours_rgb, 0, 1),
