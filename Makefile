@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 REPORT ?= out/report
 
-.PHONY: test suite showcase stability bench lock clean setup docs
+.PHONY: test suite showcase stability bench lock clean setup docs lint typecheck
 
 setup: $(STAMP)
 
@@ -18,8 +18,26 @@ $(STAMP): requirements.lock pyproject.toml scripts/install-system-deps
 	$(BIN)/python -m pip install -q --no-deps -e .
 	touch $(STAMP)
 
+# The tests under coverage.py (branch coverage, [tool.coverage.*] in pyproject.toml): the figure
+# is printed after them; the tracer's numpy reference path (tracer/*.py, not the compiled
+# kernels) must keep COVERAGE_FLOOR percent, the rest is reported without a floor.
+COVERAGE_FLOOR ?= 60
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m coverage erase
+	$(BIN)/python -m coverage run -m pytest -q
+	$(BIN)/python -m coverage report
+	@echo "coverage of the tracer's numpy reference path (floor $(COVERAGE_FLOOR)%):"
+	$(BIN)/python -m coverage report --include='tracer/*.py' --omit='tracer/kernels/*' \
+	  --fail-under=$(COVERAGE_FLOOR)
+
+# ruff (rules in [tool.ruff]) and the import contracts ([tool.importlinter], on the installed tree).
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	./scripts/lint-imports
+
+# mypy on the installed tree ([tool.mypy]; strict on the public API).
+typecheck: $(STAMP)
+	./scripts/typecheck
 
 suite: $(STAMP)
 	$(BIN)/raycheck suite --report $(REPORT) --json $(REPORT)/results.json --markdown $(REPORT)/summary.md
@@ -46,4 +64,4 @@ lock:
 	  --generate-hashes --python-version 3.11 -o requirements.lock
 
 clean:
-	rm -rf out .pytest_cache
+	rm -rf out .pytest_cache .mypy_cache .coverage build/typecheck build/lint-imports
