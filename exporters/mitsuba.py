@@ -678,7 +678,7 @@ class _Ctx:
         scale, tess, count = 1.0, {}, 0
         for _ in range(6):
             tess = {id(leaf): self.tessellate(leaf, scale, target)
-                    for g, target in zip(booleans, targets) for op in g for leaf in op.leaves()}
+                    for g, target in zip(booleans, targets, strict=True) for op in g for leaf in op.leaves()}
             count = sum(len(t.faces) for t in tess.values())
             if count <= limit:
                 break

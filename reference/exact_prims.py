@@ -556,7 +556,7 @@ class _Torus(_Prim):
                 br += [-w, w]
         br.append(U)
         crit = []
-        for a_, b_ in zip(br[:-1], br[1:]):
+        for a_, b_ in zip(br[:-1], br[1:], strict=True):
             fa, fb = df(a_)[0], df(b_)[0]
             if not fa:
                 crit.append(a_)

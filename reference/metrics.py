@@ -465,7 +465,7 @@ def tlist_agreement(intervals_ref: Any, intervals_test: Any, *, rtol: float = 1e
     n_inf = 0
     n_fail = 0
     rays_fail = 0
-    for i, (ra, rb) in enumerate(zip(intervals_ref, intervals_test)):
+    for i, (ra, rb) in enumerate(zip(intervals_ref, intervals_test, strict=True)):
         a = _intervals(ra, f"intervals_ref[{i}]").ravel()
         b = _intervals(rb, f"intervals_test[{i}]").ravel()
         if a.size != b.size:

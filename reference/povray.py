@@ -630,7 +630,7 @@ def tlist_intervals(t: np.ndarray, entering: np.ndarray, count: np.ndarray) -> l
     hits) is ignored.
     """
     out = []
-    for ti, ei, c in zip(t, entering, count):
+    for ti, ei, c in zip(t, entering, count, strict=True):
         iv: list[tuple[float, float]] = []
         start = None
         for j in range(int(c)):

@@ -49,7 +49,7 @@ def bless_cli(a) -> int:
         results = read_results(a.results)
         files = [Path(s.get("file", "")) for s in results["scenes"]]
         hashes = B.scene_hashes([f for f in files if f.is_file()])
-        missing = [s["name"] for s, f in zip(results["scenes"], files) if not f.is_file()]
+        missing = [s["name"] for s, f in zip(results["scenes"], files, strict=True) if not f.is_file()]
         if missing:
             print(f"bless: scene files not found for {', '.join(missing)}: their hash is not recorded",
                   file=sys.stderr)

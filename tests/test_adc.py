@@ -71,7 +71,7 @@ def test_mirrors_follow_the_bailout(adc):
     frame = render(scene_from_dict(mirrors(kr, adc=adc)))
     n = _bounces(kr, 1 / 255 if adc is None else adc, 64)
     assert n == {None: 8, 0.01: 7, 0.0: 64}[adc]  # 0.5^8 = 1/256 < 1/255: the 9th ray is dropped
-    for c, col in zip("RGB", COLOR):
+    for c, col in zip("RGB", COLOR, strict=True):
         expected = AMBIENT * col * sum(kr ** j for j in range(n))
         np.testing.assert_allclose(frame[c], expected, rtol=1e-12)
 
@@ -83,7 +83,7 @@ def test_transmission_follows_the_bailout(adc):
     # Each box is two crossings; the ray meeting surface j has weight kt^j.
     n = _bounces(kt, 1 / 255 if adc is None else adc, 2 * n_slabs)
     assert n == (8 if adc is None else 24)
-    for c, col in zip("RGB", COLOR):
+    for c, col in zip("RGB", COLOR, strict=True):
         expected = AMBIENT * (1 - kt) * col * sum(kt ** j for j in range(n))
         np.testing.assert_allclose(frame[c], expected, rtol=1e-12)
 

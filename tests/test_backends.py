@@ -352,7 +352,7 @@ def test_small_bvh_built_in_python_is_the_compiled_tree(rng):
         r = rng.uniform(0.01, 0.5, (n, 3))
         a = bvh._build(c - r, c + r, bvh.LEAF_MAX, bvh.BINS)
         b = bvh._compiled()(c - r, c + r, bvh.LEAF_MAX, bvh.BINS)
-        assert all(np.array_equal(x, y) for x, y in zip(a, b)), n
+        assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True)), n
 
 
 def test_cli_picks_numpy_only_for_small_renders(monkeypatch):

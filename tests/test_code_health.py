@@ -14,15 +14,16 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import missing
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "lint-imports"
-pytestmark = pytest.mark.skipif(shutil.which("lint-imports", path=str(Path(sys.executable).parent)) is None,
-                                reason="import-linter is not installed (pip install -e '.[test]')")
 
 
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory) -> Path:
+    if shutil.which("lint-imports", path=str(Path(sys.executable).parent)) is None:
+        missing("import-linter (in requirements.lock: make setup)")
     site = tmp_path_factory.mktemp("site")
     subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--no-compile",
                     "--target", str(site), str(ROOT)], check=True, capture_output=True, timeout=600)

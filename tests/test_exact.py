@@ -347,7 +347,7 @@ def test_closed_mesh_equals_the_cube_primitive():
     rm, rc = X.exact_hits(mesh, o, d), X.exact_hits(CUBE, o, d)
     np.testing.assert_array_equal(rm["hit"], rc["hit"])
     np.testing.assert_array_equal(rm["t"], rc["t"])
-    for a, b in zip(rm["intervals"], rc["intervals"]):
+    for a, b in zip(rm["intervals"], rc["intervals"], strict=True):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(rm["N"][rm["hit"]], rc["N"][rc["hit"]])
     # through the edge x = y = -1 (both faces' triangles touch it) and out through x = y = 1

@@ -156,7 +156,7 @@ def test_standalone_triangles_are_written_in_world_space():
     Vw = V @ m[:3, :3].T + m[:3, 3]
     tris = re.findall(r"triangle \{ <([^>]*)>, <([^>]*)>, <([^>]*)> \}", union)
     assert len(tris) == len(mesh.params["faces"])
-    for (a, b, c), (p0, p1, p2) in zip(mesh.params["faces"], tris):
+    for (a, b, c), (p0, p1, p2) in zip(mesh.params["faces"], tris, strict=True):
         got = [np.array([float(x) for x in q.split(",")]) for q in (p0, p1, p2)]
         np.testing.assert_array_equal(np.array(got), Vw[[a, c, b]])  # reversed winding, see the exporter
 

@@ -42,7 +42,7 @@ def test_calibration_markers_land_on_their_pixels(povray):
     depths = [4.0, 9.0, 5.5, 7.0, 6.0, 8.0, 4.5, 10.0, 5.0, 6.5]
     objs, mats, expect = [], {}, {}
     u, v, n = c.frame()
-    for k, ((col, row), depth) in enumerate(zip(pix, depths)):
+    for k, ((col, row), depth) in enumerate(zip(pix, depths, strict=True)):
         d = c.directions(np.array([col + 0.5]), np.array([row + 0.5]))[0]
         # the smaller pixel pitch at this depth (the window is not square-pixelled)
         foot = depth * 2 * min(c.half_width / c.resolution[0], c.half_height / c.resolution[1])

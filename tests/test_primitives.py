@@ -263,8 +263,9 @@ def test_large_meshes_are_clustered_without_changing_any_crossing(rng, monkeypat
     monkeypatch.setattr(shapes, "CLUSTER_MIN", 10 ** 9)
     brute = shapes.Mesh(v, f).candidates(o, d)
     for i in range(len(o)):
-        a = sorted(zip(clustered[0][i][np.isfinite(clustered[0][i])], clustered[1][i][clustered[1][i] >= 0]))
-        b = sorted(zip(brute[0][i][np.isfinite(brute[0][i])], brute[1][i][brute[1][i] >= 0]))
+        a = sorted(zip(clustered[0][i][np.isfinite(clustered[0][i])], clustered[1][i][clustered[1][i] >= 0],
+                       strict=True))
+        b = sorted(zip(brute[0][i][np.isfinite(brute[0][i])], brute[1][i][brute[1][i] >= 0], strict=True))
         assert a == b, i
     # and the mesh is a closed solid: its t-lists have even crossings, hits lie near the unit sphere
     scene = make_scene([{"shape": "mesh", "vertices": v.tolist(), "faces": f.tolist(), "material": "m"}])

@@ -158,7 +158,7 @@ class Engine:
         if self.leaves:
             # Object to world lengths, one batched SVD for all leaves.
             lin = np.array([l.node.world_from_object[:3, :3] for l in self.leaves])
-            for l, s in zip(self.leaves, np.linalg.norm(lin, 2, axis=(1, 2))):
+            for l, s in zip(self.leaves, np.linalg.norm(lin, 2, axis=(1, 2)), strict=True):
                 l.stretch = float(s)
         self.unbounded = [ob for ob in self.objects if not ob.bounded]
         self.bvh = _build_bvh([ob for ob in self.objects if ob.bounded])

@@ -26,7 +26,7 @@ def _describe(eng: Engine, tree, node, o, d) -> dict:
     tl = eng.tlist(tree, o, d)
     out = {"name": node.name, "shape": node.shape, "intervals": _intervals(tl)}
     if isinstance(tree, _Csg):
-        out["children"] = [_describe(eng, ct, cn, o, d) for ct, cn in zip(tree.children, node.children)]
+        out["children"] = [_describe(eng, ct, cn, o, d) for ct, cn in zip(tree.children, node.children, strict=True)]
     return out
 
 

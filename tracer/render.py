@@ -400,7 +400,7 @@ def extent_report(scene: Scene, *, samples: int | None = None) -> list[dict]:
     render(scene.with_render(extents=True), samples=samples, stats=with_ext, backend="numpy", threads=1)
     render(scene.with_render(extents=False), samples=samples, stats=without, backend="numpy", threads=1)
     rows = []
-    for a, b in zip(with_ext.objects, without.objects):
+    for a, b in zip(with_ext.objects, without.objects, strict=True):
         t_e = a["t_extent_s"] + a["t_primitive_s"]
         t_n = b["t_primitive_s"]
         n_all = b["N"]  # every ray is tested when there are no extents

@@ -673,7 +673,7 @@ class _Builder:
         if shape in CSG_OPS:
             children = [self.node(c, f"{path}.children[{i}]", world, mat, depth + 1)
                         for i, c in enumerate(o["children"])]
-            for _c, child in zip(o["children"], children):
+            for _c, child in zip(o["children"], children, strict=True):
                 if child.shape == "tapered_cylinder" and child.params["open"]:
                     raise self.fail(f"{child.path}.open", "expected false: an open cylinder is not a solid and "
                                                           "cannot be a CSG operand")

@@ -70,7 +70,8 @@ class _CsgTlists(Gate):
         for j, ours_j in ours_lists.items():
             ref_j = ref_lists[j]
             keep = []
-            for i, (a, b) in enumerate(zip(ours_j, ref_j)):
+            # Not strict: a planted tracer's `tlists` may answer fewer rays; the rays both have are compared.
+            for i, (a, b) in enumerate(zip(ours_j, ref_j, strict=False)):
                 # Crossings of one list closer than the oracle's step are below its resolution. (Each list on
                 # its own: across the two lists, matching crossings are close by design.)
                 if min(_min_gap(a), _min_gap(b)) < 4 * step[j][i]:

@@ -92,7 +92,7 @@ class _Objects(Gate):
         bad = both & (c.id_ours != c.id_ref)
         n = int(both.sum())
         pairs: dict[str, int] = {}
-        for a, b in zip(c.id_ours[bad].tolist(), c.id_ref[bad].tolist()):
+        for a, b in zip(c.id_ours[bad].tolist(), c.id_ref[bad].tolist(), strict=True):
             pairs[f"{a}->{b}"] = pairs.get(f"{a}->{b}", 0) + 1
         why = ""
         if bad.any():

@@ -155,7 +155,7 @@ class InlineExecutor(Executor):
 
     def _map(self, fn, tasks, keys, lost, on_event):
         out = []
-        for key, task in zip(keys, tasks):
+        for key, task in zip(keys, tasks, strict=True):
             on_event("start", key, {"worker": "main"})
             with P.reporting(key, lambda ev: on_event("stage", ev["key"], ev)):
                 try:
@@ -426,7 +426,7 @@ class DaskExecutor(Executor):
         self.client.subscribe_topic(_TOPIC, handler)
         token = f"{os.getpid()}-{time.time_ns()}"
         futs = {}
-        for i, (k, t) in enumerate(zip(keys, tasks)):
+        for i, (k, t) in enumerate(zip(keys, tasks, strict=True)):
             f = self.client.submit(_dask_task, fn, k, t, key=f"raycheck-scene-{i}-{token}", pure=False,
                                    retries=0)
             futs[f] = i

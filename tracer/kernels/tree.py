@@ -231,7 +231,7 @@ def tree_radiance(integ, o, d, *, kind: str = "primary", primary=None) -> np.nda
             idx, p, n_out, mat, D, N, cos_out, Dn, delta, weight, depth, cont, int(integ.max_depth),
             MAX_CONTINUATIONS, float(integ.adc_bailout), do_refr, do_refl)
     # Stage 3: colours from the deepest generation up.
-    for parent, child in zip(gens[-2::-1], gens[:0:-1]):
+    for parent, child in zip(gens[-2::-1], gens[:0:-1], strict=True):
         gather(parent.I, parent.mat, parent.par, parent.fac, child.obj, child.I, background)
     fill(color, gens[0].obj, gens[0].I, background)
     return color
