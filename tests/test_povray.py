@@ -20,6 +20,7 @@ from conftest import pov_camera as _cam
 from povray_support import _normal_to_world, _quadratic, _to_object, analytic_hits, shading_scene
 
 from raycheck.reference import povray as pv
+from raycheck.reference import povray_sandbox
 from raycheck.tracer.errors import ReferenceFailed, ReferenceMissing
 from raycheck.tracer.scene import scene_from_dict
 
@@ -105,7 +106,7 @@ def test_sandbox_blocks_writes_and_reads_outside_the_run_folder(povray, tmp_path
     secret = tmp_path / "secret.txt"
     secret.write_text("1")
     secret.chmod(0o644)
-    modes = [mode] + (["userns"] if mode == "namespace" and pv._probe_mode("userns")[0] else [])
+    modes = [mode] + (["userns"] if mode == "namespace" and povray_sandbox._probe_mode("userns")[0] else [])
     for m in modes:
         monkeypatch.setenv("RAYCHECK_POVRAY_SANDBOX", m)
         for target in (outside / f"{m}.txt", "../escape.txt", "/usr/escape.txt"):
