@@ -21,14 +21,22 @@ $(STAMP): requirements.lock pyproject.toml scripts/install-system-deps
 # The tests under coverage.py (branch coverage, [tool.coverage.*] in pyproject.toml): the figure
 # is printed after them; the tracer's numpy reference path (tracer/*.py, not the compiled
 # kernels) must keep COVERAGE_FLOOR percent, the rest is reported without a floor.
-COVERAGE_FLOOR ?= 60
+# `make test COVERAGE=0` runs the tests alone (coverage costs about 40% on Python-heavy tests).
+COVERAGE ?= 1
+# 65: five tracer test files alone reach 65.6% (coverage only grows with more tests); raise it
+# to just under what a CI run reports.
+COVERAGE_FLOOR ?= 65
 test: $(STAMP)
+ifeq ($(COVERAGE),0)
+	$(BIN)/python -m pytest -q
+else
 	$(BIN)/python -m coverage erase
 	$(BIN)/python -m coverage run -m pytest -q
 	$(BIN)/python -m coverage report
 	@echo "coverage of the tracer's numpy reference path (floor $(COVERAGE_FLOOR)%):"
 	$(BIN)/python -m coverage report --include='tracer/*.py' --omit='tracer/kernels/*' \
 	  --fail-under=$(COVERAGE_FLOOR)
+endif
 
 # ruff (rules in [tool.ruff]) and the import contracts ([tool.importlinter], on the installed tree).
 lint: $(STAMP)
