@@ -21,7 +21,8 @@ $(STAMP): requirements.lock pyproject.toml scripts/install-system-deps
 # The tests under coverage.py (branch coverage, [tool.coverage.*] in pyproject.toml): the figure
 # is printed after them; the tracer's numpy reference path (tracer/*.py, not the compiled
 # kernels) must keep COVERAGE_FLOOR percent, the rest is reported without a floor.
-# `make test COVERAGE=0` runs the tests alone (coverage costs about 40% on Python-heavy tests).
+# `make test COVERAGE=0` runs the tests alone: coverage's tracer (Python 3.11) made five tracer test
+# files about 2x slower (36-47 s -> 75-93 s) and the gate-message and POV-Ray export tests 1.4x.
 COVERAGE ?= 1
 # 65: five tracer test files alone reach 65.6% (coverage only grows with more tests); raise it
 # to just under what a CI run reports.
