@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 REPORT ?= out/report
 
-.PHONY: test suite showcase stability bench lock clean setup docs
+.PHONY: test suite showcase stability bench lock clean setup docs lint typecheck
 
 setup: $(STAMP)
 
@@ -18,8 +18,35 @@ $(STAMP): requirements.lock pyproject.toml scripts/install-system-deps
 	$(BIN)/python -m pip install -q --no-deps -e .
 	touch $(STAMP)
 
+# The tests under coverage.py (branch coverage, [tool.coverage.*] in pyproject.toml): the figure
+# is printed after them; the tracer's numpy reference path (tracer/*.py, not the compiled
+# kernels) must keep COVERAGE_FLOOR percent, the rest is reported without a floor.
+# `make test COVERAGE=0` runs the tests alone: coverage's tracer (Python 3.11) made five tracer test
+# files about 2x slower (36-47 s -> 75-93 s) and the gate-message and POV-Ray export tests 1.4x.
+COVERAGE ?= 1
+# 65: five tracer test files alone reach 65.6% (coverage only grows with more tests); raise it
+# to just under what a CI run reports.
+COVERAGE_FLOOR ?= 65
 test: $(STAMP)
+ifeq ($(COVERAGE),0)
 	$(BIN)/python -m pytest -q
+else
+	$(BIN)/python -m coverage erase
+	$(BIN)/python -m coverage run -m pytest -q
+	$(BIN)/python -m coverage report
+	@echo "coverage of the tracer's numpy reference path (floor $(COVERAGE_FLOOR)%):"
+	$(BIN)/python -m coverage report --include='tracer/*.py' --omit='tracer/kernels/*' \
+	  --fail-under=$(COVERAGE_FLOOR)
+endif
+
+# ruff (rules in [tool.ruff]) and the import contracts ([tool.importlinter], on the installed tree).
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	./scripts/lint-imports
+
+# mypy on the installed tree ([tool.mypy]; strict on the public API).
+typecheck: $(STAMP)
+	./scripts/typecheck
 
 suite: $(STAMP)
 	$(BIN)/raycheck suite --report $(REPORT) --json $(REPORT)/results.json --markdown $(REPORT)/summary.md
@@ -46,4 +73,4 @@ lock:
 	  --generate-hashes --python-version 3.11 -o requirements.lock
 
 clean:
-	rm -rf out .pytest_cache
+	rm -rf out .pytest_cache .mypy_cache .coverage build/typecheck build/lint-imports

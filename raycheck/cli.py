@@ -249,8 +249,8 @@ def cmd_export(a) -> int:
     else:
         from raycheck.exporters.mitsuba import to_dict, to_xml
 
-        exp = to_dict(scene)  # once: the XML and the list of differences come from the same export
-        xml, files = to_xml(exp)
+        mexp = to_dict(scene)  # once: the XML and the list of differences come from the same export
+        xml, files = to_xml(mexp)
         out = Path(a.output)
         from raycheck.tracer.errors import RenderError
         from raycheck.tracer.safeio import write_bytes
@@ -261,7 +261,7 @@ def cmd_export(a) -> int:
             except OSError as e:
                 raise RenderError(f"{out.parent / name}: cannot write ({e.strerror or e})") from None
         _write_text(a.output, xml)
-        mismatches = exp.mismatches
+        mismatches = mexp.mismatches
     for m in mismatches:
         print(f"raycheck: export differs: {m}", file=sys.stderr)
     return 0
@@ -409,6 +409,11 @@ configuration: [tool.raycheck] in the nearest pyproject.toml; precedence: option
 [tool.raycheck] > defaults. Shell completion: eval "$(raycheck completion bash)" (or zsh).
 """
 
+# The tracer contract (docs/tracer-contract.md): what a --tracer command is given and must write.
+_TRACER_HELP = ("the tracer to check: a command with {scene} (the scene file) or {scene_json} (the scene as "
+                "canonical JSON), and {out}, where it writes a multi-channel EXR, or a .npyd folder when its "
+                "capabilities say image_output: npy (docs/tracer-contract.md)")
+
 # Help for options that a command block adds without any (the text every such option gets).
 _DEFAULT_HELP = {
     "scene": "the scene file (YAML or JSON; docs/scene-format.md), or --example NAME",
@@ -416,7 +421,7 @@ _DEFAULT_HELP = {
     "--json": "write JSON (to this file where the option takes one)",
     "--report": "write an HTML report into this folder",
     "--strict": "a missing reference is a failure (exit 3), not a skip",
-    "--tracer": "the tracer to check: a command with {scene} and {out} that renders a scene to EXR",
+    "--tracer": _TRACER_HELP,
     "--no-cache": "recompute reference results instead of reading the reference-render cache",
     "-j": "scenes to run at once (processes; default 1, or jobs in [tool.raycheck])",
     "--samples": "k: k x k rays per pixel",
@@ -436,13 +441,14 @@ def verbosity(args) -> int:
 def _conventions(p: argparse.ArgumentParser, sub) -> None:
     from raycheck import config
 
-    for name, sp in sub.choices.items():
+    for _name, sp in sub.choices.items():
         sp.formatter_class = argparse.RawDescriptionHelpFormatter
         sp.epilog = sp.epilog or _EPILOG
         have = sp._option_string_actions
         if "-v" not in have:
             sp.add_argument("-v", "--verbose", action="count", default=0,
-                            help="more output where a command has more to say; -vv also: tracebacks of unexpected errors")
+                            help="more output where a command has more to say; "
+                                 "-vv also: tracebacks of unexpected errors")
         if "-q" not in have:
             sp.add_argument("-q", "--quiet", action="count", default=0,
                             help="less output (no progress lines); -qq: errors only (nothing on stdout)")
@@ -602,7 +608,7 @@ def _parser() -> argparse.ArgumentParser:
     su.add_argument("--markdown", help="write a Markdown summary")
     su.add_argument("--strict", action="store_true",
                     help="kept for compatibility: INCOMPLETE already exits 3 unless --allow-incomplete")
-    su.add_argument("--tracer", help="command with {scene} and {out} that renders a scene to EXR")
+    su.add_argument("--tracer", help=_TRACER_HELP)
     su.add_argument("--no-cache", action="store_true")
     su.add_argument("--maxfail", type=_at_least_one, metavar="N",
                     help="stop starting scenes after N have failed (as pytest's --maxfail); the rest are "
@@ -675,7 +681,8 @@ def _add_history_and_bless(sub) -> None:
     bl.add_argument("--tracer", help="as for suite: the tracer command to run")
     bl.add_argument("--no-cache", action="store_true")
     bl.add_argument("-j", dest="jobs", type=int, default=1)
-    bl.add_argument("--dask", metavar="ADDRESS", help="as for suite: run the scenes on Dask (tcp://HOST:PORT or local[:N])")
+    bl.add_argument("--dask", metavar="ADDRESS",
+                    help="as for suite: run the scenes on Dask (tcp://HOST:PORT or local[:N])")
     bl.set_defaults(func=cmd_bless)
 
 

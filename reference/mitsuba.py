@@ -246,7 +246,8 @@ def select_variant(*, llvm_path: str | None = None, refresh: bool = False,
     if not refresh and key in _VARIANTS:
         return _VARIANTS[key]
     env = _worker_env(llvm_path)
-    reasons = []
+    reasons: list[str] = []
+    why: str | None  # a probe's reason; None: no remembered probe
     if forced not in (None, "", SCALAR_VARIANT):
         ok, why = _probe(forced, env, timeout)
         if not ok:
@@ -267,7 +268,7 @@ def select_variant(*, llvm_path: str | None = None, refresh: bool = False,
                     decision = (LLVM_VARIANT, f"{why} at {llvm_path}")
                     _VARIANTS[key] = decision
                     return decision
-                reasons.append(why)
+                reasons.append(why)  # type: ignore[arg-type]  # a failed probe says why
             else:
                 reasons.append("no libLLVM found (apt-get install libllvm19)")
         ok, why = _probe(SCALAR_VARIANT, env, timeout)
@@ -572,7 +573,8 @@ def render_direct(scene: Scene, *, spp: int = 1, timeout: float = DEFAULT_TIMEOU
     frame = {"R": rgb[..., 0], "G": rgb[..., 1], "B": rgb[..., 2]}
     return ReferenceRender(frame=frame, variant=variant, version=version(), spp=spp,
                            wall_time=float(res["wall_s"]), trace_time=float(res["render_s"]),
-                           load_time=float(res["load_s"]), light_times=[float(x) for x in np.atleast_1d(res["light_s"])],
+                           load_time=float(res["load_s"]),
+                           light_times=[float(x) for x in np.atleast_1d(res["light_s"])],
                            mismatches=mismatches, notes=notes, cached=hit)
 
 

@@ -279,7 +279,7 @@ def _write_vec(name: str) -> str:
 
 def _rays_file(origins: np.ndarray, directions: np.ndarray) -> str:
     rows = np.concatenate([origins, directions], axis=1)
-    return "".join("<%s,%s,%s>,<%s,%s,%s>,\n" % tuple(fmt_num(v) for v in r) for r in rows)
+    return "".join("<{},{},{}>,<{},{},{}>,\n".format(*tuple(fmt_num(v) for v in r)) for r in rows)
 
 
 def _nearest_sdl(n_objects: int, object_ids: list[str]) -> str:
@@ -630,8 +630,8 @@ def tlist_intervals(t: np.ndarray, entering: np.ndarray, count: np.ndarray) -> l
     hits) is ignored.
     """
     out = []
-    for ti, ei, c in zip(t, entering, count):
-        iv = []
+    for ti, ei, c in zip(t, entering, count, strict=True):
+        iv: list[tuple[float, float]] = []
         start = None
         for j in range(int(c)):
             if ei[j]:

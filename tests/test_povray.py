@@ -1,4 +1,6 @@
-"""Real POV-Ray 3.7 checks: sandbox, limits and the trace(), t-list and shadow oracles (renders: test_povray_renders.py).
+"""Real POV-Ray 3.7 checks: sandbox, limits and the trace(), t-list and shadow oracles.
+
+Renders are in test_povray_renders.py.
 
 Every check here runs the real ``povray`` (never a mock). The ``povray``
 fixture skips when POV-Ray is missing, and fails instead when
@@ -18,6 +20,7 @@ from conftest import pov_camera as _cam
 from povray_support import _normal_to_world, _quadratic, _to_object, analytic_hits, shading_scene
 
 from raycheck.reference import povray as pv
+from raycheck.reference import povray_sandbox
 from raycheck.tracer.errors import ReferenceFailed, ReferenceMissing
 from raycheck.tracer.scene import scene_from_dict
 
@@ -103,7 +106,7 @@ def test_sandbox_blocks_writes_and_reads_outside_the_run_folder(povray, tmp_path
     secret = tmp_path / "secret.txt"
     secret.write_text("1")
     secret.chmod(0o644)
-    modes = [mode] + (["userns"] if mode == "namespace" and pv._probe_mode("userns")[0] else [])
+    modes = [mode] + (["userns"] if mode == "namespace" and povray_sandbox._probe_mode("userns")[0] else [])
     for m in modes:
         monkeypatch.setenv("RAYCHECK_POVRAY_SANDBOX", m)
         for target in (outside / f"{m}.txt", "../escape.txt", "/usr/escape.txt"):
@@ -182,7 +185,8 @@ def test_mesh_precision_triangles_vs_float32_mesh(povray, rng):
     tetra = {"shape": "mesh", **TETRA, "transform": tf}
     doc = {"camera": _cam(), "objects": [
         tetra,
-        {"shape": "intersection", "children": [copy.deepcopy(tetra), {"shape": "sphere", "transform": [{"scale": 50}]}]},
+        {"shape": "intersection",
+         "children": [copy.deepcopy(tetra), {"shape": "sphere", "transform": [{"scale": 50}]}]},
     ]}
     scene = scene_from_dict(doc)
     node = scene.objects[0]

@@ -156,7 +156,7 @@ def test_standalone_triangles_are_written_in_world_space():
     Vw = V @ m[:3, :3].T + m[:3, 3]
     tris = re.findall(r"triangle \{ <([^>]*)>, <([^>]*)>, <([^>]*)> \}", union)
     assert len(tris) == len(mesh.params["faces"])
-    for (a, b, c), (p0, p1, p2) in zip(mesh.params["faces"], tris):
+    for (a, b, c), (p0, p1, p2) in zip(mesh.params["faces"], tris, strict=True):
         got = [np.array([float(x) for x in q.split(",")]) for q in (p0, p1, p2)]
         np.testing.assert_array_equal(np.array(got), Vw[[a, c, b]])  # reversed winding, see the exporter
 
@@ -226,7 +226,10 @@ def test_samples_and_size_in_header():
     exp2 = to_sdl(scene, width=7, height=5)
     assert (exp2.width, exp2.height) == (7, 5)
     # the camera does not depend on the image size
-    cam = lambda t: t[t.index("camera"):t.index("// light")]
+
+    def cam(t):
+        return t[t.index("camera"):t.index("// light")]
+
     assert cam(exp.text) == cam(exp2.text)
 
 

@@ -89,14 +89,14 @@ def make_plan(scene: Scene, *, aovs: tuple[str, ...] = (), full: bool = False) -
     """
     objs = scene.objects
     leaves = scene.leaves()
-    mats = [l.material for l in leaves]
+    mats = [l.material for l in leaves if l.material is not None]  # every leaf has one (the builder's default)
     lit_terms = any(m.diffuse > 0 or m.specular > 0 for m in mats)
     blockable = len(objs) > 1 or any(_can_self_shadow(o) for o in objs)
     runs: list[tuple[str, str]] = []
     left: list[tuple[str, str]] = []
     feel = []
     want_lit = "lit" in aovs
-    for k, light in enumerate(scene.lights):
+    for k, _light in enumerate(scene.lights):
         if full or (blockable and (lit_terms or want_lit)):
             feel.append(True)
             runs.append((f"shadow feelers to light {k}", "objects can block it"))

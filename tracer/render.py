@@ -77,7 +77,7 @@ def _parse_aovs(aovs) -> tuple[str, ...]:
         return ()
     if isinstance(aovs, str):
         aovs = [a.strip() for a in aovs.split(",") if a.strip()]
-    out = []
+    out: list[str] = []
     for a in aovs:
         if a == "all":
             out.extend(AOV_GROUPS)
@@ -366,6 +366,7 @@ class _TileJob:
 
 def _aovs(n_pix, info: PrimaryInfo, eng: Engine, d_world) -> dict:
     h = info.hits
+    assert h is not None  # the primary pass has filled it in
     hit = h.obj >= 0
     shape = (n_pix,)
     dl = np.sqrt(np.einsum("ij,ij->i", d_world, d_world))
@@ -400,7 +401,7 @@ def extent_report(scene: Scene, *, samples: int | None = None) -> list[dict]:
     render(scene.with_render(extents=True), samples=samples, stats=with_ext, backend="numpy", threads=1)
     render(scene.with_render(extents=False), samples=samples, stats=without, backend="numpy", threads=1)
     rows = []
-    for a, b in zip(with_ext.objects, without.objects):
+    for a, b in zip(with_ext.objects, without.objects, strict=True):
         t_e = a["t_extent_s"] + a["t_primitive_s"]
         t_n = b["t_primitive_s"]
         n_all = b["N"]  # every ray is tested when there are no extents

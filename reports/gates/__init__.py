@@ -10,8 +10,13 @@ reference names there are bad input (``validate_suite_block``).
 from __future__ import annotations
 
 import difflib
+from collections.abc import Iterable
+from typing import TYPE_CHECKING, Any
 
 from raycheck.tracer.errors import SceneError
+
+if TYPE_CHECKING:
+    from raycheck.tracer.scene import Scene
 
 from .base import PRECISIONS, STATUSES, Gate, GateInputs, GateResult, gate_message, judge, threshold
 from .csg import CSG, CSG_MIN_IOU, CSG_TLISTS
@@ -34,9 +39,9 @@ DEFAULTS = {**{n: dict(g.thresholds) for n, g in REGISTRY.items() if n != "shadi
             "shading": {k: v for k, v in SHADING_TOLERANCE.items()}, "shading_outliers": dict(SHADING.thresholds)}
 
 
-def missing_aovs(gate: Gate, frame: dict, n_lights: int) -> list[str]:
+def missing_aovs(gate: Gate, frame: dict[str, Any], n_lights: int) -> list[str]:
     """The channels ``gate`` reads that ``frame`` lacks (``lit`` means ``lit.0 .. lit.{n_lights-1}``)."""
-    out = []
+    out: list[str] = []
     for a in gate.aovs:
         if a == "lit":
             out += [f"lit.{k}" for k in range(n_lights) if f"lit.{k}" not in frame]
@@ -47,12 +52,12 @@ def missing_aovs(gate: Gate, frame: dict, n_lights: int) -> list[str]:
     return out
 
 
-def _close(word, options) -> str:
+def _close(word: object, options: Iterable[str]) -> str:
     m = difflib.get_close_matches(str(word), list(options), n=1, cutoff=0.5)
     return f" (did you mean {m[0]!r}?)" if m else ""
 
 
-def validate_suite_block(scene, file) -> None:
+def validate_suite_block(scene: Scene, file: str) -> None:
     """Raise SceneError (exit 2) for unknown gate or reference names in the scene's ``suite:`` block."""
     suite = getattr(scene, "suite", None) or {}
     refs = suite.get("references")
@@ -102,7 +107,8 @@ def gates_markdown() -> str:
              "Each gate declares the AOVs it reads and the fewest pixels (or rays) it must compare: under that "
              "minimum it is INCOMPLETE, never PASS; a needed AOV that the tracer did not write fails it (or makes "
              "it NOT SUPPORTED when the tracer's capabilities say it does not write that AOV).",
-             "", "| gate | POV-Ray | Mitsuba | AOVs | min. pixels (rays) | what it measures |", "|---|---|---|---|---|---|"]
+             "", "| gate | POV-Ray | Mitsuba | AOVs | min. pixels (rays) | what it measures |",
+             "|---|---|---|---|---|---|"]
     for g in REGISTRY.values():
         lines.append(f"| `{g.name}` | {_cell(g, 'povray')} | {_cell(g, 'mitsuba')} | {', '.join(g.aovs) or '—'} | "
                      f"{g.min_pixels} | {g.doc} |")
@@ -133,7 +139,8 @@ def gates_markdown() -> str:
               "direct light, or the tracer can render its local terms.",
               "- No Mitsuba at all for non-square pixels. Mitsuba normals only on objects it represents exactly "
               "(not tessellated).",
-              "- Every omission is listed in the scene's `left_out` with the reason, in the report and the JSON record.",
+              "- Every omission is listed in the scene's `left_out` with the reason, in the report and the JSON "
+              "record.",
               "", "## Overriding a threshold", "", "```yaml", "suite:", "  gates:", "    positions: {mitsuba: 5e-5}",
               "    shading: {povray: 3.0e-5}", "```", "",
               "An unknown gate or reference name there is bad input (exit status 2), with the closest known name.",

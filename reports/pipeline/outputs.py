@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -18,7 +19,7 @@ from raycheck.tracer.safeio import write_text
 __all__ = ["jsonable", "save_images", "write_json", "write_output", "summary_line", "failure_lines"]
 
 
-def jsonable(x):
+def jsonable(x: Any) -> Any:
     """Plain JSON data: numpy scalars and arrays converted, non-finite floats clamped (strict JSON)."""
     if isinstance(x, dict):
         return {str(k): jsonable(v) for k, v in x.items()}

@@ -360,7 +360,7 @@ class PoolExecutor(Executor):
 # ---- Dask ----------------------------------------------------------------------------
 
 
-def parse_dask(spec: str) -> tuple[str, int | None]:
+def parse_dask(spec: str) -> tuple[str, int | str | None]:
     """``--dask`` values: ``("local", N or None)`` or ``("address", "tcp://HOST:PORT")``."""
     m = re.fullmatch(r"local(?::(\d+))?", spec.strip())
     if m:
@@ -460,7 +460,7 @@ class DaskExecutor(Executor):
         self.client.subscribe_topic(_TOPIC, handler)
         token = f"{os.getpid()}-{time.time_ns()}"
         futs = {}
-        for i, (k, t) in enumerate(zip(keys, tasks)):
+        for i, (k, t) in enumerate(zip(keys, tasks, strict=True)):
             f = self.client.submit(_dask_task, fn, k, t, key=f"raycheck-scene-{i}-{token}", pure=False,
                                    retries=0)
             futs[f] = i

@@ -299,7 +299,7 @@ def append(path, results: dict) -> int:
         if e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
             raise RenderError(f"{db}: cannot append this run ({e.strerror}); the history is unchanged") from None
         raise
-    return int(run)
+    return int(run)  # type: ignore[arg-type]  # lastrowid is set after an INSERT
 
 
 def series(path, *, last: int = 20, scenes: list[str] | None = None) -> dict:
