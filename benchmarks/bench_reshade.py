@@ -10,8 +10,8 @@ image as the reference. "first" is the first search in the process (it loads the
 intersection kernels the numpy shading path calls: once per process); "warm" is the median of
 three more, wall-clock and CPU seconds of this process (on a shared machine the CPU time is
 the steadier figure). Where one of the two planted conventions is not named, this scene does not
-show it: the other alone explains every failing pixel within the gate's tolerance ("explains"). The target (issue 23) is under 1 s per failing scene, warm. Speed lives here,
-never in the tests.
+show it: the other alone explains every failing pixel within the gate's tolerance ("explains").
+The target (issue 23) is under 1 s per failing scene, warm. Speed lives here, never in the tests.
 """
 
 from __future__ import annotations
@@ -76,7 +76,8 @@ def main() -> int:
         nc, nr = scene.camera.resolution
         named = "+".join(found.keys) if found else "nothing"
         print(f"| {path.stem} | {nc}x{nr} | {', '.join(f'{k}={v}' for k, v in conv.changes().items())} | {named} | "
-              f"{f'{100 * found.explained:.1f}%' if found else '—'} | {found.failing if found else '—'} | {found.tried if found else '—'} | {first} | "
+              f"{f'{100 * found.explained:.1f}%' if found else '—'} | {found.failing if found else '—'} | "
+              f"{found.tried if found else '—'} | {first} | "
               f"{statistics.median(times[1:]):.3f} | {statistics.median(cpu[1:]):.3f} |", flush=True)
     return 0
 

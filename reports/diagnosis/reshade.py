@@ -534,7 +534,8 @@ def _explain(scene, name, tracer, ref_rgb, geo, region, candidates) -> Explanati
                     continue  # neither alternative alone changes these pixels: the pair will not either
                 # Where only one of the two changes a failing pixel, that one alone must explain it
                 # (not for an output encoding, which acts on every value the other one makes).
-                if "encoding" not in (BY_KEY[a].group, BY_KEY[b].group) and any((failing & effect[x] & ~effect[y]).sum() > 0
+                encoding = "encoding" in (BY_KEY[a].group, BY_KEY[b].group)
+                if not encoding and any((failing & effect[x] & ~effect[y]).sum() > 0
                        and (alone[x] & failing & effect[x] & ~effect[y]).sum()
                        < 0.9 * (failing & effect[x] & ~effect[y]).sum() for x, y in ((a, b), (b, a))):
                     continue

@@ -216,7 +216,7 @@ class SuiteResult:
     command: str = ""
     raycheck_version: str = ""
     allow_incomplete: bool = False
-    not_run: list = field(default_factory=list)  # scene names not started after --maxfail was reached
+    not_run: list[str] = field(default_factory=list)  # scene names not started after --maxfail was reached
 
     @property
     def verdict(self) -> Verdict:

@@ -255,7 +255,8 @@ def run_suite(tasks: list, *, executor: Executor | None = None,
                                                                                              on_result)
     not_run = [Path(t.path).stem for t, s in zip(tasks, scenes, strict=True) if s is None]
     available = tasks[0].available if tasks and tasks[0].available is not None else {}
-    return SuiteResult(scenes=[s for s in scenes if s is not None], not_run=not_run, provenance=_provenance(options, available),
+    return SuiteResult(scenes=[s for s in scenes if s is not None], not_run=not_run,
+                       provenance=_provenance(options, available),
                        seconds=time.perf_counter() - t0,
                        created=datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
                        command="raycheck " + " ".join(sys.argv[1:]) if sys.argv else "raycheck suite",
