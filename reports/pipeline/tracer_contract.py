@@ -17,6 +17,7 @@ An external tracer is any program run as ``--tracer CMD`` (docs/tracer-contract.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shlex
 import subprocess
@@ -163,7 +164,7 @@ def split_command(cmd: str) -> list[str]:
 # ---- children --------------------------------------------------------------------------
 
 
-def _run_child(argv: list[str], *, timeout: float, cwd=None) -> tuple[int, str, str, float]:
+def _run_child(argv: list[str], *, timeout: float, cwd=None, limits=None, env=None) -> tuple[int, str, str, float]:
     """Run a child through raycheck.tracer.procs: its own process group, a parent-death
     signal and the limits table's rlimits; on timeout the whole group is killed.
 
@@ -173,8 +174,77 @@ def _run_child(argv: list[str], *, timeout: float, cwd=None) -> tuple[int, str, 
     from raycheck.tracer import procs
 
     t0 = time.perf_counter()
-    res = procs.run(argv, timeout=timeout, cwd=cwd, text=True, errors="replace")
+    res = procs.run(argv, timeout=timeout, cwd=cwd, text=True, errors="replace", limits=limits, env=env)
     return res.returncode, res.stdout or "", res.stderr or "", time.perf_counter() - t0
+
+
+def _signal_note(rc: int, limit: int | None) -> str:
+    """Why a tracer died of a signal that one of its limits sends."""
+    import signal
+
+    if rc == -signal.SIGXFSZ:
+        return f" (killed: it wrote a file larger than its limit{f' of {limit >> 20} MiB' if limit else ''})"
+    if rc in (-signal.SIGXCPU, -signal.SIGKILL):
+        return " (killed: CPU time or memory limit, or the timeout)" if rc == -signal.SIGXCPU else ""
+    return ""
+
+
+class _Sandboxed:
+    """One tracer run's sandbox (reports.pipeline.tracer_sandbox): the run folder and the command as run."""
+
+    def __init__(self, mode, words, *, workdir, scene_path=None, readable=None, hidden=(), scene=None):
+        from raycheck.tracer import procs
+
+        from . import tracer_sandbox as TS
+
+        self.folder = procs.make_run_folder("tracer")
+        try:
+            self.work = Path(workdir) if workdir is not None else self.folder / "work"
+            self.work.mkdir(parents=True, exist_ok=True)
+            self.prep = TS.prepare(mode, self.folder, self.work, words=words, scene_path=scene_path,
+                                   readable=readable, hidden=hidden)
+        except BaseException:
+            procs.remove_run_folder(self.folder)
+            raise
+        self.file_limit = TS.file_limit(scene) if scene is not None else 32 * 1024 ** 2
+
+    def limits(self):
+        from raycheck.tracer import procs
+
+        return dataclasses.replace(procs.default_limits(), file_size=self.file_limit)
+
+    def close(self):
+        from raycheck.tracer import procs
+
+        procs.remove_run_folder(self.folder)
+
+
+def _sandbox_mode(sandbox: str) -> str:
+    from raycheck.tracer.sandbox import MODES
+
+    from .tracer_sandbox import resolve, warn_once
+
+    if sandbox in MODES or sandbox == "none":
+        return sandbox
+    mode, note = resolve(sandbox)
+    warn_once(note)
+    return mode
+
+
+def _program_words(words: list[str]) -> list[str]:
+    """The command's words as run in a sandbox: relative paths made absolute, the program looked up on PATH."""
+    import os
+    import shutil
+
+    from .tracer_sandbox import absolute_words
+
+    words = absolute_words(words)
+    if words and os.sep not in words[0]:
+        words[0] = shutil.which(words[0]) or words[0]
+    if not os.path.isfile(words[0]) or not os.access(words[0], os.X_OK):
+        err = "No such file or directory" if not os.path.exists(words[0]) else "Permission denied"
+        raise _start_error(words, OSError(2, err))
+    return words
 
 
 def _tail(text: str, lines: int = STDERR_TAIL_LINES) -> str:
@@ -186,7 +256,8 @@ def _start_error(argv: list[str], e: OSError) -> UsageError:
     return UsageError(f"--tracer: cannot run {argv[0]!r} ({e.strerror or e}); give a path to an executable")
 
 
-def query_capabilities(cmd: str, *, timeout: float) -> Capabilities:
+def query_capabilities(cmd: str, *, timeout: float, sandbox: str = "off", readable=None,
+                       hidden=()) -> Capabilities:
     """``--capabilities auto``: run the command's program with the argument ``--capabilities``.
 
     The program is the command's words before the first one holding a
@@ -200,13 +271,24 @@ def query_capabilities(cmd: str, *, timeout: float) -> Capabilities:
             break
         head.append(w)
     argv = (head or words[:1]) + ["--capabilities"]
+    mode = _sandbox_mode(sandbox)
+    box = None
     try:
-        rc, out, err, _ = _run_child(argv, timeout=timeout)
+        if mode != "none":
+            argv = _program_words(argv)
+            box = _Sandboxed(mode, argv, workdir=None, readable=readable, hidden=hidden)
+            rc, out, err, _ = _run_child(box.prep.argv(argv), timeout=timeout, limits=box.limits(),
+                                         env={"PATH": "/usr/bin:/bin:/usr/sbin:/sbin"})
+        else:
+            rc, out, err, _ = _run_child(argv, timeout=timeout)
     except subprocess.TimeoutExpired as e:
         raise TracerFailed(f"`{shlex.join(argv)}` ran past {timeout:g} s", stderr=str(e.stderr or ""),
                            argv=argv) from None
     except OSError as e:
         raise _start_error(argv, e) from None
+    finally:
+        if box is not None:
+            box.close()
     if rc != 0:
         raise TracerFailed(f"`{shlex.join(argv)}` failed (exit {rc}); a tracer that does not answer --capabilities "
                            f"needs --capabilities FILE{': ' + _tail(err) if err.strip() else ''}",
@@ -304,7 +386,9 @@ class TracerRun:
     storage : str
         ``float32`` or ``float64``: how the positions were stored.
     out_path : str
-        The ``{out}`` path given to the tracer.
+        Where ``{out}`` is on this host (in a sandbox the tracer saw ``/raycheck-work/...``).
+    sandbox : str
+        The sandbox mode it ran in: ``namespace``, ``userns`` or ``none``.
     """
 
     frame: dict
@@ -315,6 +399,7 @@ class TracerRun:
     unexpected: list = field(default_factory=list)
     storage: str = "float32"
     out_path: str = ""
+    sandbox: str = "none"
 
 
 def _known(name: str, n_lights: int) -> bool:
@@ -327,7 +412,7 @@ def _known(name: str, n_lights: int) -> bool:
 
 
 def run_tracer(cmd: str, scene_path, scene, *, timeout: float, workdir=None,
-               caps: Capabilities | None = None) -> TracerRun:
+               caps: Capabilities | None = None, sandbox: str = "off", readable=None, hidden=()) -> TracerRun:
     """Run ``cmd`` on one scene and read back its frame.
 
     ``{scene}`` becomes the scene file, ``{scene_json}`` a canonical JSON export
@@ -348,34 +433,63 @@ def run_tracer(cmd: str, scene_path, scene, *, timeout: float, workdir=None,
     if "{out}" not in cmd or ("{scene}" not in cmd and "{scene_json}" not in cmd):
         raise UsageError("--tracer must contain {out} and {scene} or {scene_json}, "
                          "e.g. 'mytracer {scene_json} -o {out}'")
-    if workdir is None:
+    mode = _sandbox_mode(sandbox)
+    if workdir is None and mode == "none":
         # A private folder for this run; the frame is read into memory before it goes.
         import tempfile
 
         with tempfile.TemporaryDirectory(prefix="raycheck-tracer-") as tmp:
-            return run_tracer(cmd, scene_path, scene, timeout=timeout, workdir=tmp, caps=caps)
+            return run_tracer(cmd, scene_path, scene, timeout=timeout, workdir=tmp, caps=caps, sandbox=mode)
     caps = caps if caps is not None else Capabilities()
-    work = Path(workdir)
+    words = split_command(cmd)
+    box = None
+    if mode != "none":
+        words = _program_words(words)
+        box = _Sandboxed(mode, words, workdir=workdir, scene_path=scene_path if "{scene}" in cmd else None,
+                         readable=readable, hidden=hidden, scene=scene)
+    try:
+        work = box.work if box is not None else Path(workdir)
+        return _run_in(cmd, words, work, box, scene_path, scene, timeout=timeout, caps=caps)
+    finally:
+        if box is not None:
+            box.close()
+
+
+def _run_in(cmd, words, work: Path, box, scene_path, scene, *, timeout, caps) -> TracerRun:
     work.mkdir(parents=True, exist_ok=True)
     scene_json = work / "scene.json"
     if "{scene_json}" in cmd:
         from raycheck.exporters.canonical import to_json
 
         scene_json.write_text(to_json(scene) + "\n")
+        scene_json.chmod(0o644)
     if caps.image_output == "npy":
         out = work / "out.npyd"
         out.mkdir(exist_ok=True)
+        if box is not None and box.prep.mode == "namespace":
+            import os
+
+            os.chown(out, box.prep.layout.uid, box.prep.layout.uid)
     else:
         out = work / "out.exr"
-    subs = {"{scene_json}": str(scene_json), "{scene}": str(scene_path), "{out}": str(out)}
+    if box is not None:
+        from .tracer_sandbox import WORK
+
+        subs = {**box.prep.subs, "{out}": f"{WORK}/{out.name}"}
+    else:
+        subs = {"{scene_json}": str(scene_json), "{scene}": str(scene_path), "{out}": str(out)}
     argv = []
-    for a in split_command(cmd):
+    for a in words:
         for k, v in subs.items():
             a = a.replace(k, v)
         argv.append(a)
     shown = shlex.join(argv)
     try:
-        rc, _, err, secs = _run_child(argv, timeout=timeout)
+        if box is not None:
+            rc, _, err, secs = _run_child(box.prep.argv(argv), timeout=timeout, limits=box.limits(),
+                                          env={"PATH": "/usr/bin:/bin:/usr/sbin:/sbin"})
+        else:
+            rc, _, err, secs = _run_child(argv, timeout=timeout)
     except subprocess.TimeoutExpired as e:
         err = e.stderr if isinstance(e.stderr, str) else (e.stderr or b"").decode("utf-8", "replace")
         raise TracerFailed(f"{scene_path}: `{shown}` ran past {timeout:g} s and was killed"
@@ -383,7 +497,8 @@ def run_tracer(cmd: str, scene_path, scene, *, timeout: float, workdir=None,
     except OSError as e:
         raise _start_error(argv, e) from None
     if rc != 0:
-        raise TracerFailed(f"{scene_path}: `{shown}` failed with exit status {rc}"
+        note = _signal_note(rc, box.file_limit if box is not None else None)
+        raise TracerFailed(f"{scene_path}: `{shown}` failed with exit status {rc}{note}"
                            f"{'; stderr: ' + _tail(err) if err.strip() else ' (no stderr)'}",
                            stderr=err, argv=argv, returncode=rc)
     frame = _read_output(out, scene_path, shown, err, argv)
@@ -398,7 +513,7 @@ def run_tracer(cmd: str, scene_path, scene, *, timeout: float, workdir=None,
     storage = "float64" if p_dtypes == {np.dtype(np.float64)} else "float32"
     frame = {k: (np.asarray(v, np.int64) if k == "id" else np.asarray(v, float)) for k, v in frame.items()}
     return TracerRun(frame=frame, stderr=err, seconds=secs, argv=argv, missing=missing, unexpected=unexpected,
-                     storage=storage, out_path=str(out))
+                     storage=storage, out_path=str(out), sandbox=box.prep.mode if box is not None else "none")
 
 
 def _read_output(out: Path, scene_path, shown: str, err: str, argv) -> dict:
