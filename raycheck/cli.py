@@ -512,6 +512,12 @@ def _package_commands(sub) -> None:
     cp.set_defaults(func=cmd_completion)
 
 
+def _tracer_sandbox_argument(p) -> None:
+    p.add_argument("--tracer-sandbox", choices=("auto", "require", "off"), default="auto",
+                   help="run --tracer in an OS sandbox (docs/tracer-contract.md#sandbox): auto (default: where "
+                        "namespaces work, else one warning line), require (else exit 3), off")
+
+
 def _suite_verdict_arguments(p) -> None:
     """Options of suite and compare for verdicts, capabilities and the report (reports.pipeline)."""
     p.add_argument("--allow-incomplete", action="store_true",
@@ -590,6 +596,7 @@ def _parser() -> argparse.ArgumentParser:
     su.add_argument("--strict", action="store_true",
                     help="kept for compatibility: INCOMPLETE already exits 3 unless --allow-incomplete")
     su.add_argument("--tracer", help="command with {scene} and {out} that renders a scene to EXR")
+    _tracer_sandbox_argument(su)
     su.add_argument("--no-cache", action="store_true")
     _suite_verdict_arguments(su)
     _add_distributed_and_baseline_args(su)
@@ -601,6 +608,7 @@ def _parser() -> argparse.ArgumentParser:
     co.add_argument("--json")
     co.add_argument("--strict", action="store_true")
     co.add_argument("--tracer")
+    _tracer_sandbox_argument(co)
     co.add_argument("--no-cache", action="store_true")
     _suite_verdict_arguments(co)
     co.set_defaults(func=cmd_compare)

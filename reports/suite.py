@@ -129,12 +129,17 @@ def _capabilities(a):
     if spec == "auto":
         if not a.tracer:
             raise UsageError("--capabilities auto needs --tracer CMD (it runs CMD's program with --capabilities)")
-        return query_capabilities(a.tracer, timeout=60.0)
+        return query_capabilities(a.tracer, timeout=60.0, sandbox=getattr(a, "tracer_sandbox", None) or "auto")
     return load_capabilities(spec)
 
 
 def _options(a) -> SuiteOptions:
-    return SuiteOptions(strict=getattr(a, "strict", False) or os.environ.get("RAYCHECK_STRICT") == "1",
+    if getattr(a, "tracer", None):  # --tracer-sandbox require fails here, auto warns once (one line each)
+        from .pipeline.tracer_sandbox import resolve, warn_once
+
+        warn_once(resolve(getattr(a, "tracer_sandbox", None) or "auto")[1])
+    return SuiteOptions(tracer_sandbox=getattr(a, "tracer_sandbox", None) or "auto",
+                        strict=getattr(a, "strict", False) or os.environ.get("RAYCHECK_STRICT") == "1",
                         allow_incomplete=getattr(a, "allow_incomplete", False), no_cache=a.no_cache,
                         tracer_cmd=a.tracer, capabilities=getattr(a, "capabilities", None),
                         report_dir=Path(a.report) if getattr(a, "report", None) else None,

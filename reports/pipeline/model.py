@@ -70,6 +70,12 @@ class SuiteOptions:
         Measure error against run time for scenes that ask for it.
     timeout : float
         Seconds the tracer under test may take per scene.
+    tracer_sandbox : str
+        ``auto``, ``require`` or ``off``: the external tracer's sandbox (reports.pipeline.tracer_sandbox).
+    tracer_readable : tuple of str, optional
+        Folders the tracer may read; None: its installation (tracer_sandbox.default_readable).
+    tracer_hidden : tuple of str
+        More paths the tracer must not see (other tracers' folders); the report folder is added.
     """
 
     references: tuple = REFERENCES
@@ -82,6 +88,9 @@ class SuiteOptions:
     error_vs_time: bool = True
     quiet: bool = False
     timeout: float = 300.0
+    tracer_sandbox: str = "auto"
+    tracer_readable: tuple | None = None
+    tracer_hidden: tuple = ()
 
 
 @dataclass

@@ -32,6 +32,7 @@ class OursOutput:
     stderr: str = ""
     argv: list = field(default_factory=list)
     problems: list = field(default_factory=list)  # the image's own defects (wrong size), one line each
+    sandbox: str = ""  # the external tracer's sandbox mode (namespace, userns, none)
 
 
 def render_ours(scene, path, task) -> OursOutput:
@@ -43,9 +44,11 @@ def render_ours(scene, path, task) -> OursOutput:
     if not opts.tracer_cmd:
         return OursOutput(render(scene, aovs="all"), time.perf_counter() - t0)
     caps = task.caps if task.caps is not None else Capabilities()
-    run = run_tracer(opts.tracer_cmd, path, scene, timeout=opts.timeout, workdir=None, caps=caps)
+    hidden = tuple(opts.tracer_hidden) + ((str(opts.report_dir),) if opts.report_dir else ())
+    run = run_tracer(opts.tracer_cmd, path, scene, timeout=opts.timeout, workdir=None, caps=caps,
+                     sandbox=opts.tracer_sandbox, readable=opts.tracer_readable, hidden=hidden)
     frame = {k: (np.asarray(v) if k == "id" else np.asarray(v, float)) for k, v in run.frame.items()}
-    out = OursOutput(frame, run.seconds, stderr=run.stderr or "", argv=list(run.argv or []))
+    out = OursOutput(frame, run.seconds, stderr=run.stderr or "", argv=list(run.argv or []), sandbox=run.sandbox)
     nc, nr = scene.camera.resolution
     shapes = {k: np.shape(v) for k, v in frame.items()}
     bad = sorted(k for k, s in shapes.items() if s[:2] != (nr, nc))

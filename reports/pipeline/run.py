@@ -83,7 +83,7 @@ def run_scene(task: SceneTask) -> SceneResult:
         res.timings["ours"] = ours.seconds
         if task.options.tracer_cmd and task.tracer is None:
             res.tracer = {"command": task.options.tracer_cmd, "argv": ours.argv, "stderr": ours.stderr[-20000:],
-                          "seconds": ours.seconds}
+                          "seconds": ours.seconds, "sandbox": ours.sandbox}
         if ours.allowance:
             res.left_out.append({"what": "double-precision positions",
                                  "why": f"the tracer's image stores float32: positions allow {ours.allowance}"})

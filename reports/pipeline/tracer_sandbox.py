@@ -117,19 +117,23 @@ def _venv_extra(root: str) -> list[str]:
 def default_readable(words: list[str]) -> list[str]:
     """The folders a tracer needs by default: its installation.
 
-    For the program (the first word, looked up on PATH) and every later word
-    before the first placeholder that names a file (a script given to an
-    interpreter): its folder, and that of its symlink target; a folder named
-    ``bin`` widens to its parent. A Python virtual environment adds its base
-    interpreter's prefix and its editable installs' source folders.
+    For the program (the first word, looked up on PATH) and the first later
+    word before the first placeholder that names a file (the script given to
+    an interpreter, ``python3 rt.py``; only that one, so that an argument
+    naming a file does not open its folder): its folder, and that of its
+    symlink target; a folder named ``bin`` widens to its parent. A Python
+    virtual environment adds its base interpreter's prefix and its editable
+    installs' source folders.
     """
     out: list[str] = []
+    script_seen = False
     for i, w in enumerate(words):
         if "{" in w and any(p in w for p in ("{scene}", "{scene_json}", "{out}")):
             break
         p = (shutil.which(w) if os.sep not in w else w) if i == 0 else w
-        if not p or not os.path.isfile(p):
+        if not p or not os.path.isfile(p) or (i > 0 and script_seen):
             continue
+        script_seen = script_seen or i > 0
         for f in dict.fromkeys((os.path.abspath(p), os.path.realpath(p))):
             d = _widen(os.path.dirname(f))
             out.append(d)
@@ -233,6 +237,7 @@ def prepare(mode: str, folder: Path, work: Path, *, words: list[str], scene_path
     uid = _UID_BASE + random.randrange(_UID_SPAN)
     ns = mode == "namespace"
     binds: list[tuple[str, str]] = []
+    masked = _hidden(hidden)
     folders = default_readable(words) if readable is None else [os.path.abspath(os.path.expanduser(str(r)))
                                                                    for r in readable]
     for i, r in enumerate(folders):
@@ -244,7 +249,10 @@ def prepare(mode: str, folder: Path, work: Path, *, words: list[str], scene_path
                 raise UsageError(f"readable folder {r}: the sandboxed tracer runs as an unprivileged uid and "
                                  f"cannot read it; chmod o+rX it (it is too big to copy, > {COPY_LIMIT >> 20} MiB)")
             host = str(folder / f"ro{i}")
-            shutil.copytree(r, host, symlinks=True, ignore=shutil.ignore_patterns(".raycheck-owner"))
+            def skip(d, names, masked=masked):
+                return [n for n in names if os.path.abspath(os.path.join(d, n)) in masked or n == ".raycheck-owner"]
+
+            shutil.copytree(r, host, symlinks=True, ignore=skip)
             Path(host).chmod(0o755)
         binds.append((host, r))
     scene_inside = ""
@@ -273,7 +281,7 @@ def prepare(mode: str, folder: Path, work: Path, *, words: list[str], scene_path
     env.update(HOME=WORK, TMPDIR="/tmp")
     if mode == "userns" and processes is not None:
         processes += _user_processes()  # the limit counts all the user's processes there
-    layout = S.Layout(work=str(work), work_at=WORK, readable=tuple(binds), hidden=tuple(_hidden(hidden)),
+    layout = S.Layout(work=str(work), work_at=WORK, readable=tuple(binds), hidden=tuple(masked),
                       env=env, uid=uid, processes=processes,
                       devices=("null", "zero", "urandom", "random"), proc=True, tmp=".tmp")
     return Prepared(mode=mode, folder=folder, work=work, layout=layout, scene_inside=scene_inside,
