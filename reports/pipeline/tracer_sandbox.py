@@ -7,7 +7,8 @@ folder writable, and nothing else of the host visible but
 - the scene: ``{scene}`` is a read-only copy at ``/raycheck-scene/NAME``
   (with the mesh files it names); ``{scene_json}`` and ``{out}`` are in the
   work folder ``/raycheck-work``, which is also its working folder, ``HOME``
-  and (through ``/tmp``) its temporary folder;
+  and (through ``/tmp``) its temporary folder (raycheck's compiled numba kernels are
+  linked into it as ``NUMBA_CACHE_DIR``, for tracers built on raycheck's own kernels);
 - the folders it declares readable (the tracers file's ``readable``), by
   default its installation (:func:`default_readable`).
 
@@ -271,6 +272,7 @@ def prepare(mode: str, folder: Path, work: Path, *, words: list[str], scene_path
         binds.append((str(sdir), SCENE_DIR))
         scene_inside = f"{SCENE_DIR}/{sp.name}"
     (work / ".tmp").mkdir(exist_ok=True)
+    numba_dir = _seed_numba_cache(work)
     if ns:
         for dp, dns, fns in os.walk(work):
             os.chown(dp, uid, uid)
@@ -279,6 +281,8 @@ def prepare(mode: str, folder: Path, work: Path, *, words: list[str], scene_path
                 p.chmod(0o644)
     env = {k: os.environ[k] for k in ENV_ALLOW if k in os.environ}
     env.update(HOME=WORK, TMPDIR="/tmp")
+    if numba_dir:
+        env["NUMBA_CACHE_DIR"] = f"{WORK}/{numba_dir}"
     if mode == "userns" and processes is not None:
         processes += _user_processes()  # the limit counts all the user's processes there
     layout = S.Layout(work=str(work), work_at=WORK, readable=tuple(binds), hidden=tuple(masked),
@@ -286,6 +290,29 @@ def prepare(mode: str, folder: Path, work: Path, *, words: list[str], scene_path
                       devices=("null", "zero", "urandom", "random"), proc=True, tmp=".tmp")
     return Prepared(mode=mode, folder=folder, work=work, layout=layout, scene_inside=scene_inside,
                     subs={"{scene_json}": f"{WORK}/scene.json", "{scene}": scene_inside})
+
+
+def _seed_numba_cache(work: Path) -> str:
+    """A tracer built on raycheck's own kernels would compile them in every run (its HOME is new each time):
+    hard-link (else copy) raycheck's compiled-kernel cache into the work folder; the name inside it, or ''."""
+    from raycheck.tracer._jit import numba_cache_dir  # sets NUMBA_CACHE_DIR in this process, as a tracer would
+
+    src = str(numba_cache_dir())
+    if not os.path.isdir(src):
+        return ""
+    dst = work / ".numba"
+
+    def link(a, b):
+        try:
+            os.link(a, b)
+        except OSError:
+            shutil.copy2(a, b)
+
+    try:
+        shutil.copytree(src, dst, copy_function=link, dirs_exist_ok=True)
+    except (OSError, shutil.Error):
+        return ""
+    return ".numba"
 
 
 def _user_processes() -> int:
