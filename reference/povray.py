@@ -79,6 +79,7 @@ from .povray_sandbox import (  # re-exported: callers use raycheck.reference.pov
     _Job,
     _mode,
     _pov_args,
+    _probe_mode,  # noqa: F401  (tests/test_povray.py probes userns through this module)
     _start,
     available,
     run_sdl,

@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from raycheck.tracer import procs
+from raycheck.tracer import procs, sandbox
 from raycheck.tracer.errors import ReferenceFailed, ReferenceMissing, UsageError
 from raycheck.tracer.spec import LIMITS
 
@@ -88,42 +88,14 @@ def version() -> str:
 
 # ---- The sandbox -------------------------------------------------------------------
 
-_SANDBOX_SCRIPT = r"""
-set -eu
-T="$1"; MODE="$2"; shift 2
-R="$T/root"
-mount --make-rprivate /
-mount -t tmpfs -o size=1m,mode=0755,nosuid,nodev raycheck-sandbox "$R"
-ro_bind() { mount --bind "$1" "$2"; mount -o remount,bind,ro,nosuid,nodev "$2"; }
-mkdir -p "$R/usr" "$R/etc/povray" "$R/work" "$R/home" "$R/dev"
-for d in bin sbin lib lib32 lib64 libx32; do
-  if [ -L "/$d" ]; then ln -s "$(readlink "/$d")" "$R/$d";
-  elif [ -d "/$d" ]; then mkdir "$R/$d"; ro_bind "/$d" "$R/$d"; fi
-done
-ro_bind /usr "$R/usr"
-[ -d /etc/povray ] && ro_bind /etc/povray "$R/etc/povray"
-if [ -f /etc/ld.so.cache ]; then : > "$R/etc/ld.so.cache"; ro_bind /etc/ld.so.cache "$R/etc/ld.so.cache"; fi
-: > "$R/dev/null"; mount --bind /dev/null "$R/dev/null"
-mount --bind "$T/work" "$R/work"
-mount -o remount,bind,nosuid,nodev "$R/work"
-ro_bind "$T/home" "$R/home"
-mount -o remount,ro "$R"
-if [ "$MODE" = namespace ]; then
-  exec chroot "$R" /usr/bin/env -i -C /work PATH=/usr/bin HOME=/home POVINI=/work/empty.ini LANG=C \
-    /usr/bin/setpriv --reuid=65534 --regid=65534 --clear-groups --no-new-privs \
-      --inh-caps=-all --bounding-set=-all --pdeathsig KILL -- "$@"
-else
-  exec chroot "$R" /usr/bin/env -i -C /work PATH=/usr/bin HOME=/home POVINI=/work/empty.ini LANG=C "$@"
-fi
-"""
-
-
-def _unshare_prefix(mode: str) -> list[str]:
-    base = ["unshare", "--mount", "--net", "--pid", "--ipc", "--uts", "--fork", "--kill-child"]
-    if mode == "userns":
-        base.insert(1, "--user")
-        base.insert(2, "--map-root-user")
-    return base
+def _layout(tmp: Path) -> sandbox.Layout:
+    """POV-Ray's view (the generic mechanism is raycheck.tracer.sandbox): the run folder's ``work``
+    read-write at /work, the sandbox home read-only at /home, /etc/povray, ld.so.cache and /dev/null."""
+    return sandbox.Layout(work=str(tmp / "work"), work_at="/work",
+                          readable=((str(tmp / "home"), "/home"),) + (
+                              (("/etc/povray", "/etc/povray"),) if os.path.isdir("/etc/povray") else ()),
+                          env={"PATH": "/usr/bin", "HOME": "/home", "POVINI": "/work/empty.ini", "LANG": "C"},
+                          uid=SANDBOX_UID, etc=("/etc/ld.so.cache",), devices=("null",))
 
 
 def _make_home(tmp: Path) -> Path:
@@ -152,9 +124,7 @@ def _child_limits(memory: int) -> procs.ChildLimits:
 
 
 def _sandbox_argv(mode: str, tmp: Path, argv: list[str]) -> list[str]:
-    if mode == "none":
-        return argv
-    return _unshare_prefix(mode) + ["/bin/sh", "-c", _SANDBOX_SCRIPT, "raycheck-sandbox", str(tmp), mode] + argv
+    return sandbox.argv_for(mode, tmp / "root", _layout(tmp), argv)
 
 
 def _prepare_dir(mode: str) -> Path:

@@ -182,26 +182,12 @@ def _size(folder: str, cap: int) -> int:
 
 def _scene_files(scene_path: Path) -> list[str]:
     """Relative paths of the files a scene file names (``file:`` keys, e.g. meshes) inside its folder."""
+    # A scan of the text, not a YAML parse (pure-Python YAML costs ~60 ms a scene): every ``file:`` value.
     try:
-        import yaml
-
-        doc = yaml.safe_load(scene_path.read_text(encoding="utf-8"))
-    except Exception:
+        text = scene_path.read_text(encoding="utf-8", errors="replace")
+    except OSError:
         return []
-    found: list[str] = []
-
-    def walk(x):
-        if isinstance(x, dict):
-            for k, v in x.items():
-                if k == "file" and isinstance(v, str):
-                    found.append(v)
-                else:
-                    walk(v)
-        elif isinstance(x, list):
-            for v in x:
-                walk(v)
-
-    walk(doc)
+    found = [m.strip("'\"") for m in re.findall(r"""["']?\bfile["']?\s*:\s*("[^"]+"|'[^']+'|[^\s,}\]]+)""", text)]
     base = scene_path.parent.resolve()
     out = []
     for f in found:
