@@ -83,10 +83,10 @@ elif what == "fork":
         kids.append(pid)
     leak(f"forked {len(kids)}")
 elif what == "write":
-    with open("junk.bin", "wb") as f:
+    with open(os.path.join(os.path.dirname(sys.argv[sys.argv.index("-o") + 1]), "junk.bin"), "wb") as f:
         for _ in range(int(arg)):
             f.write(b"\0" * 2 ** 20)
-    leak(f"wrote {arg} MiB into {os.getcwd()}")
+    leak(f"wrote {arg} MiB")
 elif what == "daemon":
     if os.fork() == 0:
         os.setsid()
