@@ -178,13 +178,14 @@ def test_dask_equals_local_and_survives_a_killed_worker(tmp_path, cluster):
 
     th = threading.Thread(target=killer, daemon=True)
     th.start()
-    ext = _run([*scenes, "--dask", cluster.address, "--tracer", cmd], tmp_path / "kill.json")
+    # The tracer writes a marker outside its folder for the killer: no sandbox (it would stop that).
+    ext = _run([*scenes, "--dask", cluster.address, "--tracer", cmd, "--tracer-sandbox", "off"], tmp_path / "kill.json")
     th.join(timeout=70)
     assert killed == [True], "the test did not manage to kill a worker mid-scene\n" + cluster.logs()
     # Same verdicts as the same tracer on the local pool (no worker died there).
     marker.unlink()
     marker.write_text("0")  # the local run must not wait to be killed
-    ref = _run([*scenes, "--tracer", cmd], tmp_path / "kill-local.json")
+    ref = _run([*scenes, "--tracer", cmd, "--tracer-sandbox", "off"], tmp_path / "kill-local.json")
     assert _values(ext) == _values(ref)
     assert {s["name"]: s["status"] for s in ext["scenes"]}["04_cube"] != "error"
 
@@ -192,7 +193,7 @@ def test_dask_equals_local_and_survives_a_killed_worker(tmp_path, cluster):
 def test_a_scene_whose_worker_dies_twice_is_error_and_the_run_goes_on(tmp_path, cluster):
     scenes = [str(p) for p in _scenes(tmp_path)]
     cmd, _ = _tracer(tmp_path, "always")
-    status = main(["suite", *scenes, "-q", "--dask", cluster.address, "--tracer", cmd,
+    status = main(["suite", *scenes, "-q", "--dask", cluster.address, "--tracer", cmd, "--tracer-sandbox", "off",
                    "--json", str(tmp_path / "r.json")])
     rec = json.loads((tmp_path / "r.json").read_text())
     by = {s["name"]: s for s in rec["scenes"]}

@@ -130,7 +130,9 @@ def test_a_killed_pool_worker_costs_one_retry_then_the_scene_is_error(tmp_path, 
     capfd.readouterr()
 
     killer = f"{sys.executable} {tmp_path / 'killer.py'} {{scene}} {{out}} {tmp_path / 'marker'}"
-    status = main(["suite", *scenes, "-j", "2", "--tracer", killer, "--json", str(tmp_path / "k.json")])
+    # The tracer kills its pool worker and writes a marker outside its folder: no sandbox (it would stop both).
+    status = main(["suite", *scenes, "-j", "2", "--tracer", killer, "--tracer-sandbox", "off",
+                   "--json", str(tmp_path / "k.json")])
     got = _statuses(tmp_path / "k.json")
     err = capfd.readouterr().err
     # 02_sphere lost its worker once and ran again; 04_cube lost it twice and is ERROR.
