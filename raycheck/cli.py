@@ -512,6 +512,16 @@ def _package_commands(sub) -> None:
     cp.set_defaults(func=cmd_completion)
 
 
+def _multi_tracer_arguments(p) -> None:
+    from raycheck.reports.services.multi import TracerAction
+
+    p.add_argument("--tracer", action=TracerAction, metavar="[NAME=]CMD",
+                   help="command with {scene} and {out} that renders a scene to EXR; repeat (NAME=CMD) for several")
+    p.add_argument("--tracers", metavar="FILE", help="a YAML/JSON file of named tracers (docs/multi-tracer.md)")
+    p.add_argument("--matrix-only", action="store_true",
+                   help="with several tracers: exit 0 when the run completed (the matrix is the product)")
+
+
 def _tracer_sandbox_argument(p) -> None:
     p.add_argument("--tracer-sandbox", choices=("auto", "require", "off"), default="auto",
                    help="run --tracer in an OS sandbox (docs/tracer-contract.md#sandbox): auto (default: where "
@@ -595,7 +605,7 @@ def _parser() -> argparse.ArgumentParser:
     su.add_argument("--markdown", help="write a Markdown summary")
     su.add_argument("--strict", action="store_true",
                     help="kept for compatibility: INCOMPLETE already exits 3 unless --allow-incomplete")
-    su.add_argument("--tracer", help="command with {scene} and {out} that renders a scene to EXR")
+    _multi_tracer_arguments(su)
     _tracer_sandbox_argument(su)
     su.add_argument("--no-cache", action="store_true")
     _suite_verdict_arguments(su)

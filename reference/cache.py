@@ -25,6 +25,7 @@ cache info|clear|prune [--max-size SIZE]`` manages it by hand.
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import json
 import os
@@ -53,6 +54,9 @@ DEFAULT_MAX_SIZE = 2 * 1024 ** 3
 META = "__raycheck_meta__"
 _SUFFIX = ".npz"
 _warned: set[str] = set()
+#: How often this process computed each key (a miss or ``no_cache``): references shared by several
+#: tracers in one run must be computed once (tests/test_multi_tracer.py reads it).
+COMPUTED: collections.Counter = collections.Counter()
 
 
 def cache_dir() -> Path:
@@ -213,6 +217,7 @@ def cached(key: str, compute: Callable[[], dict], *, no_cache: bool = False,
                 pass
             return arrays, True
     result = compute()
+    COMPUTED[key] += 1
     if not no_cache:
         _write(path, result, dict(meta or {}))
         cap = max_size()

@@ -133,8 +133,8 @@ def _capabilities(a):
     return load_capabilities(spec)
 
 
-def _options(a) -> SuiteOptions:
-    if getattr(a, "tracer", None):  # --tracer-sandbox require fails here, auto warns once (one line each)
+def _options(a, *, multi: bool = False) -> SuiteOptions:
+    if getattr(a, "tracer", None) and not multi:  # --tracer-sandbox require fails here, auto warns once (one line each)
         from .pipeline.tracer_sandbox import resolve, warn_once
 
         warn_once(resolve(getattr(a, "tracer_sandbox", None) or "auto")[1])
@@ -155,6 +155,14 @@ def _clear_images(options):
 
 def run_suite_cli(a) -> int:
     paths = discover(a.paths, filter=a.filter)
+    from .services import multi
+
+    if multi.wanted(a):  # several tracers: reports/multi_suite.py
+        from .multi_suite import run_cli
+
+        options = _options(a, multi=True)
+        with hooks.running(a, len(paths)) as executor:
+            return run_cli(a, paths, options, executor)
     options = _options(a)
     caps = _capabilities(a)
     _clear_images(options)
