@@ -26,6 +26,7 @@ cache info|clear|prune [--max-size SIZE]`` manages it by hand.
 from __future__ import annotations
 
 import collections
+import contextlib
 import hashlib
 import json
 import os
@@ -57,6 +58,21 @@ _warned: set[str] = set()
 #: How often this process computed each key (a miss or ``no_cache``): references shared by several
 #: tracers in one run must be computed once (tests/test_multi_tracer.py reads it).
 COMPUTED: collections.Counter = collections.Counter()
+_refresh = [False]
+_fresh: set[str] = set()
+
+
+@contextlib.contextmanager
+def refreshing():
+    """Within: ``no_cache=True`` still writes what it computed (a multi-tracer run's reference tasks
+    recompute under ``--no-cache`` once, and the tracers' tasks then read that)."""
+    old, _refresh[0] = _refresh[0], True
+    try:
+        yield
+    finally:
+        _refresh[0] = old
+        if not old:
+            _fresh.clear()
 
 
 def cache_dir() -> Path:
@@ -204,7 +220,7 @@ def cached(key: str, compute: Callable[[], dict], *, no_cache: bool = False,
         True when the result came from the cache.
     """
     path = cache_dir() / f"{key}{_SUFFIX}"
-    if not no_cache:
+    if not no_cache or key in _fresh:  # _fresh: computed in this refresh already
         try:
             arrays = _read(path)
         except _Damaged as e:
@@ -218,8 +234,10 @@ def cached(key: str, compute: Callable[[], dict], *, no_cache: bool = False,
             return arrays, True
     result = compute()
     COMPUTED[key] += 1
-    if not no_cache:
+    if not no_cache or _refresh[0]:
         _write(path, result, dict(meta or {}))
+        if _refresh[0]:
+            _fresh.add(key)
         cap = max_size()
         if cap is not None:
             prune(int(cap * 0.9), only_if_above=cap)

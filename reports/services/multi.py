@@ -179,7 +179,10 @@ def warm_references(task):
     available = task.available if task.available is not None else probe_references(task.options.references)
     plan = make_scene_plan(scene, dataclasses.replace(task, caps=None), available=available)
     # No frame: the shadow feelers and t-lists, which start at a tracer's own hit points, are left to its tasks.
-    query_references(scene, plan, OursOutput(frame={}, seconds=0.0), task)
+    from raycheck.reference import cache
+
+    with cache.refreshing():  # under --no-cache: recompute once, and write it for the tracers' tasks
+        query_references(scene, plan, OursOutput(frame={}, seconds=0.0), task)
     return Path(task.path).stem
 
 
