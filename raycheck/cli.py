@@ -518,6 +518,9 @@ def _multi_tracer_arguments(p) -> None:
     p.add_argument("--tracer", action=TracerAction, metavar="[NAME=]CMD",
                    help="command with {scene} and {out} that renders a scene to EXR; repeat (NAME=CMD) for several")
     p.add_argument("--tracers", metavar="FILE", help="a YAML/JSON file of named tracers (docs/multi-tracer.md)")
+    p.add_argument("--ab", nargs=2, metavar=("A=CMD", "B=CMD"),
+                   help="two tracers: per scene, the gates where they disagree and the pixels that differ beyond "
+                        "the gates' tolerances")
     p.add_argument("--matrix-only", action="store_true",
                    help="with several tracers: exit 0 when the run completed (the matrix is the product)")
 

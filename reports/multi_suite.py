@@ -24,15 +24,38 @@ def run_cli(a, paths, options, executor) -> int:
     specs = M.specs_from_args(a)
     warn_once(resolve(options.tracer_sandbox)[1])
     report = Path(a.report) if getattr(a, "report", None) else None
-    results = M.run_multi(paths, options, specs, executor=executor, report_dir=report)
-    records = {name: r.as_dict() for name, r in results.items()}
+    tmp = None
+    frames = None
+    if getattr(a, "ab", None):  # the judged frames are kept for the pixel comparison
+        import tempfile
+
+        if report is not None:
+            frames = report / "frames"
+        else:
+            tmp = tempfile.TemporaryDirectory(prefix="raycheck-ab-")
+            frames = Path(tmp.name)
+    try:
+        results = M.run_multi(paths, options, specs, executor=executor, report_dir=report, frames_dir=frames)
+        records = {name: r.as_dict() for name, r in results.items()}
+        view = None
+        if frames is not None:
+            from .services.ab import ab_view, lines
+
+            view = ab_view((specs[-2].name, specs[-1].name), records, frames)
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
     for name, rec in records.items():
         print(f"{name}: {summary_line(rec['summary'])}")
+    for line in (lines(view) if view else []):
+        print(line)
     from .writers.matrix import matrix, write_matrix
 
     mat = matrix(records)
     doc = {"tracers": records, "matrix": mat,
            "exit_status": M.exit_status(results, matrix_only=bool(getattr(a, "matrix_only", False)))}
+    if view is not None:
+        doc["ab"] = view
     if getattr(a, "json", None):
         write_json(a.json, doc)
     if report is not None:
@@ -41,6 +64,8 @@ def run_cli(a, paths, options, executor) -> int:
         for name, rec in records.items():
             write_html(rec, report / "tracers" / name, keep_images=getattr(a, "keep_images", False))
             write_json(report / "tracers" / name / "results.json", rec)
-        page = write_matrix(mat, report)
+        if view is not None:
+            write_json(report / "ab.json", view)
+        page = write_matrix(mat, report, ab_lines=lines(view) if view else None)
         print(f"report: {page}", file=sys.stderr)
     return doc["exit_status"]

@@ -112,3 +112,55 @@ def test_a_hostile_tracer_is_error_while_the_honest_one_passes_in_the_same_run(s
     bad = doc["tracers"]["leaky"]["scenes"][0]
     assert bad["verdict"] == "ERROR" and "\n" not in bad["error"] and "FileNotFoundError" in bad["error"]
     assert secret not in text and status == 3
+
+
+PLANTED = r'''
+import os, sys
+os.environ["RAYCHECK_BACKEND"] = "numpy"  # the honest mutant's backend: the frames agree bit for bit elsewhere
+from raycheck.tracer import load_scene, render
+from raycheck.tracer.imageio import write_image
+scene, out = sys.argv[1], sys.argv[sys.argv.index("-o") + 1]
+frame = render(load_scene(scene), aovs="all")
+frame["R"][0, 0] += 0.25  # one background pixel: below every gate's pixel fraction, beyond shading's tolerance
+write_image(out, frame)
+'''
+
+
+def test_ab_shows_a_planted_difference_that_both_tracers_pass(scene, tmp_path, capsys):
+    from raycheck.reference import povray
+
+    if not povray.available()[0]:
+        pytest.skip(povray.available()[1])
+    planted = tmp_path / "bin" / "planted.py"
+    planted.parent.mkdir()
+    planted.write_text(PLANTED)
+    rep = tmp_path / "rep"
+    status = main(["suite", str(scene), "-q", "--ab", f"main={_m('none')}",
+                   f"branch={sys.executable} {planted} {{scene}} -o {{out}}", "--json", str(tmp_path / "ab.json"),
+                   "--report", str(rep)])
+    out = capsys.readouterr().out
+    assert status == 0, out
+    view = json.loads((tmp_path / "ab.json").read_text())["ab"]
+    e = view["scenes"]["02_sphere"]
+    assert e["verdicts"] == ["PASS", "PASS"] and e["gates"] == []
+    assert e["pixels"]["RGB"]["pixels"] == 1 and e["pixels"]["RGB"]["where"] == [[0, 0]]
+    assert all(v["pixels"] == 0 for k, v in e["pixels"].items() if k != "RGB"), e["pixels"]
+    assert "A/B 02_sphere (main PASS, branch PASS)" in out and "RGB 1" in out
+    assert json.loads((rep / "ab.json").read_text()) == view and "<h2>A/B</h2>" in (rep / "index.html").read_text()
+
+
+def test_compare_frames_counts_each_channel_beyond_its_tolerance():
+    import numpy as np
+
+    from raycheck.reports.services.ab import compare_frames
+
+    a = {"id": np.zeros((2, 3), int), "P.X": np.zeros((2, 3)), "P.Y": np.zeros((2, 3)), "P.Z": np.ones((2, 3)),
+         "R": np.zeros((2, 3)), "G": np.zeros((2, 3)), "B": np.zeros((2, 3))}
+    b = {k: v.copy() for k, v in a.items()}
+    b["P.X"][1, 2] = 2e-9  # beyond 1e-9 of size 1
+    b["P.X"][0, 0] = 5e-10  # within
+    b["G"][0, 1] = 1e-3
+    b["id"][1, 0] = -1
+    d = compare_frames(a, b, size=1.0)
+    assert d["P"]["pixels"] == 1 and d["P"]["where"] == [[1, 2]]
+    assert d["RGB"]["where"] == [[0, 1]] and d["id"]["where"] == [[1, 0]]

@@ -76,6 +76,8 @@ class SuiteOptions:
         Folders the tracer may read; None: its installation (tracer_sandbox.default_readable).
     tracer_hidden : tuple of str
         More paths the tracer must not see (other tracers' folders); the report folder is added.
+    frames_dir : Path, optional
+        Keep each scene's tracer frame there as ``NAME.npz`` (the A/B view compares them).
     """
 
     references: tuple = REFERENCES
@@ -91,6 +93,7 @@ class SuiteOptions:
     tracer_sandbox: str = "auto"
     tracer_readable: tuple | None = None
     tracer_hidden: tuple = ()
+    frames_dir: Path | None = None
 
 
 @dataclass

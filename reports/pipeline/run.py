@@ -56,6 +56,11 @@ def _likely_causes(scene, ours, refs, failed) -> list:
         return [f"(diagnosis failed: {type(e).__name__}: {e})"]
 
 
+def _keep_frame(folder, name: str, frame: dict) -> None:
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(Path(folder) / f"{name}.npz", **{k: np.asarray(v) for k, v in frame.items()})
+
+
 def run_scene(task: SceneTask) -> SceneResult:
     """Run one scene: load, plan, render ours, references, compare, verdict, images."""
     path = Path(task.path)
@@ -90,6 +95,8 @@ def run_scene(task: SceneTask) -> SceneResult:
         if plan.external or task.caps is not None:
             res.left_out.append({"what": "precision class", "why": f"judged as a {plan.precision} tracer"
                                  + (" (declared)" if getattr(task.caps, "declared", False) else " (default)")})
+        if task.options.frames_dir is not None:  # --ab: the tracer's frame, compared pixel by pixel later
+            _keep_frame(task.options.frames_dir, res.name, ours.frame)
         # Stage 4, references.
         stage("references")
         refs = query_references(scene, plan, ours, task)

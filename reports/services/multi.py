@@ -1,4 +1,4 @@
-"""Several tracers in one suite run: ``--tracers FILE``, ``--tracer NAME=CMD`` (repeated), ``--matrix-only``.
+"""Several tracers in one suite run: ``--tracers FILE``, ``--tracer NAME=CMD`` (repeated), ``--ab``, ``--matrix-only``.
 
 Every tracer gets the verdicts of a normal run (its own SuiteResult, its own
 report pages under ``REPORT/tracers/NAME/``). The references are computed once
@@ -147,6 +147,10 @@ def _resolve(command: str, workdir: str | None) -> str:
 def specs_from_args(a) -> list[TracerSpec]:
     """The tracers of a command line: ``--tracers FILE`` plus every ``--tracer [NAME=]CMD``."""
     specs = load_tracers(a.tracers) if getattr(a, "tracers", None) else []
+    for i, value in enumerate(getattr(a, "ab", None) or []):
+        m = re.match(r"^([A-Za-z0-9_.-]+)=(.+)$", value)
+        specs.append(TracerSpec(m.group(1), m.group(2), getattr(a, "capabilities", None)) if m
+                     else TracerSpec("AB"[i], value, getattr(a, "capabilities", None)))
     for i, value in enumerate(getattr(a, "tracer_list", None) or []):
         m = re.match(r"^([A-Za-z0-9_.-]+)=(.+)$", value)
         name, cmd = (m.group(1), m.group(2)) if m else (f"tracer{i + 1}", value)
@@ -161,7 +165,8 @@ def specs_from_args(a) -> list[TracerSpec]:
 
 def wanted(a) -> bool:
     """A multi-tracer run: a tracers file, or more than one --tracer."""
-    return bool(getattr(a, "tracers", None)) or len(getattr(a, "tracer_list", None) or []) > 1
+    return (bool(getattr(a, "tracers", None)) or bool(getattr(a, "ab", None))
+            or len(getattr(a, "tracer_list", None) or []) > 1)
 
 
 # ---- the run ------------------------------------------------------------------------------------
@@ -198,7 +203,8 @@ def _caps(spec: TracerSpec, sandbox: str):
     return load_capabilities(spec.capabilities)
 
 
-def run_multi(paths, options, specs: list[TracerSpec], *, executor, report_dir: Path | None = None) -> dict:
+def run_multi(paths, options, specs: list[TracerSpec], *, executor, report_dir: Path | None = None,
+              frames_dir: Path | None = None) -> dict:
     """Run every tracer over every scene; ``{name: SuiteResult}`` in the order of ``specs``.
 
     The reference tasks run first (one per scene), then all tracer x scene tasks in one batch.
@@ -219,7 +225,8 @@ def run_multi(paths, options, specs: list[TracerSpec], *, executor, report_dir: 
             shared, tracer_cmd=spec.command, capabilities=spec.capabilities if isinstance(spec.capabilities, str)
             else None, tracer_readable=spec.readable,
             tracer_hidden=tuple(w for w in workdirs if w != spec.workdir) + tuple(options.tracer_hidden),
-            report_dir=(report_dir / "tracers" / spec.name) if report_dir else None)
+            report_dir=(report_dir / "tracers" / spec.name) if report_dir else None,
+            frames_dir=(frames_dir / spec.name) if frames_dir else None)
         caps = _caps(spec, options.tracer_sandbox)
         for t in base:
             tasks.append(dataclasses.replace(t, options=opts, caps=caps, index=len(tasks)))

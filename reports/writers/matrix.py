@@ -123,7 +123,7 @@ def _csv(mat: dict) -> str:
     return buf.getvalue()
 
 
-def _page(mat: dict) -> str:
+def _page(mat: dict, ab_lines=None) -> str:
     e = html.escape
     head = "".join(f"<th>{e(f)}</th>" for f in mat["features"])
     rows = []
@@ -145,10 +145,14 @@ def _page(mat: dict) -> str:
             "</style><h1>Tracer x feature</h1><p>Pass fraction of the scenes that exercise each feature "
             "(NOT SUPPORTED scenes left out); a cell links to that tracer's report, its tooltip lists the failing "
             "gates. Also <a href='matrix.csv'>matrix.csv</a>, <a href='matrix.json'>matrix.json</a>.</p>"
-            f"<table><tr><th>tracer</th>{head}</tr>{''.join(rows)}</table>\n")
+            f"<table><tr><th>tracer</th>{head}</tr>{''.join(rows)}</table>\n"
+            + ("" if ab_lines is None else "<h2>A/B</h2><p>Gates whose status differs, and pixels that differ beyond "
+               "the gates' tolerances (also <a href='ab.json'>ab.json</a>):</p><ul>"
+               + "".join(f"<li>{e(x)}</li>" for x in ab_lines) + ("" if ab_lines else "<li>no difference</li>")
+               + "</ul>\n"))
 
 
-def write_matrix(mat: dict, report_dir) -> Path:
+def write_matrix(mat: dict, report_dir, *, ab_lines=None) -> Path:
     """Write ``matrix.json``, ``matrix.csv`` and ``index.html`` (the matrix page) into ``report_dir``."""
     from raycheck.tracer.safeio import write_text
 
@@ -156,5 +160,5 @@ def write_matrix(mat: dict, report_dir) -> Path:
     d.mkdir(parents=True, exist_ok=True)
     write_text(d / "matrix.json", json.dumps(mat, indent=1))
     write_text(d / "matrix.csv", _csv(mat))
-    write_text(d / "index.html", _page(mat))
+    write_text(d / "index.html", _page(mat, ab_lines))
     return d / "index.html"
