@@ -527,7 +527,7 @@ def _multi_tracer_arguments(p) -> None:
 
 def _tracer_sandbox_argument(p) -> None:
     p.add_argument("--tracer-sandbox", choices=("auto", "require", "off"), default="auto",
-                   help="run --tracer in an OS sandbox (docs/tracer-contract.md#sandbox): auto (default: where "
+                   help="run --tracer in an OS sandbox (docs/tracer-contract.md, The sandbox): auto (default: where "
                         "namespaces work, else one warning line), require (else exit 3), off")
 
 

@@ -23,7 +23,7 @@ from .pipeline import run_scene as _run_task
 from .pipeline import run_suite as _run_tasks
 from .pipeline.compare import scene_size
 from .pipeline.outputs import failure_lines, summary_line, write_json
-from .services import hooks
+from .services import hooks, multi
 
 __all__ = ["BUILTIN_SUITE", "SuiteOptions", "discover", "run_scene", "run_suite", "run_suite_cli",
            "run_compare_cli", "scene_size", "REFERENCES", "print_summary"]
@@ -134,7 +134,8 @@ def _capabilities(a):
 
 
 def _options(a, *, multi: bool = False) -> SuiteOptions:
-    if getattr(a, "tracer", None) and not multi:  # --tracer-sandbox require fails here, auto warns once (one line each)
+    # --tracer-sandbox require fails here and auto warns once (one line each); a multi-tracer run does it itself.
+    if getattr(a, "tracer", None) and not multi:
         from .pipeline.tracer_sandbox import resolve, warn_once
 
         warn_once(resolve(getattr(a, "tracer_sandbox", None) or "auto")[1])
@@ -155,8 +156,6 @@ def _clear_images(options):
 
 def run_suite_cli(a) -> int:
     paths = discover(a.paths, filter=a.filter)
-    from .services import multi
-
     if multi.wanted(a):  # several tracers: reports/multi_suite.py
         from .multi_suite import run_cli
 

@@ -51,7 +51,8 @@ if what == "read":
     try:
         if os.path.isdir(arg):
             names = os.listdir(arg)
-            data = b"".join(open(os.path.join(arg, n), "rb").read() for n in names if os.path.isfile(os.path.join(arg, n)))
+            files = [os.path.join(arg, n) for n in names if os.path.isfile(os.path.join(arg, n))]
+            data = b"".join(open(f, "rb").read() for f in files)
             if names:
                 leak(f"{len(names)} entries, {len(data)} bytes: {data[:40]!r}")
         else:

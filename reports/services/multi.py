@@ -69,7 +69,7 @@ class TracerSpec:
 
 
 class TracerAction(argparse.Action):
-    """``--tracer CMD`` or ``--tracer NAME=CMD``, repeatable: the first command in ``tracer``, all in ``tracer_list``."""
+    """``--tracer [NAME=]CMD``, repeatable: the first command in ``tracer``, every value in ``tracer_list``."""
 
     def __call__(self, parser, ns, value, option_string=None):
         lst = list(getattr(ns, "tracer_list", None) or [])
