@@ -21,7 +21,9 @@ PASS or NOT SUPPORTED.
      "scenes": {SCENE: [FEATURE...]},
      "cells": {NAME: {FEATURE: {"scenes": n, "passed": n, "failed": n, "not_supported": n,
                                 "other": n, "fraction": f|null, "status": "pass|fail|partial|not_supported",
-                                "failing": ["SCENE: gate[ref]", ...]}}}}
+                                "failing": ["SCENE: gate[ref]", ...], "anchor": "s3-09_shadow"}}}}
+
+``anchor``: the id of the first failing scene's section on the tracer's page (``""`` when none fails).
 
 ``matrix.csv``: one row per cell, columns ``tracer, feature, scenes, passed,
 failed, not_supported, other, fraction, status, failing`` (failing joined by ``; ``).
@@ -34,6 +36,8 @@ import html
 import io
 import json
 from pathlib import Path
+
+from .html_common import _slug
 
 __all__ = ["scene_features", "matrix", "write_matrix", "CSV_COLUMNS"]
 
@@ -90,8 +94,8 @@ def matrix(records: dict) -> dict:
     for name, rec in records.items():
         row = cells[name] = {}
         for feat in features:
-            c = {"scenes": 0, "passed": 0, "failed": 0, "not_supported": 0, "other": 0, "failing": []}
-            for sc in rec["scenes"]:
+            c = {"scenes": 0, "passed": 0, "failed": 0, "not_supported": 0, "other": 0, "failing": [], "anchor": ""}
+            for i, sc in enumerate(rec["scenes"]):
                 if feat not in scenes.get(sc["name"], []):
                     continue
                 c["scenes"] += 1
@@ -103,6 +107,7 @@ def matrix(records: dict) -> dict:
                 else:
                     c["failed" if st == "fail" else "other"] += 1
                     c["failing"] += _failing(sc)
+                    c["anchor"] = c["anchor"] or _slug(sc["name"], i)  # the first failing scene on the tracer's page
             judged = c["scenes"] - c["not_supported"]
             c["fraction"] = (c["passed"] / judged) if judged else None
             c["status"] = ("not_supported" if judged == 0 else "pass" if c["passed"] == judged
@@ -131,7 +136,7 @@ def _page(mat: dict, ab_lines=None) -> str:
         cells = []
         for feat in mat["features"]:
             c = mat["cells"][name][feat]
-            link = f"tracers/{e(name)}/index.html"
+            link = f"tracers/{e(name)}/index.html" + (f"#{e(c['anchor'])}" if c["anchor"] else "")
             if c["status"] == "not_supported":
                 text, cls = "NOT SUPPORTED", "ns"
             else:
@@ -143,8 +148,8 @@ def _page(mat: dict, ab_lines=None) -> str:
             "body{font-family:sans-serif}td,th{border:1px solid #ccc;padding:3px 6px;text-align:center}"
             ".pass{background:#cfc}.fail{background:#fcc}.partial{background:#ffc}.ns{background:#eee;color:#666}"
             "</style><h1>Tracer x feature</h1><p>Pass fraction of the scenes that exercise each feature "
-            "(NOT SUPPORTED scenes left out); a cell links to that tracer's report, its tooltip lists the failing "
-            "gates. Also <a href='matrix.csv'>matrix.csv</a>, <a href='matrix.json'>matrix.json</a>.</p>"
+            "(NOT SUPPORTED scenes left out); a cell links to that tracer's first failing scene, its tooltip lists "
+            "the failing gates. Also <a href='matrix.csv'>matrix.csv</a>, <a href='matrix.json'>matrix.json</a>.</p>"
             f"<table><tr><th>tracer</th>{head}</tr>{''.join(rows)}</table>\n"
             + ("" if ab_lines is None else "<h2>A/B</h2><p>Gates whose status differs, and pixels that differ beyond "
                "the gates' tolerances (also <a href='ab.json'>ab.json</a>):</p><ul>"
