@@ -56,7 +56,8 @@ def test_each_tracer_gets_its_verdicts_the_matrix_and_references_computed_once(s
     assert json.loads((rep / "matrix.json").read_text()) == doc["matrix"]
     page = (rep / "index.html").read_text()
     assert f'href="tracers/corners/index.html#{cell["anchor"]}"' in page and "Tracer x feature" in page
-    assert cell["anchor"] == "s0-02_sphere" and f'id="{cell["anchor"]}"' in (rep / "tracers/corners/index.html").read_text()
+    corners_page = (rep / "tracers" / "corners" / "index.html").read_text()
+    assert cell["anchor"] == "s0-02_sphere" and f'id="{cell["anchor"]}"' in corners_page
     for n in ("a", "b", "corners"):
         assert (rep / "tracers" / n / "index.html").is_file()
     monkeypatch.setattr(cache, "COMPUTED", type(cache.COMPUTED)())
