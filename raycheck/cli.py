@@ -531,6 +531,25 @@ def _package_commands(sub) -> None:
     cp.set_defaults(func=cmd_completion)
 
 
+def _multi_tracer_arguments(p) -> None:
+    from raycheck.reports.services.multi import TracerAction
+
+    p.add_argument("--tracer", action=TracerAction, metavar="[NAME=]CMD",
+                   help=_TRACER_HELP + "; repeat it as NAME=CMD for several tracers")
+    p.add_argument("--tracers", metavar="FILE", help="a YAML/JSON file of named tracers (docs/multi-tracer.md)")
+    p.add_argument("--ab", nargs=2, metavar=("A=CMD", "B=CMD"),
+                   help="two tracers: per scene, the gates where they disagree and the pixels that differ beyond "
+                        "the gates' tolerances")
+    p.add_argument("--matrix-only", action="store_true",
+                   help="with several tracers: exit 0 when the run completed (the matrix is the product)")
+
+
+def _tracer_sandbox_argument(p) -> None:
+    p.add_argument("--tracer-sandbox", choices=("auto", "require", "off"), default="auto",
+                   help="run --tracer in an OS sandbox (docs/tracer-contract.md, The sandbox): auto (default: where "
+                        "namespaces work, else one warning line), require (else exit 3), off")
+
+
 def _suite_verdict_arguments(p) -> None:
     """Options of suite and compare for verdicts, capabilities and the report (reports.pipeline)."""
     p.add_argument("--allow-incomplete", action="store_true",
@@ -608,7 +627,8 @@ def _parser() -> argparse.ArgumentParser:
     su.add_argument("--markdown", help="write a Markdown summary")
     su.add_argument("--strict", action="store_true",
                     help="kept for compatibility: INCOMPLETE already exits 3 unless --allow-incomplete")
-    su.add_argument("--tracer", help=_TRACER_HELP)
+    _multi_tracer_arguments(su)
+    _tracer_sandbox_argument(su)
     su.add_argument("--no-cache", action="store_true")
     su.add_argument("--maxfail", type=_at_least_one, metavar="N",
                     help="stop starting scenes after N have failed (as pytest's --maxfail); the rest are "
@@ -623,6 +643,7 @@ def _parser() -> argparse.ArgumentParser:
     co.add_argument("--json")
     co.add_argument("--strict", action="store_true")
     co.add_argument("--tracer")
+    _tracer_sandbox_argument(co)
     co.add_argument("--no-cache", action="store_true")
     _suite_verdict_arguments(co)
     co.set_defaults(func=cmd_compare)

@@ -23,7 +23,7 @@ from .pipeline import run_scene as _run_task
 from .pipeline import run_suite as _run_tasks
 from .pipeline.compare import scene_size
 from .pipeline.outputs import failure_lines, summary_line, write_json
-from .services import hooks, preflight
+from .services import hooks, multi, preflight
 
 __all__ = ["BUILTIN_SUITE", "SuiteOptions", "discover", "run_scene", "run_suite", "run_suite_cli",
            "run_compare_cli", "scene_size", "REFERENCES", "print_summary"]
@@ -129,12 +129,18 @@ def _capabilities(a):
     if spec == "auto":
         if not a.tracer:
             raise UsageError("--capabilities auto needs --tracer CMD (it runs CMD's program with --capabilities)")
-        return query_capabilities(a.tracer, timeout=60.0)
+        return query_capabilities(a.tracer, timeout=60.0, sandbox=getattr(a, "tracer_sandbox", None) or "auto")
     return load_capabilities(spec)
 
 
-def _options(a) -> SuiteOptions:
-    return SuiteOptions(strict=getattr(a, "strict", False) or os.environ.get("RAYCHECK_STRICT") == "1",
+def _options(a, *, multi: bool = False) -> SuiteOptions:
+    # --tracer-sandbox require fails here and auto warns once (one line each); a multi-tracer run does it itself.
+    if getattr(a, "tracer", None) and not multi:
+        from .pipeline.tracer_sandbox import resolve, warn_once
+
+        warn_once(resolve(getattr(a, "tracer_sandbox", None) or "auto")[1])
+    return SuiteOptions(tracer_sandbox=getattr(a, "tracer_sandbox", None) or "auto",
+                        strict=getattr(a, "strict", False) or os.environ.get("RAYCHECK_STRICT") == "1",
                         allow_incomplete=getattr(a, "allow_incomplete", False), no_cache=a.no_cache,
                         tracer_cmd=a.tracer, capabilities=getattr(a, "capabilities", None),
                         report_dir=Path(a.report) if getattr(a, "report", None) else None,
@@ -151,6 +157,12 @@ def _clear_images(options):
 def run_suite_cli(a) -> int:
     paths = discover(a.paths, filter=a.filter)
     preflight.check_suite(a)  # every file option, before any scene runs (exit 2)
+    if multi.wanted(a):  # several tracers: reports/multi_suite.py
+        from .multi_suite import run_cli
+
+        options = _options(a, multi=True)
+        with hooks.running(a, len(paths)) as executor:
+            return run_cli(a, paths, options, executor)
     options = _options(a)
     caps = _capabilities(a)
     _clear_images(options)

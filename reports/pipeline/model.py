@@ -80,6 +80,14 @@ class SuiteOptions:
         Stop starting scenes once this many have FAILed (``--maxfail N``, as pytest's): the scenes
         left are listed in the record as not run. A mutant killed by its first two scenes need not
         run the other 37.
+    tracer_sandbox : str
+        ``auto``, ``require`` or ``off``: the external tracer's sandbox (reports.pipeline.tracer_sandbox).
+    tracer_readable : tuple of str, optional
+        Folders the tracer may read; None: its installation (tracer_sandbox.default_readable).
+    tracer_hidden : tuple of str
+        More paths the tracer must not see (other tracers' folders); the report folder is added.
+    frames_dir : Path, optional
+        Keep each scene's tracer frame there as ``NAME.npz`` (the A/B view compares them).
     """
 
     references: tuple[str, ...] = REFERENCES
@@ -93,6 +101,10 @@ class SuiteOptions:
     quiet: bool = False
     timeout: float = 300.0
     maxfail: int | None = None
+    tracer_sandbox: str = "auto"
+    tracer_readable: tuple | None = None
+    tracer_hidden: tuple = ()
+    frames_dir: Path | None = None
 
 
 @dataclass
