@@ -52,8 +52,8 @@ def run_cli(a, paths, options, executor) -> int:
     from .writers.matrix import matrix, write_matrix
 
     mat = matrix(records)
-    doc = {"tracers": records, "matrix": mat,
-           "exit_status": M.exit_status(results, matrix_only=bool(getattr(a, "matrix_only", False)))}
+    status = int(M.exit_status(results, matrix_only=bool(getattr(a, "matrix_only", False))))
+    doc: dict = {"tracers": records, "matrix": mat, "exit_status": status}
     if view is not None:
         doc["ab"] = view
     if getattr(a, "json", None):
@@ -68,4 +68,4 @@ def run_cli(a, paths, options, executor) -> int:
             write_json(report / "ab.json", view)
         page = write_matrix(mat, report, ab_lines=lines(view) if view else None)
         print(f"report: {page}", file=sys.stderr)
-    return doc["exit_status"]
+    return status

@@ -158,6 +158,9 @@ def run_suite_cli(a) -> int:
     paths = discover(a.paths, filter=a.filter)
     preflight.check_suite(a)  # every file option, before any scene runs (exit 2)
     if multi.wanted(a):  # several tracers: reports/multi_suite.py
+        if getattr(a, "maxfail", None):
+            raise UsageError("--maxfail: not with several tracers (every cell of the matrix needs every scene); "
+                             "drop --maxfail, or check one tracer with --tracer CMD")
         from .multi_suite import run_cli
 
         options = _options(a, multi=True)

@@ -102,8 +102,8 @@ class SuiteOptions:
     timeout: float = 300.0
     maxfail: int | None = None
     tracer_sandbox: str = "auto"
-    tracer_readable: tuple | None = None
-    tracer_hidden: tuple = ()
+    tracer_readable: tuple[str, ...] | None = None
+    tracer_hidden: tuple[str, ...] = ()
     frames_dir: Path | None = None
 
 

@@ -59,7 +59,8 @@ def _likely_causes(scene, ours, refs, failed) -> list:
 
 def _keep_frame(folder, name: str, frame: dict) -> None:
     Path(folder).mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(Path(folder) / f"{name}.npz", **{k: np.asarray(v) for k, v in frame.items()})
+    arrays: dict[str, np.ndarray] = {str(k): np.asarray(v) for k, v in frame.items()}
+    np.savez_compressed(Path(folder) / f"{name}.npz", **arrays)  # type: ignore[arg-type]  # numpy's stub: **kwds as allow_pickle
 
 
 def run_scene(task: SceneTask) -> SceneResult:

@@ -92,7 +92,7 @@ def _widen(folder: str) -> str:
 
 def _venv_extra(root: str) -> list[str]:
     """A Python virtual environment's base interpreter and its editable installs' source folders."""
-    out = []
+    out: list[str] = []
     try:
         cfg = Path(root, "pyvenv.cfg").read_text(errors="replace")
     except OSError:
@@ -251,7 +251,7 @@ def prepare(mode: str, folder: Path, work: Path, *, words: list[str], scene_path
         for rel in _scene_files(sp):
             (sdir / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(sp.parent / rel, sdir / rel)
-        for dp, dns, fns in os.walk(sdir):
+        for dp, _dns, fns in os.walk(sdir):
             os.chmod(dp, 0o755)
             for f in fns:
                 os.chmod(os.path.join(dp, f), 0o644)
@@ -260,7 +260,7 @@ def prepare(mode: str, folder: Path, work: Path, *, words: list[str], scene_path
     (work / ".tmp").mkdir(exist_ok=True)
     numba_dir = _seed_numba_cache(work)
     if ns:
-        for dp, dns, fns in os.walk(work):
+        for dp, _dns, _fns in os.walk(work):
             os.chown(dp, uid, uid)
         for p in work.iterdir():
             if p.is_file():

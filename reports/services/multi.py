@@ -100,9 +100,9 @@ def load_tracers(path) -> list[TracerSpec]:
         raise _fail(p, "", f"expected a JSON or YAML object ({' '.join(str(e).split())[:120]})") from None
     errors = sorted(jsonschema.Draft202012Validator(SCHEMA).iter_errors(doc), key=lambda e: list(e.absolute_path))
     if errors:
-        e = errors[0]
-        where = "".join(f"[{k}]" if isinstance(k, int) else f".{k}" for k in e.absolute_path).lstrip(".")
-        raise _fail(p, where, f"expected {_expected(e)}")
+        first = errors[0]
+        where = "".join(f"[{k}]" if isinstance(k, int) else f".{k}" for k in first.absolute_path).lstrip(".")
+        raise _fail(p, where, f"expected {_expected(first)}")
     base = p.resolve().parent
     out, seen = [], set()
     for i, t in enumerate(doc["tracers"]):
@@ -211,7 +211,6 @@ def run_multi(paths, options, specs: list[TracerSpec], *, executor, report_dir: 
     """
     from ..pipeline import load_tasks
     from ..pipeline import run_suite as _run_tasks
-    from ..pipeline.run import run_scene
 
     base = load_tasks(paths, options)  # validates every scene once (exit 2 before anything runs)
     executor.map(warm_references, base, keys=[f"references/{Path(t.path).stem}" for t in base],
@@ -219,7 +218,8 @@ def run_multi(paths, options, specs: list[TracerSpec], *, executor, report_dir: 
     # The tracers read what the reference tasks wrote (under --no-cache too: they recomputed it once).
     shared = dataclasses.replace(options, no_cache=False)
     workdirs = [s.workdir for s in specs if s.workdir]
-    tasks, owners = [], []
+    tasks: list = []
+    owners: list[str] = []
     for spec in specs:
         opts = dataclasses.replace(
             shared, tracer_cmd=spec.command, capabilities=spec.capabilities if isinstance(spec.capabilities, str)
@@ -235,8 +235,9 @@ def run_multi(paths, options, specs: list[TracerSpec], *, executor, report_dir: 
     class _Keyed:
         """The executor with tracer/scene keys (scene stems repeat across tracers)."""
 
-        def map(self, fn, ts, on_result=None):
-            return executor.map(fn, ts, on_result, keys=[f"{owners[t.index]}/{Path(t.path).stem}" for t in ts])
+        def map(self, fn, ts, on_result=None, *, stop=None):
+            keys = [f"{owners[t.index]}/{Path(t.path).stem}" for t in ts]
+            return executor.map(fn, ts, on_result, stop=stop, keys=keys)
 
     whole = _run_tasks(tasks, executor=_Keyed())
     out = {}

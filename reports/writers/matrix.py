@@ -36,6 +36,7 @@ import html
 import io
 import json
 from pathlib import Path
+from typing import Any
 
 from .html_common import _slug
 
@@ -94,7 +95,8 @@ def matrix(records: dict) -> dict:
     for name, rec in records.items():
         row = cells[name] = {}
         for feat in features:
-            c = {"scenes": 0, "passed": 0, "failed": 0, "not_supported": 0, "other": 0, "failing": [], "anchor": ""}
+            c: dict[str, Any] = {"scenes": 0, "passed": 0, "failed": 0, "not_supported": 0, "other": 0,
+                                 "failing": [], "anchor": ""}
             for i, sc in enumerate(rec["scenes"]):
                 if feat not in scenes.get(sc["name"], []):
                     continue
