@@ -215,7 +215,10 @@ def _suite(copy: Path, scenes: list[Path], out: Path, *, maxfail: int | None, ti
     caps = out.parent / "caps.json"
     caps.write_text(json.dumps(CAPABILITIES))
     cmd = [sys.executable, "-m", "raycheck", "suite", *map(str, scenes), "-q", "-j", "1", "--json", str(out),
-           "--tracer", _tracer_cmd(copy), "--capabilities", str(caps)]
+           "--tracer", _tracer_cmd(copy), "--capabilities", str(caps),
+           # Our own tracer, mutated: trusted code, and the sandbox would hide the mutated copy from it
+           # (the honest tracer goes through the same harness, so a harness fault cannot pass as a kill).
+           "--tracer-sandbox", "off"]
     if maxfail:
         cmd += ["--maxfail", str(maxfail)]
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # the suite itself is the honest one
