@@ -26,9 +26,14 @@ def raycheck_lines(text: str) -> list[str]:
     return out
 
 
-def quickstart_block(readme: str) -> str:
+def quickstart_blocks(readme: str) -> list[str]:
+    """The ``sh`` code blocks of the README's Quickstart section, in order."""
     section = readme.split("## Quickstart", 1)[1].split("\n## ", 1)[0]
-    return "\n".join(re.findall(r"```sh\n(.*?)```", section, re.S))
+    return re.findall(r"```sh\n(.*?)```", section, re.S)
+
+
+def quickstart_block(readme: str) -> str:
+    return "\n".join(quickstart_blocks(readme))
 
 
 def argv_of(line: str) -> list[str]:

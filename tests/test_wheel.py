@@ -26,7 +26,7 @@ from pathlib import Path
 
 import pytest
 from conftest import require_reference
-from test_package_docs import quickstart_block, raycheck_lines
+from test_package_docs import quickstart_blocks, raycheck_lines
 
 pytestmark = pytest.mark.wheel
 
@@ -87,7 +87,13 @@ def test_wheel_holds_every_module_and_data_file(wheel):
     assert not missing, f"not in the wheel (declare the package or its data in pyproject.toml): {missing}"
     assert not [n for n in names if n.split("/")[0] in ("tracer", "reports", "reference", "exporters")]
     assert f"raycheck-{VERSION}.dist-info/licenses/LICENSE" in names
-    assert "License-Expression: MIT" in meta and "Project-URL: Source, https://github.com/raycheck/raycheck" in meta
+    assert "License-Expression: MIT" in meta
+    # No home that does not exist: no project URL at all (there is no public home), and the
+    # README, the long description, links inside the repository only (relative links).
+    assert "Project-URL" not in meta and "github.com/raycheck" not in meta and "raw.githubusercontent" not in meta
+    head, _, body = meta.partition("\n\n")
+    assert "Description-Content-Type: text/markdown" in head
+    assert body.strip() == (ROOT / "README.md").read_text().strip(), "the long description is not the README"
     assert "Classifier: Typing :: Typed" in meta
     assert re.search(r"Requires-Dist: mitsuba<3\.10,>=3\.9\.1|Requires-Dist: mitsuba>=3\.9\.1,<3\.10", meta)
     assert "raycheck = raycheck.reports.pytest_plugin" in entry_points
@@ -205,17 +211,105 @@ def _run_lines(lines, *, cwd, env):
         assert r.returncode == 0, f"{line}\n{(r.stdout + r.stderr)[-3000:]}"
 
 
-def test_readme_quickstart_works_in_an_empty_folder(project):
+def _quickstart_routes() -> dict:
+    """The README quickstart's blocks by role: the system packages, the two install routes
+    (a checkout with ``pip install .``, a wheel built from it) and the commands run anywhere."""
+    roles = {}
+    for block in quickstart_blocks((ROOT / "README.md").read_text()):
+        if "apt-get" in block:
+            roles["system"] = block
+        elif "pip install ." in block:
+            roles["checkout"] = block
+        elif "pip wheel" in block:
+            roles["wheel"] = block
+        elif "raycheck --version" in block:
+            roles["anywhere"] = block
+    assert set(roles) == {"system", "checkout", "wheel", "anywhere"}, f"README quickstart blocks: {sorted(roles)}"
+    return roles
+
+
+def _cache_base() -> str:
+    # The shared reference and kernel cache (tests/README: POV-Ray and Mitsuba answers are reused),
+    # named explicitly because HOME is a scratch folder below.
+    if os.environ.get("RAYCHECK_CACHE_DIR"):
+        return os.environ["RAYCHECK_CACHE_DIR"]
+    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(root, "raycheck")
+
+
+def _bash(block: str, *, cwd, env, timeout=900):
+    # A block as one script, as a user pastes it: `. .venv/bin/activate` lasts to its end.
+    r = _run(["/bin/bash", "-euo", "pipefail", "-c", block], cwd=cwd, env=env, timeout=timeout)
+    assert r.returncode == 0, f"{block}\n{(r.stdout + r.stderr)[-4000:]}"
+    return r
+
+
+@pytest.fixture(scope="module")
+def checkout(tmp_path_factory):
+    """A copy of the repository, as a user's checkout (no .venv, no build output), and a scratch HOME."""
+    tmp = tmp_path_factory.mktemp("readme")
+    src = tmp / "raycheck"
+    shutil.copytree(ROOT, src, symlinks=True, ignore=shutil.ignore_patterns(
+        ".git", ".venv", "out", "build", "dist", ".cache", "__pycache__", "*.egg-info", ".pytest_cache",
+        ".hypothesis"))
+    (tmp / "home").mkdir()
+    return src, tmp / "home"
+
+
+def _readme_env(home, bin_dir=None) -> dict:
+    path = os.environ.get("PATH", "")
+    # The fresh venvs use python3 from the PATH, as a user's shell would; not this test's venv.
+    path = os.pathsep.join(p for p in path.split(os.pathsep) if not p.startswith(str(ROOT / ".venv")))
+    if bin_dir is not None:
+        path = f"{bin_dir}{os.pathsep}{path}"
+    return _env(HOME=str(home), PATH=path, RAYCHECK_CACHE_DIR=_cache_base(), PIP_DISABLE_PIP_VERSION_CHECK="1")
+
+
+def _run_anywhere(block, *, bin_dir, home, folder):
+    folder.mkdir()
+    _bash(block, cwd=folder, env=_readme_env(home, bin_dir))
+    r = _run(["raycheck", "--version"], cwd=folder, env=_readme_env(home, bin_dir))
+    assert r.stdout.strip() == f"raycheck {VERSION}", r.stdout + r.stderr
+    for f in ("showcase.png", "quickstart.yaml", "out/report/index.html", "out/report/summary.md"):
+        assert (folder / f).is_file() and (folder / f).stat().st_size > 0, f
+
+
+def test_readme_system_packages_are_the_references():
+    # The apt-get line is not run here (it needs root): what it installs must be what raycheck runs.
+    system = _quickstart_routes()["system"]
+    assert "povray" in system and "libllvm19" in system
     require_reference("povray")
     require_reference("mitsuba")
-    proj, env = project
-    empty = proj.parent / "empty"
-    empty.mkdir()
-    lines = raycheck_lines(quickstart_block((ROOT / "README.md").read_text()))
-    assert any(" suite " in ln for ln in lines) and any("--version" in ln for ln in lines)
-    _run_lines(lines, cwd=empty, env=env)
-    for f in ("showcase.png", "quickstart.yaml", "out/report/index.html", "out/report/summary.md"):
-        assert (empty / f).is_file() and (empty / f).stat().st_size > 0, f
+
+
+def test_readme_quickstart_from_a_checkout(checkout):
+    """The checkout route verbatim (a fresh venv, ``pip install .`` resolving every dependency from
+    the package index pip is configured with), then the commands in an empty folder."""
+    require_reference("povray")
+    require_reference("mitsuba")
+    routes = _quickstart_routes()
+    src, home = checkout
+    _bash(routes["checkout"], cwd=src, env=_readme_env(home))
+    bin_dir = src / ".venv" / "bin"
+    r = _run([str(bin_dir / "python"), "-c", "import raycheck; print(raycheck.__file__)"], cwd=home,
+             env=_readme_env(home))
+    assert str(src / ".venv") in r.stdout, r.stdout + r.stderr  # installed, not run from the source tree
+    _run_anywhere(routes["anywhere"], bin_dir=bin_dir, home=home, folder=home / "empty-checkout")
+
+
+def test_readme_quickstart_from_a_wheel(checkout):
+    """The wheel route verbatim: the wheel built in the checkout, installed into a fresh venv, then
+    the commands in an empty folder."""
+    require_reference("povray")
+    require_reference("mitsuba")
+    routes = _quickstart_routes()
+    src, home = checkout
+    _bash(routes["wheel"], cwd=src, env=_readme_env(home))
+    wheels = list((src / "dist").glob("raycheck-*.whl"))
+    assert [w.name for w in wheels] == [f"raycheck-{VERSION}-py3-none-any.whl"]
+    envs = [p for p in home.iterdir() if (p / "bin" / "raycheck").is_file()]
+    assert len(envs) == 1, f"the wheel block made no venv with raycheck in {home}"
+    _run_anywhere(routes["anywhere"], bin_dir=envs[0] / "bin", home=home, folder=home / "empty-wheel")
 
 
 def test_ci_page_commands_work_in_the_project(project):
