@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 REPORT ?= out/report
 
-.PHONY: test suite showcase stability bench lock clean setup docs
+.PHONY: test suite showcase stability bench lock clean setup docs warm
 
 setup: $(STAMP)
 
@@ -16,7 +16,12 @@ $(STAMP): requirements.lock pyproject.toml scripts/install-system-deps
 	$(BIN)/python -m pip install -q --upgrade pip "setuptools>=77"
 	$(BIN)/python -m pip install -q --require-hashes -r requirements.lock
 	$(BIN)/python -m pip install -q --no-deps -e .
+	$(BIN)/raycheck warm   # compile the tracer's kernels into their cache once, here, not in the first run
 	touch $(STAMP)
+
+# After a change to the kernels (a new cache folder, tracer/_jit.py), or in a CI step: compile them now.
+warm: $(STAMP)
+	$(BIN)/raycheck warm
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -137,8 +137,9 @@ def cmd_render(a) -> int:
         _json_out(d, a.stats)
     if not a.quiet:
         d = stats.as_dict()
+        load = f"; kernels loaded in {d['kernel_load_seconds']:.2f} s" if d["kernel_load_seconds"] else ""
         print(f"wrote {out} ({scene.camera.resolution[0]}x{scene.camera.resolution[1]}, "
-              f"{d['rays_total']} rays in {d['seconds']:.2f} s)", file=sys.stderr)
+              f"{d['rays_total']} rays in {d['seconds']:.2f} s{load})", file=sys.stderr)
     return 0
 
 
@@ -405,7 +406,7 @@ _DEFAULT_HELP = {
     "--strict": "a missing reference is a failure (exit 3), not a skip",
     "--tracer": "the tracer to check: a command with {scene} and {out} that renders a scene to EXR",
     "--no-cache": "recompute reference results instead of reading the reference-render cache",
-    "-j": "scenes to run at once (processes; default 1, or jobs in [tool.raycheck])",
+    "-j": "scenes to run at once (processes; default: every core, or jobs in [tool.raycheck])",
     "--samples": "k: k x k rays per pixel",
     "--pixel": "the pixel whose primary ray to explain (row, column from the top left)",
     "--ray": "an explicit ray: origin and direction",
@@ -501,7 +502,24 @@ def cmd_completion(a) -> int:
     return 0
 
 
+def cmd_warm(a) -> int:
+    from raycheck.tracer.warm import warm_kernels
+
+    precisions = ("float64", "float32") if a.float32 else ("float64",)
+    rep = warm_kernels(quiet=bool(a.quiet), threads=a.threads, precisions=precisions)
+    if a.json:
+        _json_out(rep.as_dict(), a.json)
+    return 0
+
+
 def _package_commands(sub) -> None:
+    wm = sub.add_parser("warm", help="compile the tracer's numba kernels into their cache now (make setup, CI)")
+    wm.add_argument("--json", metavar="FILE", help="also write what was compiled and loaded, and the seconds (JSON)")
+    wm.add_argument("--float32", action="store_true",
+                    help="also the float32 kernels (scenes with render.precision float32, raycheck stability)")
+    wm.add_argument("--threads", type=int, default=1, metavar="N", help="render threads of the warm-up (default: 1)")
+    wm.set_defaults(func=cmd_warm)
+
     exm = sub.add_parser("examples", help="list the example scenes shipped with raycheck, or print one")
     exm.add_argument("name", nargs="?", help="print this example's scene file (e.g. > my_scene.yaml)"
                      ).completer = _example_names
@@ -582,7 +600,7 @@ def _parser() -> argparse.ArgumentParser:
     su = sub.add_parser("suite", help="run a conformance suite")
     su.add_argument("paths", nargs="*", help="scene files or folders (default: the built-in suite)")
     su.add_argument("-k", dest="filter", help="only scenes whose name contains this")
-    su.add_argument("-j", dest="jobs", type=int, default=1)
+    su.add_argument("-j", dest="jobs", type=int, default=None)
     su.add_argument("--report", help="write an HTML report into this folder")
     su.add_argument("--json", help="write the results record (JSON)")
     su.add_argument("--junit", help="write JUnit XML")
@@ -658,7 +676,7 @@ def _add_history_and_bless(sub) -> None:
     bl.add_argument("--force", action="store_true", help="bless even scenes that FAIL or ERROR")
     bl.add_argument("--tracer", help="as for suite: the tracer command to run")
     bl.add_argument("--no-cache", action="store_true")
-    bl.add_argument("-j", dest="jobs", type=int, default=1)
+    bl.add_argument("-j", dest="jobs", type=int, default=None)
     bl.add_argument("--dask", metavar="ADDRESS", help="as for suite: run the scenes on Dask (tcp://HOST:PORT or local[:N])")
     bl.set_defaults(func=cmd_bless)
 

@@ -19,7 +19,7 @@ import sys
 import threading
 from pathlib import Path
 
-__all__ = ["njit", "numba_cache_dir", "announce_compile", "KERNEL_OPTIONS"]
+__all__ = ["njit", "numba_cache_dir", "announce_compile", "mark_compiled", "KERNEL_OPTIONS", "COMPILE_ESTIMATE_S"]
 
 
 def _source_hash() -> str:
@@ -52,7 +52,18 @@ def numba_cache_dir() -> Path:
 # Before numba is imported: it reads NUMBA_CACHE_DIR once.
 os.environ.setdefault("NUMBA_CACHE_DIR", str(numba_cache_dir()))
 
-import numba  # noqa: E402
+# numba's import asks scipy whether np.dot can use BLAS (numba.np.arraymath._check_blas imports
+# scipy.linalg: 0.3 s of every process, seconds under load); the kernels use no BLAS, and its
+# answer only picks np.correlate's inner loop. Hide scipy.linalg for that one import, unless it
+# is loaded already; np.dot still imports it on first use (numba.np.linalg.ensure_blas).
+_hide_linalg = "scipy.linalg" not in sys.modules
+if _hide_linalg:
+    sys.modules["scipy.linalg"] = None  # type: ignore[assignment]  # "import scipy.linalg" fails
+try:
+    import numba  # noqa: E402
+finally:
+    if _hide_linalg and sys.modules.get("scipy.linalg", 0) is None:
+        del sys.modules["scipy.linalg"]
 
 # Kernels: IEEE semantics (a division by zero is inf, as in numpy), no fast-math
 # (no reassociation, no FMA contraction): the same operations give the same bits.
@@ -64,25 +75,39 @@ def njit(*args, **kw):
     return numba.njit(*args, **opts)
 
 
+# What a cold compile of every kernel costs on the 2-core machine the project is measured on
+# (benchmarks/RESULTS.md), said before a compile starts so that a first run does not look hung.
+COMPILE_ESTIMATE_S = (25, 45)
+
 _announced = threading.Lock()
 _done = [False]
 
 
+def _marker(tag: str = "kernels") -> Path:
+    # One marker per version of the kernels' source: numba recompiles when it changes.
+    return numba_cache_dir() / f"raycheck-{tag}-{SOURCE_HASH}-numba{numba.__version__}.ok"
+
+
+def mark_compiled(tag: str = "kernels") -> None:
+    """Record that this cache holds the compiled kernels (``raycheck warm`` calls it at its end)."""
+    try:
+        _marker(tag).parent.mkdir(parents=True, exist_ok=True)
+        _marker(tag).touch()
+    except OSError:
+        pass
+
+
 def announce_compile(tag: str):
-    """Say once per cache (one stderr line) that the kernels are being compiled."""
+    """Say once per cache (one stderr line, with the time it takes) that the kernels are being compiled."""
     if _done[0]:
         return
     with _announced:
         if _done[0]:
             return
         _done[0] = True
-        # One marker per version of the kernels' source: numba recompiles when it changes.
-        marker = numba_cache_dir() / f"raycheck-{tag}-{SOURCE_HASH}-numba{numba.__version__}.ok"
-        if marker.exists():
+        if _marker(tag).exists():
             return
-        print(f"raycheck: compiling the numba kernels once (cached in {numba_cache_dir()})", file=sys.stderr)
-        try:
-            marker.parent.mkdir(parents=True, exist_ok=True)
-            marker.touch()
-        except OSError:
-            pass
+        lo, hi = COMPILE_ESTIMATE_S
+        print(f"raycheck: compiling the numba kernels once into {numba_cache_dir()} (about {lo}-{hi} s on 2 cores; "
+              "`raycheck warm` does it ahead of time)", file=sys.stderr, flush=True)
+        mark_compiled(tag)
