@@ -37,10 +37,14 @@ class RenderStats:
     plan: dict = field(default_factory=dict)
     backend: str = ""
     threads: int = 1
+    # The numba backend's tables and its kernels' first calls (load from the cache, or compile),
+    # before the render clock starts: a fresh process pays 0.1-0.5 s of it, and a compile, minutes.
+    kernel_load_seconds: float = 0.0
 
     def as_dict(self) -> dict:
         total = sum(self.rays.values())
         return {"rays": dict(self.rays), "rays_total": total, "seconds": self.seconds,
+                "kernel_load_seconds": self.kernel_load_seconds,
                 "rays_per_second": total / self.seconds if self.seconds > 0 else 0.0,
                 "pixels": self.pixels, "samples": self.samples, "extents": self.objects, "plan": self.plan,
                 "backend": self.backend, "threads": self.threads}
@@ -219,10 +223,18 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
     per_tile = max(1, CHUNK_RAYS // (k * k))
     tiles = [(p0, min(nr * nc, p0 + per_tile)) for p0 in range(0, nr * nc, per_tile)]
     job = _TileJob(scene, eng, plan, k, aov_groups, n_lights, count=stats is not None)
+    kernel_load = 0.0
     if eng.backend == "numba" and tiles:
+        tk = time.perf_counter()
         # The kernels' tables are part of building the engine (not of the render time), once,
         # before the threads start (the first call may compile).
         eng.compiled()
+        # So is a kernel's first call in a process, which loads it from the cache (or compiles
+        # it): a few pixels from the middle row, rendered and thrown away, load what the render
+        # calls, so that the render seconds are the tracing (within a few ms of a warm process).
+        mid = (nr // 2) * nc
+        _TileJob(scene, eng, plan, k, aov_groups, n_lights, count=False).run((mid, mid + min(nc, 64)))
+        kernel_load = time.perf_counter() - tk
     t0 = time.perf_counter()
     progress_state = [t0, 0]
     rays_total: Counter = Counter()
@@ -289,6 +301,7 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
         stats.objects = [{"object": ob.index, "name": ob.node.name, "bounded": ob.bounded,
                           **obj_stats.get(ob.index, none).summary()} for ob in eng.objects]
         stats.seconds = elapsed
+        stats.kernel_load_seconds = kernel_load
         stats.pixels = nc * nr
         stats.samples = k
         stats.plan = plan.as_dict()
