@@ -71,7 +71,8 @@ SETTINGS: tuple[Setting, ...] = (
     Setting("allow_incomplete", bool, "RAYCHECK_ALLOW_INCOMPLETE", "allow_incomplete", False,
             "`raycheck suite` and `compare` exit 0 when scenes are INCOMPLETE (a reference missing, e.g. a laptop "
             "without POV-Ray; `--allow-incomplete`); FAIL still exits 1"),
-    Setting("jobs", int, None, "jobs", 1, "scenes run at once by `raycheck suite` (`-j`)"),
+    Setting("jobs", int, None, "jobs", None, "scenes run at once by `raycheck suite` (`-j`); default: every core "
+            "of this process (`--dask` instead: 1)"),
     Setting("tracer", str, None, "tracer", None,
             "the tracer command to check, with {scene} and {out} (`--tracer`); default: raycheck's own"),
     Setting("cache_dir", str, "RAYCHECK_CACHE_DIR", None, None,

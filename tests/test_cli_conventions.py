@@ -139,7 +139,8 @@ def test_precedence_cli_over_env_over_config_over_default(project, monkeypatch):
     assert config.resolve("strict", None, config=cfg) is False           # env over config
     assert config.resolve("strict", True, config=cfg) is True            # CLI over env
     assert config.resolve("tracer", None, config=cfg) is None            # default
-    assert config.resolve("jobs", None, config=config.Config(None, {})) == 1
+    # No -j, no config: None, which the suite's run hooks take as every core (issue 18).
+    assert config.resolve("jobs", None, config=config.Config(None, {})) is None
     # Relative paths are relative to the pyproject.toml's folder, and reach library code through the env.
     assert cfg.values["cache_dir"] == str(project / "rc-cache")
     monkeypatch.setenv("RAYCHECK_THREADS", "7")
@@ -234,3 +235,25 @@ def test_qq_leaves_only_errors(capsys):
     assert main(["examples", "-q"]) == 0
     out, err = capsys.readouterr()
     assert "quickstart" in out and err == ""
+
+
+def test_suite_jobs_default_to_every_core(monkeypatch):
+    # -j unset: as many scene processes as cores (a cold suite waits on reference processes).
+    from raycheck.reports.services import hooks
+
+    seen = {}
+
+    def fake(dask, *, jobs):
+        seen["jobs"] = jobs
+        raise RuntimeError("stop")
+
+    monkeypatch.setattr(hooks, "make_executor", fake)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1, 2})
+    args = _parser().parse_args(["suite"])
+    assert args.jobs is None
+    with pytest.raises(RuntimeError), hooks.running(args, 5):
+        pass
+    assert seen["jobs"] == 3
+    with pytest.raises(RuntimeError), hooks.running(_parser().parse_args(["suite", "-j", "1"]), 5):
+        pass
+    assert seen["jobs"] == 1

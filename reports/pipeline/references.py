@@ -26,6 +26,7 @@ from .plan import ScenePlan, reference_module
 __all__ = ["RefData", "reference_module", "query_references", "TLIST_RAYS"]
 
 TLIST_RAYS = 48  # sampled pixel rays per CSG object for the t-list gate
+POVRAY_PARALLEL = 4  # a scene's independent POV-Ray processes at once (see _povray)
 
 
 @dataclass
@@ -81,6 +82,8 @@ def _pov_frame(res: dict, d: np.ndarray, shape) -> dict:
 
 
 def _povray(scene, plan: ScenePlan, ours: OursOutput, task, data: RefData):
+    from concurrent.futures import ThreadPoolExecutor
+
     from raycheck.reference import povray
 
     rp = plan.references[data.name]
@@ -89,35 +92,52 @@ def _povray(scene, plan: ScenePlan, ours: OursOutput, task, data: RefData):
     t = data.info.setdefault("times", {})
     o, d = primary_rays(scene)
     nc, nr = scene.camera.resolution
-    t0 = time.perf_counter()
-    data.frame = _pov_frame(povray.trace_oracle(scene, o, d, no_cache=no_cache), d, (nr, nc))
-    t["trace_oracle_s"] = time.perf_counter() - t0
-    if "shadows" in rp.gates:
-        data.occluded = _occluded(scene, ours.frame, lambda p, n: povray.shadow_oracle(scene, p, no_cache=no_cache),
-                                  t)
-    if "shadows_on_off" in rp.gates:
-        t0 = time.perf_counter()
-        dark = stack_rgb(povray.render(dataclasses.replace(scene, lights=[]), no_cache=no_cache).frame)
-        lights = []
-        for light in scene.lights:
-            alone = dataclasses.replace(scene, lights=[light])
-            lights.append((stack_rgb(povray.render(alone, shadowless=True, no_cache=no_cache).frame),
-                           stack_rgb(povray.render(alone, no_cache=no_cache).frame)))
-        data.onoff = {"dark": dark, "lights": lights}
-        t["shadows_on_off_s"] = time.perf_counter() - t0
-    if "csg_tlists" in rp.gates and "id" in ours.frame:
-        t0 = time.perf_counter()
-        data.tlists = _tlists(scene, ours.frame, data.frame, (o, d), task, objects=plan.tlist_objects)
-        t["tlist_oracle_s"] = time.perf_counter() - t0
-    if "shading" in rp.gates:
-        t0 = time.perf_counter()
-        r = povray.render(scene, samples=1, no_cache=no_cache)
-        t.update(render_wall_s=time.perf_counter() - t0, parse_s=r.parse_time, trace_s=r.trace_time)
-        data.shaded = stack_rgb(r.frame)
-        data.shaded_gated = True
-        data.exceeds_one = bool(getattr(r, "exceeds_one", False))
-        if all(c in ours.frame for c in "RGB"):
-            data.shaded_ours = stack_rgb(ours.frame)
+    # The scene's POV-Ray runs that do not depend on each other (the trace() oracle, the
+    # lights-on/off renders, the shaded render) run as separate processes at the same time:
+    # each spends much of its life starting up and parsing (about 0.65 s) on one core, so one
+    # after another they left the machine idle (issue 18). Each time below is its own run's
+    # wall clock, and they overlap.
+    with ThreadPoolExecutor(POVRAY_PARALLEL, thread_name_prefix="raycheck-povray") as pool:
+        def timed(key, fn, *args, **kw):
+            def run():
+                t0 = time.perf_counter()
+                r = fn(*args, **kw)
+                t[key] = t.get(key, 0.0) + time.perf_counter() - t0
+                return r
+            return pool.submit(run)
+
+        f_trace = timed("trace_oracle_s", povray.trace_oracle, scene, o, d, no_cache=no_cache)
+        f_onoff = None
+        if "shadows_on_off" in rp.gates:
+            f_onoff = (timed("shadows_on_off_s", povray.render, dataclasses.replace(scene, lights=[]),
+                             no_cache=no_cache),
+                       [(timed("shadows_on_off_s", povray.render, dataclasses.replace(scene, lights=[light]),
+                               shadowless=True, no_cache=no_cache),
+                         timed("shadows_on_off_s", povray.render, dataclasses.replace(scene, lights=[light]),
+                               no_cache=no_cache)) for light in scene.lights])
+        f_shade = None
+        if "shading" in rp.gates:
+            f_shade = timed("render_wall_s", povray.render, scene, samples=1, no_cache=no_cache)
+        if "shadows" in rp.gates:  # from our hit points: needs nothing of the above
+            data.occluded = _occluded(scene, ours.frame,
+                                      lambda p, n: povray.shadow_oracle(scene, p, no_cache=no_cache), t)
+        data.frame = _pov_frame(f_trace.result(), d, (nr, nc))
+        if f_onoff is not None:
+            dark, lights = f_onoff
+            data.onoff = {"dark": stack_rgb(dark.result().frame),
+                          "lights": [(stack_rgb(a.result().frame), stack_rgb(b.result().frame)) for a, b in lights]}
+        if "csg_tlists" in rp.gates and "id" in ours.frame:
+            t0 = time.perf_counter()
+            data.tlists = _tlists(scene, ours.frame, data.frame, (o, d), task, objects=plan.tlist_objects)
+            t["tlist_oracle_s"] = time.perf_counter() - t0
+        if f_shade is not None:
+            r = f_shade.result()
+            t.update(parse_s=r.parse_time, trace_s=r.trace_time)
+            data.shaded = stack_rgb(r.frame)
+            data.shaded_gated = True
+            data.exceeds_one = bool(getattr(r, "exceeds_one", False))
+            if all(c in ours.frame for c in "RGB"):
+                data.shaded_ours = stack_rgb(ours.frame)
 
 
 def _tlists(scene, ours, frame, rays, task, *, objects):

@@ -27,11 +27,21 @@ from . import baseline as B
 from .executors import make_executor
 from .history import add_to_report, append, history_section, series
 
-__all__ = ["running", "before_outputs", "after_outputs", "read_results"]
+__all__ = ["running", "before_outputs", "after_outputs", "read_results", "default_jobs"]
 
 
 def _opt(a, name, default=None):
     return getattr(a, name, default)
+
+
+def default_jobs() -> int:
+    """``-j``'s default: the cores this process may run on."""
+    import os
+
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def _check(a) -> None:
@@ -42,7 +52,7 @@ def _check(a) -> None:
     f = _opt(a, "regression_factor")
     if f is not None and not f > 1.0:
         raise UsageError(f"--regression-factor {f}: expected a factor above 1, e.g. 2")
-    if _opt(a, "dask") and _opt(a, "jobs", 1) > 1:
+    if _opt(a, "dask") and (_opt(a, "jobs") or 1) > 1:
         raise UsageError("-j and --dask exclude each other: give --dask local:N for N local Dask workers")
 
 
@@ -51,7 +61,8 @@ def running(a, n_scenes: int):
     """The executor for a suite run of ``n_scenes`` scenes, per the command line ``a``, with its display."""
 
     _check(a)
-    jobs = max(1, _opt(a, "jobs", 1) or 1)
+    # -j: every core by default (a cold suite waits on POV-Ray and Mitsuba processes, one per scene).
+    jobs = max(1, _opt(a, "jobs") or (1 if _opt(a, "dask") else default_jobs()))
     ex = make_executor(_opt(a, "dask"), jobs=jobs if n_scenes > 1 else 1)
     try:
         for note in getattr(ex, "notes", []):
