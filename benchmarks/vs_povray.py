@@ -16,7 +16,12 @@ Sections:
    (YAML load + engine build + render, default threads) at 10^4;
 3. a 10^5-triangle mesh at 512x512;
 4. Mrays/s for primary and shadow rays;
-5. peak RSS of a 1920x1080, 4x4-sample render with every AOV (a fresh process).
+5. peak RSS of a 1920x1080, 4x4-sample render with every AOV (a fresh process);
+6. ``--wall`` (section ``wall``, issue 18): whole processes, as a user at the shell meets them --
+   ``raycheck render SCENE -o out.png --threads n`` against ``povray`` on the same export
+   (the same options as the reference runs, outside the sandbox), wall clock from start to
+   exit, the six scenes at 512 wide, one thread each and every core each; and 10^4 random
+   spheres from YAML in one ``raycheck render`` call.
 
 The machine is shared: figures are noisy (POV-Ray's Trace Time is wall-clock).
 Speed lives here, never in the tests.
@@ -176,13 +181,122 @@ print(f"{{time.perf_counter() - t0:.1f}} {{resource.getrusage(resource.RUSAGE_SE
 """
 
 
+def _povray_whole_run(text: str, width: int, height: int, threads: int, tmp: Path) -> float:
+    """Wall seconds of one ``povray`` process rendering ``text`` (the reference options, no sandbox)."""
+    from raycheck.reference.povray_sandbox import _pov_args
+
+    (tmp / "scene.pov").write_text(text)
+    (tmp / "empty.ini").write_text("")
+    (tmp / "home").mkdir(exist_ok=True)
+    env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "HOME": str(tmp / "home"),
+           "POVINI": str(tmp / "empty.ini")}
+    argv = ["povray"] + _pov_args("scene.pov", "out.png", width, height, threads=threads)
+    t0 = time.perf_counter()
+    r = subprocess.run(argv, cwd=tmp, env=env, capture_output=True, timeout=600)
+    t = time.perf_counter() - t0
+    if r.returncode != 0 or not (tmp / "out.png").exists():
+        raise RuntimeError(f"povray failed: {r.stderr.decode(errors='replace')[-500:]}")
+    return t
+
+
+def _raycheck_whole_run(yaml_path: Path, threads: int | None, tmp: Path, *, stats: bool = False) -> tuple[float, dict]:
+    """Wall seconds of one ``raycheck render`` process (and its --stats JSON when asked)."""
+    import json
+
+    exe = Path(sys.executable).with_name("raycheck")
+    argv = [str(exe) if exe.exists() else "raycheck", "render", str(yaml_path), "-o", str(tmp / "ours.png"), "-q"]
+    if threads:
+        argv += ["--threads", str(threads)]
+    if stats:
+        argv += ["--stats", str(tmp / "stats.json")]
+    t0 = time.perf_counter()
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=600)
+    t = time.perf_counter() - t0
+    if r.returncode != 0:
+        raise RuntimeError(f"raycheck render failed: {r.stderr[-500:]}")
+    return t, (json.loads((tmp / "stats.json").read_text()) if stats else {})
+
+
+def _scene_yaml_at(name: str, width: int, folder: Path) -> tuple[Path, object]:
+    """The suite scene's YAML with camera.resolution at ``width`` (its aspect kept) and 1 sample,
+    written into ``folder`` beside copies of the suite's mesh files."""
+    import shutil
+
+    import yaml
+
+    for ply in BUILTIN_SUITE.glob("*.ply"):
+        if not (folder / ply.name).exists():
+            shutil.copy(ply, folder / ply.name)
+    doc = yaml.safe_load((BUILTIN_SUITE / f"{name}.yaml").read_text())
+    nc, nr = doc["camera"]["resolution"]
+    doc["camera"]["resolution"] = [width, max(1, round(width * nr / nc))]
+    doc.setdefault("render", {})["samples"] = 1
+    path = folder / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(doc, default_flow_style=None, sort_keys=False))
+    return path, load_scene(path)
+
+
+def wall_section(out, table_head, *, threads: list[int], repeats: int, pov_ok: bool, scenes=SCENES) -> None:
+    """Section 6: whole processes, ours against POV-Ray's, interleaved, minimum of ``repeats``."""
+    from raycheck.exporters.povray import to_sdl
+
+    out("## Whole processes: `raycheck render` against `povray`, 512 wide (issue 18)")
+    out()
+    out("Wall clock from process start to exit on both sides (ours: the CLI with its imports, scene load, "
+        "kernel load from a warm cache and PNG write; POV-Ray: its start, parse, bounding, trace and PNG "
+        "write), interleaved, minimum of "
+        f"{repeats}. Ours' `--stats` render seconds and kernel-load seconds are from the best run.")
+    out()
+    table_head(["scene", "threads", "ours wall s", "POV-Ray wall s", "ours / POV-Ray", "ours render s (--stats)",
+                "ours kernel load s", "ours build s", "backend"])
+    with tempfile.TemporaryDirectory() as tmpd:
+        tmp = Path(tmpd)
+        for name in scenes:
+            path, scene = _scene_yaml_at(name, 512, tmp)
+            nc, nr = scene.camera.resolution
+            text = to_sdl(scene, samples=1).text
+            _raycheck_whole_run(path, 1, tmp)  # the kernel cache filled for this scene's kernels
+            for th in threads:
+                best_o, best_p, best_st = np.inf, np.inf, {}
+                for _ in range(repeats):
+                    t, st = _raycheck_whole_run(path, th, tmp, stats=True)
+                    if t < best_o:
+                        best_o, best_st = t, st
+                    if pov_ok:
+                        best_p = min(best_p, _povray_whole_run(text, nc, nr, th, tmp))
+                ratio = best_o / best_p if pov_ok else float("nan")
+                load = best_st.get("kernel_load_seconds")
+                out(f"| {name} | {th} | {best_o:.2f} | {best_p:.2f} | {ratio:.2f} | {best_st.get('seconds', 0):.3f} | "
+                    f"{'-' if load is None else f'{load:.3f}'} | {best_st.get('build_seconds', 0) or 0:.3f} | "
+                    f"{best_st.get('backend', '?')} |")
+        out()
+        import yaml
+
+        path = tmp / "spheres_1e4.yaml"
+        dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+        path.write_text(yaml.dump(sphere_field(10_000), Dumper=dumper, default_flow_style=True))
+        # Plain calls timed (--stats would add writing 10^4 objects' extent counts as JSON), then
+        # one call with --stats for the split.
+        best = min(_raycheck_whole_run(path, None, tmp)[0] for _ in range(repeats))
+        _, st = _raycheck_whole_run(path, None, tmp, stats=True)
+        out(f"10^4 random spheres over a floor, 256x256, from YAML: one `raycheck render` process, default threads, "
+            f"{best:.2f} s wall (minimum of {repeats}; in a --stats call: engine build "
+            f"{st.get('build_seconds', 0) or 0:.3f} s, kernel load {st.get('kernel_load_seconds', 0) or 0:.3f} s, "
+            f"render {st.get('seconds', 0):.3f} s; target < 2 s).")
+        out()
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", default="1,2", help="comma-separated thread counts (both sides)")
     ap.add_argument("--out", default=str(Path(__file__).with_name("RESULTS.md")))
     ap.add_argument("--quick", action="store_true", help="spheres up to 10^4, no mesh, no memory probe")
-    ap.add_argument("--skip", default="", help="comma-separated sections to skip: scenes,spheres,mesh,memory")
+    ap.add_argument("--skip", default="", help="comma-separated sections to skip: scenes,spheres,mesh,memory,wall")
+    ap.add_argument("--wall", action="store_true",
+                    help="only the whole-process section (raycheck render against povray, one thread and every "
+                         "core each); with --append, added to --out")
+    ap.add_argument("--scenes", default=",".join(SCENES), help="comma-separated suite scenes (--wall and scenes)")
     ap.add_argument("--append", action="store_true", help="add to the --out file instead of starting it")
     ap.add_argument("--runs", type=int, default=1,
                     help="run the scene section this many times and add each run's ratio and the medians "
@@ -193,6 +307,8 @@ def main(argv=None):
     pov_ok, pov_why = povray.available()
     threads = [int(t) for t in a.threads.split(",")]
     skip = set(filter(None, a.skip.split(",")))
+    if a.wall:
+        skip |= {"scenes", "spheres", "mesh", "memory"}
     lines = ["# raycheck vs POV-Ray 3.7 (benchmarks/vs_povray.py)", "",
              f"Machine: {machine()}", "",
              f"POV-Ray: {pov_why if pov_ok else 'not available: ' + pov_why}. AA off, no cache; runs interleaved, "
@@ -217,7 +333,7 @@ def main(argv=None):
         out("## Suite scenes at 512 wide")
         out()
         table_head(["scene", "size", "threads", "ours s", "POV-Ray trace s", "ours / POV-Ray", "Mrays/s (ours)"])
-        scenes = {name: resized(load_scene(BUILTIN_SUITE / f"{name}.yaml"), 512) for name in SCENES}
+        scenes = {name: resized(load_scene(BUILTIN_SUITE / f"{name}.yaml"), 512) for name in a.scenes.split(",")}
         runs: dict = {}  # (scene, threads) -> [(ours s, POV-Ray s), ...], one per run
         for name, scene in scenes.items():
             render(resized(scene, 32), threads=1)  # warm: kernels loaded
@@ -288,6 +404,9 @@ def main(argv=None):
         else:
             out(f"memory probe failed: {r.stderr.strip().splitlines()[-1:]}")
         out()
+    if "wall" not in skip:
+        wall_section(out, table_head, threads=sorted({1, os.cpu_count() or 1}) if a.wall else threads,
+                     repeats=a.repeats, pov_ok=pov_ok, scenes=a.scenes.split(","))
     Path(a.out).write_text("\n".join(lines) + "\n")
     print(f"wrote {a.out}", file=sys.stderr)
 

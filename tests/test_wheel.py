@@ -237,7 +237,7 @@ def _cache_base() -> str:
     return os.path.join(root, "raycheck")
 
 
-def _bash(block: str, *, cwd, env, timeout=900):
+def _bash(block: str, *, cwd, env, timeout=1800):  # a cold kernel cache compiles (minutes under load)
     # A block as one script, as a user pastes it: `. .venv/bin/activate` lasts to its end.
     r = _run(["/bin/bash", "-euo", "pipefail", "-c", block], cwd=cwd, env=env, timeout=timeout)
     assert r.returncode == 0, f"{block}\n{(r.stdout + r.stderr)[-4000:]}"

@@ -52,15 +52,17 @@ def numba_cache_dir() -> Path:
 # Before numba is imported: it reads NUMBA_CACHE_DIR once.
 os.environ.setdefault("NUMBA_CACHE_DIR", str(numba_cache_dir()))
 
-# numba's import asks scipy whether np.dot can use BLAS (numba.np.arraymath._check_blas imports
-# scipy.linalg: 0.3 s of every process, seconds under load); the kernels use no BLAS, and its
-# answer only picks np.correlate's inner loop. Hide scipy.linalg for that one import, unless it
-# is loaded already; np.dot still imports it on first use (numba.np.linalg.ensure_blas).
+# numba.np.arraymath asks scipy whether np.correlate may use BLAS (its _check_blas imports
+# scipy.linalg: 0.3 s of every process that calls a kernel, seconds under load); the kernels use
+# no BLAS. numba imports that module lazily, on the first call of any kernel, so import it here
+# with scipy.linalg hidden, unless it is loaded already. np.dot would still import scipy.linalg
+# on first use (numba.np.linalg.ensure_blas is called again when it is typed).
 _hide_linalg = "scipy.linalg" not in sys.modules
 if _hide_linalg:
     sys.modules["scipy.linalg"] = None  # type: ignore[assignment]  # "import scipy.linalg" fails
 try:
     import numba  # noqa: E402
+    import numba.np.arraymath  # noqa: E402, F401
 finally:
     if _hide_linalg and sys.modules.get("scipy.linalg", 0) is None:
         del sys.modules["scipy.linalg"]

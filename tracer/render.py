@@ -40,11 +40,14 @@ class RenderStats:
     # The numba backend's tables and its kernels' first calls (load from the cache, or compile),
     # before the render clock starts: a fresh process pays 0.1-0.5 s of it, and a compile, minutes.
     kernel_load_seconds: float = 0.0
+    # The engine: per-object records and the hierarchy (over SMALL_BUILD objects its builder is a
+    # numba kernel, so a fresh process's numba set-up lands here rather than in the kernel load).
+    build_seconds: float = 0.0
 
     def as_dict(self) -> dict:
         total = sum(self.rays.values())
         return {"rays": dict(self.rays), "rays_total": total, "seconds": self.seconds,
-                "kernel_load_seconds": self.kernel_load_seconds,
+                "kernel_load_seconds": self.kernel_load_seconds, "build_seconds": self.build_seconds,
                 "rays_per_second": total / self.seconds if self.seconds > 0 else 0.0,
                 "pixels": self.pixels, "samples": self.samples, "extents": self.objects, "plan": self.plan,
                 "backend": self.backend, "threads": self.threads}
@@ -118,12 +121,20 @@ def pixel_rays(scene: Scene, start: int, stop: int, *, samples: int = 1):
 # A render this small is over before numba has set itself up (~1 s per process, even with
 # every kernel cached): the CLI renders it on the numpy path, which gives the same bits.
 SMALL_RENDER_RAYS = 2 * CHUNK_RAYS
+# Up to this many camera rays, a scene of at most SIMPLE_OBJECTS plain objects (spheres, planes,
+# cubes; no CSG, mesh or torus, no mirror or glass) also renders faster on the numpy path than
+# numba sets itself up in a fresh process: 02_sphere and 09_shadow at 512 wide (issue 18,
+# benchmarks/RESULTS.md: the numpy render is 3.5-4x the numba one there, while numba's
+# set-up in a fresh process is several times both).
+SIMPLE_RENDER_RAYS = 8 * CHUNK_RAYS
+SIMPLE_OBJECTS = 2
 
 
 def auto_backend(scene: Scene, *, samples: int | None = None) -> str:
     """The backend for one render in a fresh process (the CLI): ``$RAYCHECK_BACKEND`` if set,
     else numpy for a small render (at most SMALL_RENDER_RAYS camera rays, at most
-    tracer.bvh.SMALL_BUILD objects, no mesh over that many faces), else numba.
+    tracer.bvh.SMALL_BUILD objects, no mesh over that many faces) or a simple one (at most
+    SIMPLE_RENDER_RAYS camera rays over at most SIMPLE_OBJECTS plain objects), else numba.
     Both backends give the same image (tests/test_backends.py)."""
     from .bvh import SMALL_BUILD
     from .engine import default_backend
@@ -134,7 +145,13 @@ def auto_backend(scene: Scene, *, samples: int | None = None) -> str:
     k = int(samples or scene.render.samples)
     big_mesh = any(n.shape == "mesh" and len(n.params.get("faces", ())) > SMALL_BUILD
                    for ob in scene.objects for n in ob.leaves())
-    if nc * nr * k * k <= SMALL_RENDER_RAYS and len(scene.objects) <= SMALL_BUILD and not big_mesh:
+    rays = nc * nr * k * k
+    if rays <= SMALL_RENDER_RAYS and len(scene.objects) <= SMALL_BUILD and not big_mesh:
+        return "numpy"
+    plain = all(not ob.is_csg and ob.shape in ("sphere", "plane", "cube")
+                and (ob.material is None or (ob.material.reflect == 0 and ob.material.transmit == 0))
+                for ob in scene.objects)
+    if rays <= SIMPLE_RENDER_RAYS and len(scene.objects) <= SIMPLE_OBJECTS and plain:
         return "numpy"
     return "numba"
 
@@ -207,8 +224,10 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
     plan = plan or make_plan(scene, aovs=aov_groups)
     if aov_groups and plan.aovs != aov_groups:
         plan.aovs = aov_groups
+    t_build = time.perf_counter()
     with gc_paused():  # 10^5 objects' records, none of them garbage
         eng = Engine(scene, precision=precision, extents=extents, backend=backend)
+    build = time.perf_counter() - t_build
     nc, nr = scene.camera.resolution
     n_lights = len(scene.lights)
     rgb = np.zeros((nr, nc, 3))
@@ -302,6 +321,7 @@ def render(scene: Scene, *, samples: int | None = None, aovs=None, plan: Plan | 
                           **obj_stats.get(ob.index, none).summary()} for ob in eng.objects]
         stats.seconds = elapsed
         stats.kernel_load_seconds = kernel_load
+        stats.build_seconds = build
         stats.pixels = nc * nr
         stats.samples = k
         stats.plan = plan.as_dict()

@@ -135,8 +135,11 @@ def warm_kernels(*, quiet: bool = False, threads: int | None = 1, precisions=("f
     say = (lambda s: None) if quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     rep = WarmReport(cache_dir=str(numba_cache_dir()))
     say(f"raycheck warm: compiling the tracer's numba kernels into {rep.cache_dir} "
-        f"(about {COMPILE_ESTIMATE_S[0]}-{COMPILE_ESTIMATE_S[1]} s on 2 cores when the cache is empty; "
-        "a second or so when it is full)")
+        f"(about {COMPILE_ESTIMATE_S[0]}-{COMPILE_ESTIMATE_S[1]} s on 2 idle cores when the cache is empty, "
+        "several times that on a loaded machine; a second or so when it is full)")
+    from . import _jit
+
+    _jit._done[0] = True  # the line above says it: no second "compiling" line from the first render
     t_all = time.perf_counter()
     h0, m0 = kernel_cache_counts()
     for label, overrides, samples, extra in _variants(precisions):

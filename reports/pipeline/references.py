@@ -26,7 +26,7 @@ from .plan import ScenePlan, reference_module
 __all__ = ["RefData", "reference_module", "query_references", "TLIST_RAYS"]
 
 TLIST_RAYS = 48  # sampled pixel rays per CSG object for the t-list gate
-POVRAY_PARALLEL = 4  # a scene's independent POV-Ray processes at once (see _povray)
+POVRAY_PARALLEL = 4  # a scene's independent POV-Ray (and Mitsuba) processes at once (see _povray)
 
 
 @dataclass
@@ -160,6 +160,8 @@ def _tlists(scene, ours, frame, rays, task, *, objects):
 
 
 def _mitsuba(scene, plan: ScenePlan, ours: OursOutput, task, data: RefData):
+    from concurrent.futures import ThreadPoolExecutor
+
     from raycheck.reference import mitsuba
 
     rp = plan.references[data.name]
@@ -167,9 +169,33 @@ def _mitsuba(scene, plan: ScenePlan, ours: OursOutput, task, data: RefData):
     data.info.update(version=mitsuba.version(), mismatches=list(rp.export_notes),
                      variant=mitsuba.select_variant()[0])
     t = data.info.setdefault("times", {})
-    t0 = time.perf_counter()
-    data.frame = mitsuba.render_aov(scene, no_cache=no_cache)
-    t["aov_s"] = time.perf_counter() - t0
+    # Each Mitsuba call is a worker process of its own (reference.mitsuba), and these four do not
+    # depend on each other: they run at the same time, as the POV-Ray runs do (_povray).
+    with ThreadPoolExecutor(POVRAY_PARALLEL, thread_name_prefix="raycheck-mitsuba") as pool:
+        def timed(fn, *args, **kw):
+            def run():
+                t0 = time.perf_counter()
+                return fn(*args, **kw), time.perf_counter() - t0
+            return pool.submit(run)
+
+        f_aov = timed(mitsuba.render_aov, scene, no_cache=no_cache)
+        f_whitted = timed(mitsuba.render_whitted, scene, no_cache=no_cache) if "shading_whitted" in rp.gates else None
+        f_direct = timed(mitsuba.render_direct, scene, spp=1, no_cache=no_cache)
+        if "shadows" in rp.gates:  # from our hit points
+            data.occluded = _occluded(scene, ours.frame,
+                                      lambda p, n: mitsuba.shadow_oracle(scene, p, normals=n, no_cache=no_cache), t)
+        data.frame, t["aov_s"] = f_aov.result()
+        if f_whitted is not None:
+            w, t["whitted_wall_s"] = f_whitted.result()
+            t["whitted_trace_s"] = w.trace_time
+            data.whitted = stack_rgb(w.frame)
+        try:
+            r, t["direct_wall_s"] = f_direct.result()
+        except (ReferenceFailed, ReferenceMissing) as e:
+            if "shading" in rp.gates:
+                raise
+            data.info["direct_render"] = f"not rendered: {e}"
+            r = None
     ids = np.asarray(data.frame["id"])
     tess = np.zeros(len(scene.objects) + 1)
     for j, e in rp.tessellation_error.items():
@@ -178,24 +204,10 @@ def _mitsuba(scene, plan: ScenePlan, ours: OursOutput, task, data: RefData):
     data.allowed = 2.0 * per_pixel
     # Normals (and shadows) of tessellated objects are only as good as their facets: judge exact objects only.
     data.exact = per_pixel == 0
-    if "shadows" in rp.gates:
-        data.occluded = _occluded(scene, ours.frame,
-                                  lambda p, n: mitsuba.shadow_oracle(scene, p, normals=n, no_cache=no_cache), t)
-    if "shading_whitted" in rp.gates:
-        t0 = time.perf_counter()
-        w = mitsuba.render_whitted(scene, no_cache=no_cache)
-        t.update(whitted_wall_s=time.perf_counter() - t0, whitted_trace_s=w.trace_time)
-        data.whitted = stack_rgb(w.frame)
-    # The direct-light render: gated where the plan says it is exact, and shown whenever Mitsuba rendered.
-    t0 = time.perf_counter()
-    try:
-        r = mitsuba.render_direct(scene, spp=1, no_cache=no_cache)
-    except (ReferenceFailed, ReferenceMissing) as e:
-        if "shading" in rp.gates:
-            raise
-        data.info["direct_render"] = f"not rendered: {e}"
+    if r is None:
         return
-    t.update(direct_wall_s=time.perf_counter() - t0, direct_trace_s=r.trace_time)
+    # The direct-light render: gated where the plan says it is exact, and shown whenever Mitsuba rendered.
+    t["direct_trace_s"] = r.trace_time
     data.shaded = stack_rgb(r.frame)
     if "shading" in rp.gates:
         data.shaded_gated = True
