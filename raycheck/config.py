@@ -76,7 +76,8 @@ SETTINGS: tuple[Setting, ...] = (
     Setting("tracer", str, None, "tracer", None,
             "the tracer command to check, with {scene} and {out} (`--tracer`); default: raycheck's own"),
     Setting("cache_dir", str, "RAYCHECK_CACHE_DIR", None, None,
-            "folder of the reference-render cache (default: $XDG_CACHE_HOME/raycheck or ~/.cache/raycheck)",
+            "folder of the reference-render cache, and of the compiled kernels in its `numba/` (`raycheck warm`; "
+            "default: $XDG_CACHE_HOME/raycheck or ~/.cache/raycheck)",
             path=True),
     Setting("cache_max_size", str, "RAYCHECK_CACHE_MAX_SIZE", None, None,
             "size cap of the reference-render cache, e.g. `500M` or `2G` (`0` or `none`: no cap; default `2G`)"),
