@@ -71,11 +71,13 @@ SETTINGS: tuple[Setting, ...] = (
     Setting("allow_incomplete", bool, "RAYCHECK_ALLOW_INCOMPLETE", "allow_incomplete", False,
             "`raycheck suite` and `compare` exit 0 when scenes are INCOMPLETE (a reference missing, e.g. a laptop "
             "without POV-Ray; `--allow-incomplete`); FAIL still exits 1"),
-    Setting("jobs", int, None, "jobs", 1, "scenes run at once by `raycheck suite` (`-j`)"),
+    Setting("jobs", int, None, "jobs", None, "scenes run at once by `raycheck suite` (`-j`); default: every core "
+            "of this process (`--dask` instead: 1)"),
     Setting("tracer", str, None, "tracer", None,
             "the tracer command to check, with {scene} and {out} (`--tracer`); default: raycheck's own"),
     Setting("cache_dir", str, "RAYCHECK_CACHE_DIR", None, None,
-            "folder of the reference-render cache (default: $XDG_CACHE_HOME/raycheck or ~/.cache/raycheck)",
+            "folder of the reference-render cache, and of the compiled kernels in its `numba/` (`raycheck warm`; "
+            "default: $XDG_CACHE_HOME/raycheck or ~/.cache/raycheck)",
             path=True),
     Setting("cache_max_size", str, "RAYCHECK_CACHE_MAX_SIZE", None, None,
             "size cap of the reference-render cache, e.g. `500M` or `2G` (`0` or `none`: no cap; default `2G`)"),
