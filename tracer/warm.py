@@ -20,11 +20,12 @@ from __future__ import annotations
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 __all__ = ["WarmReport", "warm_kernels", "kernel_dispatchers", "kernel_cache_counts"]
 
 # Every primitive, CSG (difference of three, intersection), a mesh, a torus, a mirror and glass.
-_WARM_SCENE = {
+_WARM_SCENE: dict[str, Any] = {
     "camera": {"eye": [0, 2.2, 7.5], "look_at": [0, 0.6, 0], "up": [0, 1, 0], "distance": 1.0, "fov": 50,
                "resolution": [24, 18]},
     "render": {"samples": 1, "max_depth": 5, "background": [0.05, 0.07, 0.12], "ambient_light": [1, 1, 1]},

@@ -152,8 +152,16 @@ def resolve_sample(mutants: list[dict], sample: list[dict]) -> list[dict]:
 
 
 def write_sample(mutants: list[dict], results: Path, dest: Path, *, n: int) -> int:
-    """A CI sample: ``n`` killed mutants of a run's results, spread over the modules (round robin)."""
-    killed = [r for r in json.loads(results.read_text())["mutants"] if r["outcome"] == "killed"]
+    """A CI sample: ``n`` killed mutants of a run's results, spread over the modules (round robin).
+
+    Each is kept by its content (module, operator, function, source line); only mutants whose content
+    is unique in the current source are taken, so that the sample names one mutant each.
+    """
+    groups: dict[tuple, list] = defaultdict(list)
+    for m in mutants:
+        groups[_content_key(m)].append(m)
+    killed = [r for r in json.loads(results.read_text())["mutants"]
+              if r["outcome"] == "killed" and len(groups.get(_content_key(r), [])) == 1]
     killed.sort(key=lambda r: (r["seconds"], r["id"]))  # the quickest first: CI time
     per: dict[str, list] = defaultdict(list)
     for r in killed:
@@ -163,14 +171,8 @@ def write_sample(mutants: list[dict], results: Path, dest: Path, *, n: int) -> i
         for k in sorted(per):
             if per[k] and len(picked) < n:
                 picked.append(per[k].pop(0))
-    groups: dict[tuple, list] = defaultdict(list)
-    for m in mutants:
-        groups[_content_key(m)].append(m["id"])
-    entries = []
-    for r in sorted(picked, key=lambda r: r["id"]):
-        key = _content_key(next(m for m in mutants if m["id"] == r["id"]))
-        entries.append({"module": key[0], "operator": key[1], "function": key[2], "text": key[3],
-                        "rank": groups[key].index(r["id"])})
+    entries = [dict(zip(("module", "operator", "function", "text"), _content_key(r), strict=True), rank=0)
+               for r in sorted(picked, key=lambda r: r["id"])]
     dest.write_text(json.dumps(entries, indent=1) + "\n")
     print(f"mutation: wrote a sample of {len(entries)} killed mutants over {len({e['module'] for e in entries})} "
           f"modules to {dest}")

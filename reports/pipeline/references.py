@@ -198,8 +198,8 @@ def _mitsuba(scene, plan: ScenePlan, ours: OursOutput, task, data: RefData):
             r = None
     ids = np.asarray(data.frame["id"])
     tess = np.zeros(len(scene.objects) + 1)
-    for j, e in rp.tessellation_error.items():
-        tess[j] = e
+    for j, err in rp.tessellation_error.items():
+        tess[j] = err
     per_pixel = tess[np.where(ids >= 0, ids, len(scene.objects))]
     data.allowed = 2.0 * per_pixel
     # Normals (and shadows) of tessellated objects are only as good as their facets: judge exact objects only.
