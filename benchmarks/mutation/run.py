@@ -503,6 +503,10 @@ def markdown(meta: dict, results: list[dict]) -> str:
         f"per mutant median {med:.1f} s, longest {secs[-1] if secs else 0:.1f} s.", "",
         "Killed: at least two scenes other than the showcase FAIL or ERROR. Equivalent: every channel of every "
         "scene bit-identical to the honest tracer's. Gap: neither.", "",
+        "*Equivalent* is what the suite can tell: it includes mutants of code that no default scene runs (the OBJ "
+        "reader, progress and extent reports, the numba-only dispatch), which are untested paths rather than "
+        "harmless changes. A *gap* changed some frame's bits without any scene failing: it needs a new scene or a "
+        "sharper gate, or an argument that the change is within every tolerance a user could care about.", "",
         "## Score per module", "", markdown_score(results), "",
         "## Operators", "", "| operator | mutants |", "|---|---|",
         *(f"| {k.removeprefix('core/')} | {v} |" for k, v in sorted(ops.items())), "",
@@ -514,6 +518,15 @@ def markdown(meta: dict, results: list[dict]) -> str:
             lines.append(f"| `{r['id']}` | {r['line']} | {r['function']} | {r['outcome']} | "
                          f"{', '.join(r.get('caught', [])) or '-'} | {', '.join(r.get('frames_differ', [])) or '-'} |")
     return "\n".join(lines) + "\n"
+
+
+
+
+def rewrite(results: Path) -> None:
+    """Regenerate RESULTS.md beside ``results`` and the docs section from a run's results.json."""
+    doc = json.loads(results.read_text())
+    (results.parent / "RESULTS.md").write_text(markdown(doc["meta"], doc["mutants"]))
+    update_docs(doc["meta"], doc["mutants"])
 
 
 if __name__ == "__main__":
