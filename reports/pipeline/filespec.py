@@ -27,7 +27,7 @@ from typing import Any
 
 from raycheck.tracer.errors import UsageError
 from raycheck.tracer.safeio import FileProblem, read_bytes
-from raycheck.tracer.spec import Obj
+from raycheck.tracer.spec import Obj, _type_name
 
 __all__ = ["Record", "Nullable", "Real", "Const", "validate", "schema_of", "read_json", "finite_or_none",
            "FILE_LIMITS"]
@@ -36,20 +36,6 @@ __all__ = ["Record", "Nullable", "Real", "Const", "validate", "schema_of", "read
 FILE_LIMITS = {"baseline": 64 * 1024 ** 2, "capabilities": 1024 ** 2, "results": 256 * 1024 ** 2}
 
 
-def _type_name(value: Any) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "a boolean"
-    if isinstance(value, (int, float)):
-        return "a number"
-    if isinstance(value, str):
-        return "a string"
-    if isinstance(value, list):
-        return "a list"
-    if isinstance(value, dict):
-        return "a mapping"
-    return type(value).__name__
 
 
 class _Ctx:

@@ -27,6 +27,7 @@ import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from test_fuzz import _paths  # the same walk over a document's key paths as the scene fuzzer
 
 from raycheck.cli import main
 from raycheck.reports.pipeline.tracer_contract import capabilities_schema, load_capabilities
@@ -82,16 +83,6 @@ HOSTILE = st.sampled_from([
     1e300, -1e300, 10**400, 5e-324, float("nan"), float("inf"), float("-inf"), 0, -1, 2**63, "", "x" * 300,
     "\0", None, True, [], {}, [1, 2], {"value": 1}, "inf", "1e5", [[[[[[[[[[1]]]]]]]]]],
 ])
-
-
-def _paths(doc, prefix=()):
-    yield prefix
-    if isinstance(doc, dict):
-        for k, v in doc.items():
-            yield from _paths(v, prefix + (k,))
-    elif isinstance(doc, list):
-        for i, v in enumerate(doc):
-            yield from _paths(v, prefix + (i,))
 
 
 def mutate(doc, data):
