@@ -549,10 +549,20 @@ def _package_commands(sub) -> None:
     cp.set_defaults(func=cmd_completion)
 
 
-def _multi_tracer_arguments(p) -> None:
-    from raycheck.reports.services.multi import TracerAction
+class _TracerAction(argparse.Action):
+    """``--tracer [NAME=]CMD``, repeatable: the first command in ``tracer``, every value in ``tracer_list``."""
 
-    p.add_argument("--tracer", action=TracerAction, metavar="[NAME=]CMD",
+    def __call__(self, parser, ns, value, option_string=None):
+        lst = list(getattr(ns, "tracer_list", None) or [])
+        lst.append(value)
+        ns.tracer_list = lst
+        m = re.match(r"^([A-Za-z0-9_.-]+)=(.+)$", value)
+        if getattr(ns, self.dest, None) is None:
+            setattr(ns, self.dest, m.group(2) if m else value)
+
+
+def _multi_tracer_arguments(p) -> None:
+    p.add_argument("--tracer", action=_TracerAction, metavar="[NAME=]CMD",
                    help=_TRACER_HELP + "; repeat it as NAME=CMD for several tracers")
     p.add_argument("--tracers", metavar="FILE", help="a YAML/JSON file of named tracers (docs/multi-tracer.md)")
     p.add_argument("--ab", nargs=2, metavar=("A=CMD", "B=CMD"),

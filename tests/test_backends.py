@@ -361,7 +361,11 @@ def test_cli_picks_numpy_only_for_small_renders(monkeypatch):
     monkeypatch.delenv("RAYCHECK_BACKEND", raising=False)
     small = load_scene(BUILTIN_SUITE / "02_sphere.yaml")
     assert auto_backend(small) == "numpy"
-    assert auto_backend(_small(small, 512)) == "numba"
+    # A plain scene of at most SIMPLE_OBJECTS objects stays on numpy up to SIMPLE_RENDER_RAYS rays
+    # (numba's set-up in a fresh process costs more than that render), and goes to numba past them.
+    assert auto_backend(_small(small, 512)) == "numpy"
+    assert auto_backend(_small(small, 1024)) == "numba"
+    assert auto_backend(_small(load_scene(BUILTIN_SUITE / "19_csg_drilled_cube.yaml"), 512)) == "numba"  # CSG
     assert auto_backend(load_scene(BUILTIN_SUITE / "27_many_objects.yaml")) == "numba"  # 301 objects
     monkeypatch.setenv("RAYCHECK_BACKEND", "numba")
     assert auto_backend(small) == "numba"

@@ -25,7 +25,6 @@ else 0; with ``--matrix-only`` 0 whenever the run completed.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import re
@@ -35,7 +34,7 @@ from pathlib import Path
 
 from raycheck.tracer.errors import UsageError
 
-__all__ = ["SCHEMA", "TracerSpec", "TracerAction", "load_tracers", "wanted", "specs_from_args", "warm_references",
+__all__ = ["SCHEMA", "TracerSpec", "load_tracers", "wanted", "specs_from_args", "warm_references",
            "run_multi", "exit_status"]
 
 _NAME = r"^[A-Za-z0-9_.-]+$"
@@ -66,18 +65,6 @@ class TracerSpec:
     capabilities: object = None  # None, "auto", a file path, or a dict
     workdir: str | None = None
     readable: tuple | None = None
-
-
-class TracerAction(argparse.Action):
-    """``--tracer [NAME=]CMD``, repeatable: the first command in ``tracer``, every value in ``tracer_list``."""
-
-    def __call__(self, parser, ns, value, option_string=None):
-        lst = list(getattr(ns, "tracer_list", None) or [])
-        lst.append(value)
-        ns.tracer_list = lst
-        m = re.match(r"^([A-Za-z0-9_.-]+)=(.+)$", value)
-        if getattr(ns, self.dest, None) is None:
-            setattr(ns, self.dest, m.group(2) if m else value)
 
 
 def _fail(source, where: str, expected: str) -> UsageError:
