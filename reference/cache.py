@@ -34,6 +34,7 @@ import re
 import stat
 import sys
 import tempfile
+import threading
 import time
 import zipfile
 import zlib
@@ -60,6 +61,8 @@ _warned: set[str] = set()
 COMPUTED: collections.Counter = collections.Counter()
 _refresh = [False]
 _fresh: set[str] = set()
+_LOCKS: dict[str, threading.Lock] = {}
+_LOCKS_GUARD = threading.Lock()
 
 
 @contextlib.contextmanager
@@ -220,6 +223,19 @@ def cached(key: str, compute: Callable[[], dict], *, no_cache: bool = False,
     hit : bool
         True when the result came from the cache.
     """
+    # One computation per key at a time in this process: a scene's references run in threads, and two
+    # of its runs may ask for the same entry (the lights-on render of a one-light scene is its shaded
+    # render); the second waits and then reads what the first wrote.
+    with _key_lock(key):
+        return _cached(key, compute, no_cache=no_cache, meta=meta)
+
+
+def _key_lock(key: str) -> threading.Lock:
+    with _LOCKS_GUARD:
+        return _LOCKS.setdefault(key, threading.Lock())
+
+
+def _cached(key: str, compute: Callable[[], dict], *, no_cache: bool, meta: dict | None) -> tuple[dict, bool]:
     path = cache_dir() / f"{key}{_SUFFIX}"
     if not no_cache or key in _fresh:  # _fresh: computed in this refresh already
         try:
