@@ -20,7 +20,7 @@ def raycheck_lines(text: str) -> list[str]:
     """Every ``raycheck ...`` command in a page: code lines, YAML ``run:``/``- `` items, ``|`` blocks."""
     out = []
     for line in text.splitlines():
-        s = re.sub(r"^\s*(-\s+|run:\s*)?", "", line).strip()
+        s = re.sub(r"^\s*(-\s+|run:\s*)?(\.venv/bin/)?", "", line).strip()
         if s.startswith("raycheck ") or s == "raycheck":
             out.append(s)
     return out
@@ -52,7 +52,8 @@ def test_api_reference_is_current():
 @pytest.mark.parametrize("page", ["README.md", "docs/ci.md"])
 def test_documented_commands_parse(page):
     text = (ROOT / page).read_text()
-    lines = raycheck_lines(quickstart_block(text) if page == "README.md" else text)
+    # The README: every command of every sh block (the quickstart's are also run, by tests/test_wheel.py).
+    lines = raycheck_lines("\n".join(re.findall(r"```sh\n(.*?)```", text, re.S)) if page == "README.md" else text)
     assert len(lines) >= 2, f"{page}: expected raycheck commands"
     parser = _parser()
     for line in lines:
