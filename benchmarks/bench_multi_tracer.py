@@ -45,13 +45,15 @@ def tracers(tmp: Path) -> list[tuple[str, str]]:
     return out
 
 
-def run(specs, workers: int, filt: str | None, out: Path) -> tuple[float, dict]:
+def run(specs, workers: int, filt: str | None, out: Path, report: Path | None = None) -> tuple[float, dict]:
     file = out.with_suffix(".tracers.json")  # a tracers file: one tracer takes the multi-tracer path too
     file.write_text(json.dumps({"tracers": [{"name": n, "command": c} for n, c in specs]}))
     argv = [sys.executable, "-m", "raycheck", "suite", "-q", "--matrix-only", "--json", str(out),
             "--dask", f"local:{workers}", "--tracers", str(file)]
     if filt:
         argv += ["-k", filt]
+    if report is not None:
+        argv += ["--report", str(report)]
     t0 = time.perf_counter()
     r = subprocess.run(argv, capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -65,6 +67,8 @@ def main(argv=None) -> int:
     ap.add_argument("-k", dest="filter", default=None)
     ap.add_argument("--tracers", default="1,10,20")
     ap.add_argument("--workers", default="1,2")
+    ap.add_argument("--report", type=Path, default=None,
+                    help="write the largest configuration's report here (matrix, CSV, JSON, per-tracer pages)")
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         t = Path(tmp)
@@ -77,11 +81,18 @@ def main(argv=None) -> int:
         print(f"{'tracers':>7} {'workers':>7} {'tasks':>6} {'total s':>8} {'s/task':>7} {'tracer s/task':>13}")
         for w in (int(x) for x in a.workers.split(",")):
             for n in counts:
-                wall, doc = run(all_specs[:n], w, a.filter, t / "r.json")
+                last = n == max(counts)
+                wall, doc = run(all_specs[:n], w, a.filter, t / "r.json", a.report if last else None)
                 recs = [s for r in doc["tracers"].values() for s in r["scenes"]]
                 ours = [s["timings"].get("ours", 0.0) for s in recs if s.get("timings")]
                 print(f"{len(doc['tracers']):>7} {w:>7} {len(recs):>6} {wall:8.1f} {wall / len(recs):7.2f} "
-                      f"{(sum(ours) / len(ours) if ours else float('nan')):13.2f}")
+                      f"{(sum(ours) / len(ours) if ours else float('nan')):13.2f}", flush=True)
+                if last:
+                    for name, r in doc["tracers"].items():
+                        v = {k: n for k, n in r["summary"]["verdicts"].items() if n}
+                        print(f"    {name}: {r['summary']['verdict']} {json.dumps(v)}", flush=True)
+    if a.report is not None:
+        print("report:", *sorted(str(p.relative_to(a.report)) for p in a.report.iterdir()))
     return 0
 
 

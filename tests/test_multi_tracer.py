@@ -166,3 +166,26 @@ def test_compare_frames_counts_each_channel_beyond_its_tolerance():
     d = compare_frames(a, b, size=1.0)
     assert d["P"]["pixels"] == 1 and d["P"]["where"] == [[1, 2]]
     assert d["RGB"]["where"] == [[0, 1]] and d["id"]["where"] == [[1, 0]]
+
+
+def test_the_matrix_features_derived_and_declared(tmp_path):
+    """Derived features follow the scene (lights, CSG nesting, a shear, extents); declared ones come from
+    ``suite.features``, checked against the documented list."""
+    from raycheck.reports.writers.matrix import scene_features
+    from raycheck.tracer import load_scene
+    from raycheck.tracer.errors import SceneError
+    from raycheck.tracer.spec import DECLARED_FEATURES
+
+    got = {p.stem: scene_features(load_scene(p)) for p in sorted(BUILTIN_SUITE.glob("*.yaml"))}
+    assert {s for s, f in got.items() if "tir" in f} == {"15_glass_tir", "33_tir_prism"}
+    assert "shear" in got["24_shear_matrix"] and "shear" not in got["04_cube"]  # rotate(scale) is no shear
+    assert "nested_csg" in got["20_csg_nested"] and "nested_csg" not in got["19_csg_drilled_cube"]
+    assert "multiple_lights" in got["10_two_lights"] and "multiple_lights" not in got["09_shadow"]
+    assert "extents_off" in got["22_extents_off"] and "depth_limit" in got["36_depth_limit_mirrors"]
+    assert set(DECLARED_FEATURES) <= {f for fs in got.values() for f in fs}  # every declared one is used
+    doc = yaml.safe_load(SCENE.read_text())
+    doc["suite"]["features"] = ["tri"]
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(doc))
+    with pytest.raises(SceneError, match=r"suite\.features\[0\].*'tir'"):
+        load_scene(bad)

@@ -20,12 +20,24 @@ from typing import Any
 from .errors import SceneError
 
 __all__ = [
+    "DECLARED_FEATURES",
     "LIMITS",
     "LIMIT_DOCS",
     "validate_document",
     "json_schema",
     "markdown_reference",
 ]
+
+# Features of a scene that cannot be read off the scene itself, so its file declares them
+# (`suite.features`); the multi-tracer matrix shows them beside the derived ones
+# (reports/writers/matrix.py). Name -> what a scene must do to claim it.
+DECLARED_FEATURES: dict[str, str] = {
+    "tir": "rays meet a surface from inside a denser medium beyond the critical angle (total internal "
+           "reflection)",
+    "occluder_beyond_light": "objects lie beyond a light on its shadow feelers: a feeler must end at the light",
+    "camera_conventions": "the image shows the camera's handedness, its y direction and pixel centres",
+    "scale": "enough objects that a tracer without working extents is measurably slower",
+}
 
 # Documented limits. They keep a hostile or mistaken scene from eating the
 # machine; raise them here (and only here) if a real scene needs more. Every one
@@ -579,6 +591,9 @@ SCENE = Obj(
             "description": F(Str(max_len=2000), "What the scene checks.", default=""),
             "error_vs_time": F(Bool(), "Measure error against run time for the report (costs a converged "
                                        "16x16 render).", default=False),
+            "features": F(ListOf(Str(tuple(DECLARED_FEATURES)), max_items=len(DECLARED_FEATURES)),
+                          "Features the scene exercises that cannot be derived from it (the multi-tracer "
+                          "matrix's columns, beside the derived ones).", default=[]),
         }, doc="Conformance-suite metadata."), "Conformance-suite metadata (ignored by the tracer).", default=None),
     },
     doc="A raycheck scene.",

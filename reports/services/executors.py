@@ -24,6 +24,14 @@ it is not 1 (start it with ``DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=1``).
 An exception raised by the function itself (not a death) is not retried: it
 is deterministic, and the scene becomes ERROR at once.
 
+Dependencies. ``map(..., after=A)`` starts task ``i`` only once task
+``A[i]`` has ended (whatever its result); ``A[i]`` is None for a task that
+waits for nothing, and always an earlier index. A multi-tracer run uses it to
+start each scene's tracer tasks as soon as that scene's references are in the
+cache, not after every scene's (for Dask, a real task dependency that the
+scheduler sees; for the pool, a task is submitted only once its prerequisite
+has ended).
+
 Progress. Inside a task, :func:`raycheck.reports.pipeline.progress.stage` reports the
 stage a scene is in; the executor carries those events back (a queue for the
 pool, Dask's worker events for a cluster) to ``on_event(kind, key, info)``,
@@ -107,7 +115,7 @@ class Executor:
 
     def map(self, fn: Callable, tasks: Sequence, on_result: Callable | None = None, *,
             keys: Sequence[str] | None = None, lost: Lost | None = None, on_event: Event | None = None,
-            stop: Callable | None = None) -> list:
+            stop: Callable | None = None, after: Sequence[int | None] | None = None) -> list:
         """``[fn(t) for t in tasks]``, in task order.
 
         Parameters
@@ -129,8 +137,13 @@ class Executor:
             ``stop(result) -> bool``, asked of each result as it arrives: once true, no further task
             starts (``--maxfail``), tasks already running finish, and the entries of the tasks that
             never ran are None.
+        after : sequence of int or None, optional
+            ``after[i]``: the index of the task that task ``i`` waits for (an earlier one), or None.
         """
         keys = list(keys) if keys is not None else [_key_of(t, i) for i, t in enumerate(tasks)]
+        deps = list(after) if after is not None else [None] * len(tasks)
+        if len(deps) != len(tasks) or any(d is not None and not 0 <= d < i for i, d in enumerate(deps)):
+            raise ValueError("after: expected one entry per task, each None or the index of an earlier task")
         user = on_event or self.on_event or _noop
         index = {k: i for i, k in enumerate(keys)}
         self._halt = False
@@ -143,7 +156,10 @@ class Executor:
                 if stop is not None and not self._halt and stop(info["result"]):
                     self._halt = True
 
+        self._after = deps
         return self._map(fn, list(tasks), keys, lost or lost_scene, events)
+
+    _after: list = []
 
     def _map(self, fn, tasks, keys, lost, on_event) -> list:
         raise NotImplementedError
@@ -278,7 +294,7 @@ class PoolExecutor(Executor):
                 queued = sorted(todo)
                 futs: dict = {}
                 live: set = set()
-                self._fill(pool, fn, tasks, keys, queued, futs, live)
+                self._fill(pool, fn, tasks, keys, queued, futs, live, results)
                 while live:
                     done, live = wait(live, timeout=_POLL_S, return_when=FIRST_COMPLETED)
                     procs.update(getattr(pool, "_processes", None) or {})
@@ -303,7 +319,7 @@ class PoolExecutor(Executor):
                         on_event("done", keys[i], {"result": res})
                     if broken:
                         break
-                    self._fill(pool, fn, tasks, keys, queued, futs, live)
+                    self._fill(pool, fn, tasks, keys, queued, futs, live, results)
             finally:
                 procs.update(getattr(pool, "_processes", None) or {})
                 pool.shutdown(wait=True, cancel_futures=True)
@@ -333,10 +349,14 @@ class PoolExecutor(Executor):
                     on_event("retry", keys[i], {"why": "its worker process died; running it once more"})
         return [results[i] for i in range(len(tasks))]
 
-    def _fill(self, pool, fn, tasks, keys, queued: list, futs: dict, live: set) -> None:
-        """Submit queued tasks until every worker has one (none once --maxfail has halted the run)."""
-        while queued and len(live) < self.workers and not self._halt:
-            i = queued.pop(0)
+    def _fill(self, pool, fn, tasks, keys, queued: list, futs: dict, live: set, results: dict) -> None:
+        """Submit queued tasks whose prerequisite has ended until every worker has one (none once
+        --maxfail has halted the run)."""
+        while len(live) < self.workers and not self._halt:
+            i = next((j for j in queued if self._after[j] is None or self._after[j] in results), None)
+            if i is None:  # every queued task waits for one still running
+                return
+            queued.remove(i)
             f = pool.submit(_pool_task, fn, keys[i], tasks[i])
             futs[f] = i
             live.add(f)
@@ -390,6 +410,11 @@ def _dask_task(fn, key, task):
     sink({"key": key, "stage": "started", "worker": worker.address, "t": time.time()})
     with P.reporting(key, sink):
         return fn(task)
+
+
+def _dask_task_after(fn, key, task, _prerequisite):
+    """A task that waited for another (its result is not used: only its having ended)."""
+    return _dask_task(fn, key, task)
 
 
 class DaskExecutor(Executor):
@@ -460,10 +485,17 @@ class DaskExecutor(Executor):
         self.client.subscribe_topic(_TOPIC, handler)
         token = f"{os.getpid()}-{time.time_ns()}"
         futs = {}
+        by_index: dict[int, Any] = {}
         for i, (k, t) in enumerate(zip(keys, tasks, strict=True)):
-            f = self.client.submit(_dask_task, fn, k, t, key=f"raycheck-scene-{i}-{token}", pure=False,
-                                   retries=0)
+            d = self._after[i]
+            if d is None:
+                f = self.client.submit(_dask_task, fn, k, t, key=f"raycheck-scene-{i}-{token}", pure=False,
+                                       retries=0)
+            else:  # the prerequisite's future as an argument: the scheduler holds the task until it ends
+                f = self.client.submit(_dask_task_after, fn, k, t, by_index[d],
+                                       key=f"raycheck-scene-{i}-{token}", pure=False, retries=0)
             futs[f] = i
+            by_index[i] = f
         results: dict[int, Any] = {}
         live = set(futs)
         try:

@@ -2,10 +2,11 @@
 
 Every tracer gets the verdicts of a normal run (its own SuiteResult, its own
 report pages under ``REPORT/tracers/NAME/``). The references are computed once
-per run and shared: a first pass runs one reference task per scene
+per run and shared: each scene has one reference task
 (:func:`warm_references`: every reference that does not depend on the tracer's
 own hit points, written to the cache, recomputed once there under
-``--no-cache``), and only then the tracer x scene tasks run, reading them from
+``--no-cache``), and that scene's tracer tasks depend on it (Dask sees the
+dependency; the local pool submits them once it has ended), reading them from
 the cache. Shadow feelers start at each tracer's own hit points; tracers that
 agree on those share those entries too.
 
@@ -35,7 +36,7 @@ from pathlib import Path
 from raycheck.tracer.errors import UsageError
 
 __all__ = ["SCHEMA", "TracerSpec", "load_tracers", "wanted", "specs_from_args", "warm_references",
-           "run_multi", "exit_status"]
+           "run_multi", "run_task", "ReferenceTask", "exit_status"]
 
 _NAME = r"^[A-Za-z0-9_.-]+$"
 SCHEMA = {
@@ -190,18 +191,43 @@ def _caps(spec: TracerSpec, sandbox: str):
     return load_capabilities(spec.capabilities)
 
 
+@dataclass(frozen=True)
+class ReferenceTask:
+    """The reference task of one scene (its SceneTask), run before that scene's tracer tasks."""
+
+    scene: object
+
+    @property
+    def path(self):  # the executors' default key and lost-task name
+        return self.scene.path
+
+
+def run_task(task):
+    """The one function of a multi-tracer run's tasks: a scene's references, or one tracer on one scene."""
+    from ..pipeline import run_scene
+
+    if isinstance(task, ReferenceTask):
+        try:
+            return warm_references(task.scene)
+        except Exception as e:  # the tracers' tasks then meet the same failure, each with its own verdict
+            if getattr(e, "exit_status", 1) == 2:
+                raise
+            return f"references not warmed: {type(e).__name__}: {' '.join(str(e).split())}"
+    return run_scene(task)
+
+
 def run_multi(paths, options, specs: list[TracerSpec], *, executor, report_dir: Path | None = None,
               frames_dir: Path | None = None) -> dict:
     """Run every tracer over every scene; ``{name: SuiteResult}`` in the order of ``specs``.
 
-    The reference tasks run first (one per scene), then all tracer x scene tasks in one batch.
+    One batch of tasks: per scene, one reference task, and one task per tracer that waits for it
+    (``after``): a scene's tracers start as soon as its references are in the cache.
     """
     from ..pipeline import load_tasks
     from ..pipeline import run_suite as _run_tasks
+    from .executors import lost_scene
 
     base = load_tasks(paths, options)  # validates every scene once (exit 2 before anything runs)
-    executor.map(warm_references, base, keys=[f"references/{Path(t.path).stem}" for t in base],
-                 lost=lambda task, why: why)
     # The tracers read what the reference tasks wrote (under --no-cache too: they recomputed it once).
     shared = dataclasses.replace(options, no_cache=False)
     workdirs = [s.workdir for s in specs if s.workdir]
@@ -219,14 +245,45 @@ def run_multi(paths, options, specs: list[TracerSpec], *, executor, report_dir: 
             tasks.append(dataclasses.replace(t, options=opts, caps=caps, index=len(tasks)))
             owners.append(spec.name)
 
-    class _Keyed:
-        """The executor with tracer/scene keys (scene stems repeat across tracers)."""
+    class _Staged:
+        """The executor, with each scene's reference task put before its tracer tasks."""
 
         def map(self, fn, ts, on_result=None, *, stop=None):
-            keys = [f"{owners[t.index]}/{Path(t.path).stem}" for t in ts]
-            return executor.map(fn, ts, on_result, stop=stop, keys=keys)
+            # Scene by scene: its reference task, then its tracers' tasks, so that the pool and the
+            # scheduler (both take ready tasks in submission order) start tracers early.
+            where = {t.index: j for j, t in enumerate(ts)}
+            by_scene: dict[int, list] = {}
+            for t in ts:
+                by_scene.setdefault(t.index % len(base), []).append(t)
+            batch: list = []
+            after: list = []
+            keys: list[str] = []
+            pos: dict[int, int] = {}  # batch index -> index in ts
+            for s, t in enumerate(base):
+                ref = len(batch)
+                batch.append(ReferenceTask(t))
+                after.append(None)
+                keys.append(f"references/{Path(t.path).stem}")
+                for u in by_scene.get(s, []):
+                    pos[len(batch)] = where[u.index]
+                    batch.append(u)
+                    after.append(ref)
+                    keys.append(f"{owners[u.index]}/{Path(u.path).stem}")
 
-    whole = _run_tasks(tasks, executor=_Keyed())
+            def done(i, res):
+                if i in pos and on_result is not None:
+                    on_result(pos[i], res)
+
+            def lost(task, why):
+                return why if isinstance(task, ReferenceTask) else lost_scene(task, why)
+
+            out = executor.map(run_task, batch, done, stop=stop, keys=keys, lost=lost, after=after)
+            res = [None] * len(ts)
+            for i, j in pos.items():
+                res[j] = out[i]
+            return res
+
+    whole = _run_tasks(tasks, executor=_Staged())
     out = {}
     for spec in specs:
         scenes = [r for r, o in zip(whole.scenes, owners, strict=True) if o == spec.name]

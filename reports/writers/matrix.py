@@ -5,8 +5,13 @@ each shape (``shape:sphere``, ``shape:mesh``...; a CSG operation is a shape:
 ``shape:difference``), the contract's features (``shadows``, ``reflection``,
 ``refraction``, ``filtered_shadows``, ``falloff``), ``non_square_pixels`` (the
 window's aspect differs from the resolution's), ``supersampling``
-(``render.samples`` > 1) and ``depth_limit`` (``render.max_depth`` below the
-default 5).
+(``render.samples`` > 1), ``depth_limit`` (``render.max_depth`` below the
+default 5), ``multiple_lights`` (two or more), ``nested_csg`` (a CSG operand
+that is itself CSG), ``shear`` (a transform whose linear part is not a
+rotation times a scale along its own axes: its columns are not orthogonal) and
+``extents_off`` (``render.extents`` false). Added to these, the features the
+scene file declares in ``suite.features``, which cannot be derived (``tir``,
+``occluder_beyond_light``...; the list is ``raycheck.tracer.spec.DECLARED_FEATURES``).
 
 A cell (tracer, feature) counts the tracer's verdicts over the scenes that
 exercise the feature. ``fraction`` = passed / judged, where judged leaves out
@@ -60,7 +65,35 @@ def scene_features(scene) -> list[str]:
         out.add("supersampling")
     if getattr(scene.render, "max_depth", 5) < 5:
         out.add("depth_limit")
+    if len(scene.lights) >= 2:
+        out.add("multiple_lights")
+    if not getattr(scene.render, "extents", True):
+        out.add("extents_off")
+    nodes = _nodes(scene.objects)
+    if any(n.is_csg and any(c.is_csg for c in n.children) for n in nodes):
+        out.add("nested_csg")
+    if any(_sheared(n.world_from_object) for n in nodes if not n.is_csg):
+        out.add("shear")
+    out |= set((scene.suite or {}).get("features") or ())
     return sorted(out)
+
+
+def _nodes(objects) -> list:
+    out: list = []
+    for o in objects:
+        out.append(o)
+        out += _nodes(o.children)
+    return out
+
+
+def _sheared(world_from_object) -> bool:
+    """The linear part's columns are not mutually orthogonal (a rotation and axis scales keep them so)."""
+    import numpy as np
+
+    a = np.asarray(world_from_object, dtype=float)[:3, :3]
+    g = a.T @ a
+    off = g - np.diag(np.diag(g))
+    return bool(np.abs(off).max() > 1e-9 * max(1.0, float(np.abs(g).max())))
 
 
 def _features_of(rec: dict, cache: dict) -> list[str]:

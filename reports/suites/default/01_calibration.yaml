@@ -1,6 +1,6 @@
 # Markers at known world points in an asymmetric layout: every marker must land
 # on the pixel the camera formula predicts, in all three renderers.
-suite: {description: "Calibration: handedness, image y direction and pixel centres"}
+suite: {description: "Calibration: handedness, image y direction and pixel centres", features: [camera_conventions]}
 camera: {eye: [0.3, 0.4, 8], look_at: [0.1, 0.2, 0], up: [0, 1, 0], fov: 40, resolution: [96, 72]}
 render: {ambient_light: [1, 1, 1]}
 materials:

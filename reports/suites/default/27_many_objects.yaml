@@ -1,5 +1,5 @@
 # Hundreds of objects: the timing picture (extents and the hierarchy at work).
-suite: {description: "300 spheres and cubes over a plane: a larger scale for timing", error_vs_time: true}
+suite: {description: "300 spheres and cubes over a plane: a larger scale for timing", error_vs_time: true, features: [scale]}
 camera: {eye: [0, 6, 14], look_at: [0, 0, 0], fov: 50, resolution: [128, 96]}
 lights: [{position: [6, 12, 8], color: [0.9, 0.9, 0.9]}]
 materials:

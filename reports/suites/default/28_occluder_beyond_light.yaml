@@ -1,4 +1,4 @@
-suite: {description: "A light under an opaque ceiling: the ceiling lies beyond the light on every feeler, so it must cast no shadow (feelers end at the light)"}
+suite: {description: "A light under an opaque ceiling: the ceiling lies beyond the light on every feeler, so it must cast no shadow (feelers end at the light)", features: [occluder_beyond_light]}
 camera: {eye: [0.6, 2.2, 6.5], look_at: [0, 0.3, 0], fov: 45, resolution: [96, 72]}
 lights:
   - {position: [0.4, 1.5, 0.6], color: [0.9, 0.9, 0.9]}

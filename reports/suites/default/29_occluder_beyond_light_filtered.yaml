@@ -1,4 +1,4 @@
-suite: {description: "Filtered shadows with a tinted pane and a wall beyond the light: only surfaces between a point and the light may filter it"}
+suite: {description: "Filtered shadows with a tinted pane and a wall beyond the light: only surfaces between a point and the light may filter it", features: [occluder_beyond_light]}
 camera: {eye: [0.6, 2.2, 6.5], look_at: [0, 0.3, 0], fov: 45, resolution: [96, 72]}
 lights:
   - {position: [-0.6, 1.0, 0.4], color: [0.9, 0.9, 0.9]}

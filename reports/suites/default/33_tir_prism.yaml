@@ -1,4 +1,4 @@
-suite: {description: "A glass cube turned 45 degrees: its side faces totally reflect most internal rays (TIR, ior 1.5), coloured objects around"}
+suite: {description: "A glass cube turned 45 degrees: its side faces totally reflect most internal rays (TIR, ior 1.5), coloured objects around", features: [tir]}
 camera: {eye: [0.6, 2.2, 6.5], look_at: [0, 0.3, 0], fov: 45, resolution: [96, 72]}
 lights:
   - {position: [4, 7, 5], color: [0.9, 0.9, 0.9]}
