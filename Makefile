@@ -23,22 +23,26 @@ $(STAMP): requirements.lock pyproject.toml scripts/install-system-deps
 warm: $(STAMP)
 	$(BIN)/raycheck warm
 
-# The tests under coverage.py (branch coverage, [tool.coverage.*] in pyproject.toml): the figure
-# is printed after them; the tracer's numpy reference path (tracer/*.py, not the compiled
-# kernels) must keep COVERAGE_FLOOR percent, the rest is reported without a floor.
+# The tests, on every core: pytest-xdist with TEST_WORKERS worker processes, one test file per
+# unit of work (--dist loadfile: a file's module fixtures, such as test_wheel's built wheel and venvs,
+# are made once; tests/conftest.py hands the longest files out first). TEST_WORKERS=0 runs them in
+# this process, one after another.
+TEST_WORKERS ?= $(shell nproc 2>/dev/null || echo 2)
+XDIST := $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
+# Under coverage.py (branch coverage, [tool.coverage.*] in pyproject.toml; pytest-cov measures the
+# xdist workers): the figure is printed after them; the tracer's numpy reference path (tracer/*.py,
+# not the compiled kernels) must keep COVERAGE_FLOOR percent, the rest is reported without a floor.
 # `make test COVERAGE=0` runs the tests alone: coverage's tracer (Python 3.11) made five tracer test
 # files about 2x slower (36-47 s -> 75-93 s) and the gate-message and POV-Ray export tests 1.4x.
 COVERAGE ?= 1
-# 65: five tracer test files alone reach 65.6% (coverage only grows with more tests); raise it
-# to just under what a CI run reports.
-COVERAGE_FLOOR ?= 65
+# 85: the CI run of the fifth stop measured 88.3% (tracer/*.py, kernels omitted).
+COVERAGE_FLOOR ?= 85
 test: $(STAMP)
 ifeq ($(COVERAGE),0)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(XDIST)
 else
 	$(BIN)/python -m coverage erase
-	$(BIN)/python -m coverage run -m pytest -q
-	$(BIN)/python -m coverage report
+	$(BIN)/python -m pytest -q $(XDIST) --cov --cov-branch --cov-report=term
 	@echo "coverage of the tracer's numpy reference path (floor $(COVERAGE_FLOOR)%):"
 	$(BIN)/python -m coverage report --include='tracer/*.py' --omit='tracer/kernels/*' \
 	  --fail-under=$(COVERAGE_FLOOR)

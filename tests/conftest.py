@@ -76,3 +76,17 @@ def pov_camera(**kw) -> dict:
          "half_width": 0.55, "half_height": 0.4, "resolution": [48, 36]}
     c.update(kw)
     return c
+
+
+# The longest test files first. `make test` runs pytest with xdist workers and --dist loadfile: a
+# file is one unit of work, handed out in collection order, so a long file collected last would run
+# alone at the end while the other worker idles. Measured with `--durations` (CONTRIBUTING.md).
+LONGEST_FIRST = ("test_wheel.py", "test_mutation_sample.py", "test_warm.py", "test_mutations.py",
+                 "test_suite_files.py", "test_fuzz_suite_files.py", "test_dask.py", "test_executors.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    from pathlib import Path
+
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(Path(str(item.fspath)).name, len(rank)))  # stable for the rest

@@ -10,6 +10,15 @@ kernel that inlines a changed function of another module (trace -> csgk,
 prims) would be loaded stale; tracer/roots.py is hashed too, for the constants the
 torus kernel freezes. The first use in a fresh cache compiles
 (seconds) and says so in one line on stderr.
+
+Within that folder the kernels are filed by module, not by the folder they are
+installed in (:class:`SharedCacheLocator`): numba's own locator names a cache
+subfolder after the source file's absolute path, so every install of the same
+source (a checkout's venv, a wheel in another venv, a CI runner's fresh
+environment) would compile the same kernels again. numba already checks each
+source file's content hash (its "source stamp"), and the folder name holds the
+hash of every kernel source, so one compile serves every install of one
+version on a machine.
 """
 
 from __future__ import annotations
@@ -62,10 +71,33 @@ if _hide_linalg:
     sys.modules["scipy.linalg"] = None  # type: ignore[assignment]  # "import scipy.linalg" fails
 try:
     import numba  # noqa: E402
+    import numba.core.caching  # noqa: E402, F401
     import numba.np.arraymath  # noqa: E402, F401
 finally:
     if _hide_linalg and sys.modules.get("scipy.linalg", 0) is None:
         del sys.modules["scipy.linalg"]
+
+class SharedCacheLocator(numba.core.caching.UserProvidedCacheLocator):
+    """numba's locator for raycheck's own kernels: the cache subfolder named by module, not by path."""
+
+    def __init__(self, py_func, py_file):
+        super().__init__(py_func, py_file)
+        package = (getattr(py_func, "__module__", "") or "").rpartition(".")[0]
+        self._cache_path = os.path.join(numba.config.CACHE_DIR, f"shared-{package}")
+
+    @classmethod
+    def from_function(cls, py_func, py_file):
+        if not (getattr(py_func, "__module__", "") or "").startswith("raycheck."):
+            return None  # anyone else's functions: numba's own locators
+        return super().from_function(py_func, py_file)
+
+
+# numba tries its locators in this list's order (a class attribute that numba has kept for years;
+# if a version drops it, kernels are cached per install path again, which is only slower).
+_impl = getattr(numba.core.caching, "CacheImpl", None) or getattr(numba.core.caching, "_CacheImpl", None)
+_locators = getattr(_impl, "_locator_classes", None)
+if isinstance(_locators, list) and SharedCacheLocator not in _locators:
+    _locators.insert(0, SharedCacheLocator)
 
 # Kernels: IEEE semantics (a division by zero is inf, as in numpy), no fast-math
 # (no reassociation, no FMA contraction): the same operations give the same bits.
