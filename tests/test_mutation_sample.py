@@ -32,7 +32,7 @@ def test_ci_sample_of_mutants_is_killed(tmp_path):
     if not shutil.which("cosmic-ray", path=str(Path(sys.executable).parent)):
         missing("cosmic-ray is not installed (it is in the test extra: make setup)")
     sample = json.loads(SAMPLE.read_text())
-    assert len(sample) >= 5 and len({m["module"] for m in sample}) >= 3, "the sample must spread over the modules"
+    assert len(sample) >= 8 and len({m["module"] for m in sample}) >= 8, "the sample must spread over the modules"
     p = subprocess.run([sys.executable, str(RUNNER), "--sample-file", str(SAMPLE), "--dask", "local:2",
                         "--out", str(tmp_path / "out"), "--work", str(tmp_path / "work")],
                        capture_output=True, text=True, timeout=3000, cwd=tmp_path)

@@ -119,6 +119,7 @@ def enumerate_mutants(work: Path) -> list[dict]:
         for m in job["mutations"]:
             out.append({"module": m["module_path"], "operator": m["operator_name"],
                         "occurrence": int(m["occurrence"]), "line": int(m["start_pos"][0]),
+                        "column": int(m["start_pos"][1]),
                         "function": m.get("definition_name") or ""})
     out.sort(key=lambda m: (m["module"], m["operator"], m["occurrence"]))
     lines = {t: (REPO / t).read_text().splitlines() for t in {m["module"] for m in out}}
@@ -129,15 +130,20 @@ def enumerate_mutants(work: Path) -> list[dict]:
 
 
 def _content_key(m: dict) -> tuple:
-    return m["module"], m["operator"], m["function"], m["text"]
+    """What finds a mutant again after edits elsewhere in its module: the module, the operator, the
+    function, the source line's text and the column where the mutation starts (two NumberReplacer
+    mutants of one line differ only there)."""
+    return m["module"], m["operator"], m["function"], m["text"], m.get("column")
 
 
 def resolve_sample(mutants: list[dict], sample: list[dict]) -> list[dict]:
-    """The mutants a sample file names, found by content (module, operator, function, source line and
-    its rank among equal lines), so that edits elsewhere in a module do not move them."""
+    """The mutants a sample file names, found by content (:func:`_content_key`, and the rank among
+    equal ones), so that edits elsewhere in a module do not move them. An entry without a column (an
+    older sample) matches any column."""
     groups: dict[tuple, list] = defaultdict(list)
     for m in mutants:
         groups[_content_key(m)].append(m)
+        groups[_content_key({**m, "column": None})].append(m)
     out, lost = [], []
     for want in sample:
         g = groups.get(_content_key(want), [])
@@ -154,14 +160,28 @@ def resolve_sample(mutants: list[dict], sample: list[dict]) -> list[dict]:
 def write_sample(mutants: list[dict], results: Path, dest: Path, *, n: int) -> int:
     """A CI sample: ``n`` killed mutants of a run's results, spread over the modules (round robin).
 
-    Each is kept by its content (module, operator, function, source line); only mutants whose content
-    is unique in the current source are taken, so that the sample names one mutant each.
+    Each is kept by its content (:func:`_content_key`) and its rank among equal ones: a mutant whose
+    source line is where the run found it (same id, same text) is named exactly; one whose line has
+    moved only when its content is unique in the current source.
     """
     groups: dict[tuple, list] = defaultdict(list)
+    loose: dict[tuple, list] = defaultdict(list)
+    by_id = {m["id"]: m for m in mutants}
     for m in mutants:
         groups[_content_key(m)].append(m)
-    killed = [r for r in json.loads(results.read_text())["mutants"]
-              if r["outcome"] == "killed" and len(groups.get(_content_key(r), [])) == 1]
+        loose[_content_key({**m, "column": None})].append(m)
+    killed = []
+    for r in json.loads(results.read_text())["mutants"]:
+        if r["outcome"] != "killed":
+            continue
+        now = by_id.get(r["id"])
+        if now is not None and now["text"] == r["text"]:
+            # The source line is where the run found it: its column, and its rank among the mutants of
+            # equal content (NumberReplacer makes two at one column: +1 and -1), name it.
+            group = groups[_content_key(now)]
+            killed.append({**r, "column": now["column"], "rank": group.index(now)})
+        elif len(loose.get(_content_key({**r, "column": None}), [])) == 1:
+            killed.append({**r, "column": None, "rank": 0})  # matched on the line's text alone
     killed.sort(key=lambda r: (r["seconds"], r["id"]))  # the quickest first: CI time
     per: dict[str, list] = defaultdict(list)
     for r in killed:
@@ -171,7 +191,8 @@ def write_sample(mutants: list[dict], results: Path, dest: Path, *, n: int) -> i
         for k in sorted(per):
             if per[k] and len(picked) < n:
                 picked.append(per[k].pop(0))
-    entries = [dict(zip(("module", "operator", "function", "text"), _content_key(r), strict=True), rank=0)
+    entries = [dict(zip(("module", "operator", "function", "text", "column"), _content_key(r), strict=True),
+                    rank=r["rank"])
                for r in sorted(picked, key=lambda r: r["id"])]
     dest.write_text(json.dumps(entries, indent=1) + "\n")
     print(f"mutation: wrote a sample of {len(entries)} killed mutants over {len({e['module'] for e in entries})} "
