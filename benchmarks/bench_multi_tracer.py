@@ -6,7 +6,7 @@ The tracers are the mutation matrix's planted-bug tracers
 (``tests/mutants/mutant_tracer.py BUG``, every bug of ``--list`` plus the
 honest ``none``) and the C client (``tests/clients/c/rc_tracer.c``, compiled
 here with ``cc`` when there is one), taken in that order up to each count,
-padded with copies of the honest tracer where a count exceeds them (17 here).
+padded with copies of the honest tracer where a count exceeds them.
 Each configuration is one ``raycheck suite --dask local:W`` run over the
 scenes matching ``-k`` (default: the whole default suite), after one
 unmeasured run that fills the reference cache, so the references are counted
@@ -31,23 +31,25 @@ MUTANT = ROOT / "tests" / "mutants" / "mutant_tracer.py"
 C_CLIENT = ROOT / "tests" / "clients" / "c" / "rc_tracer.c"
 
 
-def tracers(tmp: Path) -> list[tuple[str, str]]:
+def tracers(tmp: Path) -> list[dict]:
+    """Entries of a tracers file (multi-tracer.md): name, command and, for the C client, capabilities."""
     bugs = subprocess.run([sys.executable, str(MUTANT), "--list"], capture_output=True, text=True,
                           check=True).stdout.split("\n")
-    out = [("none", f"{sys.executable} {MUTANT} none {{scene}} -o {{out}}")]
+    out = [{"name": "none", "command": f"{sys.executable} {MUTANT} none {{scene}} -o {{out}}"}]
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc:
         exe = tmp / "rc_tracer"
         subprocess.run([cc, "-O2", "-std=c99", "-o", str(exe), str(C_CLIENT), "-lm"], check=True)
-        out.append(("c_client", f"{exe} {{scene_json}} -o {{out}}"))
-    out += [(b.split("\t")[0], f"{sys.executable} {MUTANT} {b.split(chr(9))[0]} {{scene}} -o {{out}}")
+        # It writes .npyd, not EXR, and says so when asked (--capabilities): docs/tracer-contract.md.
+        out.append({"name": "c_client", "command": f"{exe} {{scene_json}} -o {{out}}", "capabilities": "auto"})
+    out += [{"name": b.split("\t")[0], "command": f"{sys.executable} {MUTANT} {b.split(chr(9))[0]} {{scene}} -o {{out}}"}
             for b in bugs if b.strip()]
     return out
 
 
 def run(specs, workers: int, filt: str | None, out: Path, report: Path | None = None) -> tuple[float, dict]:
     file = out.with_suffix(".tracers.json")  # a tracers file: one tracer takes the multi-tracer path too
-    file.write_text(json.dumps({"tracers": [{"name": n, "command": c} for n, c in specs]}))
+    file.write_text(json.dumps({"tracers": specs}))
     argv = [sys.executable, "-m", "raycheck", "suite", "-q", "--matrix-only", "--json", str(out),
             "--dask", f"local:{workers}", "--tracers", str(file)]
     if filt:
@@ -74,9 +76,9 @@ def main(argv=None) -> int:
         t = Path(tmp)
         all_specs = tracers(t)
         counts = [int(x) for x in a.tracers.split(",")]
-        honest = all_specs[0][1]
+        honest = all_specs[0]["command"]
         while len(all_specs) < max(counts):  # pad with copies of the honest tracer (a course's many passing ones)
-            all_specs.append((f"honest_copy{len(all_specs)}", honest))
+            all_specs.append({"name": f"honest_copy{len(all_specs)}", "command": honest})
         run(all_specs[:1], 1, a.filter, t / "warm.json")  # fill the reference cache (not measured)
         print(f"{'tracers':>7} {'workers':>7} {'tasks':>6} {'total s':>8} {'s/task':>7} {'tracer s/task':>13}")
         for w in (int(x) for x in a.workers.split(",")):
