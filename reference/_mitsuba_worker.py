@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -24,16 +25,16 @@ from typing import Any
 
 import numpy as np
 
-_REGISTERED = False
+_REGISTERED: set[str] = set()  # the variants the plugins are registered with
 
 
 def register_plugins() -> None:
     """Register raycheck's Python plugins with the current Mitsuba variant (idempotent)."""
-    global _REGISTERED
-    if _REGISTERED:
-        return
     import drjit as dr
     import mitsuba as mi
+
+    if mi.variant() in _REGISTERED:
+        return
 
     class ClassicPhong(mi.BSDF):
         """rho/pi cos + ks/pi max(0, R.L)^n, on the side the viewer is on."""
@@ -104,7 +105,7 @@ def register_plugins() -> None:
             return f"ClassicPhong[specular={self.m_specular}, exponent={self.m_exponent}]"
 
     mi.register_bsdf("classicphong", lambda props: ClassicPhong(props))
-    _REGISTERED = True
+    _REGISTERED.add(mi.variant())
 
 
 # ---- Scene building ---------------------------------------------------------------
@@ -637,15 +638,16 @@ OPS = {"aov": op_aov, "direct": op_direct, "oracle": op_oracle, "shadow": op_sha
        "whitted": op_whitted}
 
 
-def main(argv: list[str]) -> int:
-    jobdir = Path(argv[1])
+def run_job(jobdir: Path) -> None:
+    """One job: ``job.json`` and ``in.npz`` in ``jobdir`` -> ``out.npz`` and ``out.json`` there."""
     job = json.loads((jobdir / "job.json").read_text())
     t0 = time.perf_counter()
     import drjit as dr
     import mitsuba as mi
 
-    mi.set_variant(job["variant"])
-    register_plugins()
+    if mi.variant() != job["variant"]:
+        mi.set_variant(job["variant"])
+    register_plugins()  # once per variant
     import_s = time.perf_counter() - t0
     with np.load(jobdir / "in.npz", allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}
@@ -655,6 +657,38 @@ def main(argv: list[str]) -> int:
     meta["llvm_version"] = list(dr.detail.llvm_version()) if hasattr(dr.detail, "llvm_version") else None
     np.savez(jobdir / "out.npz", **out)
     (jobdir / "out.json").write_text(json.dumps(meta))
+
+
+def serve() -> int:
+    """``--serve``: run the jobs whose folders arrive on stdin, one line each, answering ``ok`` or
+    ``error`` on a line of its own (the traceback in the job folder's ``error.txt``).
+
+    The protocol has the original stdout to itself: file descriptor 1 is pointed at stderr, so
+    whatever Mitsuba, Dr.Jit or an operation prints cannot be mistaken for an answer.
+    """
+    import traceback
+
+    answers = os.fdopen(os.dup(1), "w", buffering=1)
+    os.dup2(2, 1)
+    for line in sys.stdin:
+        jobdir = Path(line.rstrip("\n"))
+        try:
+            run_job(jobdir)
+        except Exception:
+            try:
+                (jobdir / "error.txt").write_text(traceback.format_exc())
+            except OSError:
+                pass
+            answers.write("error\n")
+        else:
+            answers.write("ok\n")
+    return 0
+
+
+def main(argv: list[str]) -> int:
+    if argv[1:] == ["--serve"]:
+        return serve()
+    run_job(Path(argv[1]))
     return 0
 
 

@@ -162,13 +162,14 @@ def test_run_applies_limits_from_the_table_and_keeps_a_lower_hard_limit():
 
 
 def test_timeout_kills_the_whole_group():
+    before = set(procs.live_groups())  # e.g. a persistent Mitsuba worker of an earlier test in this process
     with procs.run_folder("t") as d:
         pidfile = d / "pid"
         with pytest.raises(subprocess.TimeoutExpired):
             procs.run(["sh", "-c", f"sleep 60 & echo $! > {pidfile}; wait"], timeout=1.0)
         grandchild = int(pidfile.read_text())
         assert wait_for(lambda: _stat(grandchild) is None or _stat(grandchild)["state"] == "Z", 2.0)
-    assert not procs.live_groups()
+    assert set(procs.live_groups()) <= before
 
 
 def test_run_folder_marker_removal_and_stale_sweep(tmp_path):
