@@ -42,8 +42,8 @@ def tracers(tmp: Path) -> list[dict]:
         subprocess.run([cc, "-O2", "-std=c99", "-o", str(exe), str(C_CLIENT), "-lm"], check=True)
         # It writes .npyd, not EXR, and says so when asked (--capabilities): docs/tracer-contract.md.
         out.append({"name": "c_client", "command": f"{exe} {{scene_json}} -o {{out}}", "capabilities": "auto"})
-    out += [{"name": b.split("\t")[0], "command": f"{sys.executable} {MUTANT} {b.split(chr(9))[0]} {{scene}} -o {{out}}"}
-            for b in bugs if b.strip()]
+    names = [b.split("\t")[0] for b in bugs if b.strip()]
+    out += [{"name": n, "command": f"{sys.executable} {MUTANT} {n} {{scene}} -o {{out}}"} for n in names]
     return out
 
 
