@@ -105,7 +105,7 @@ def register_plugins() -> None:
             return f"ClassicPhong[specular={self.m_specular}, exponent={self.m_exponent}]"
 
     mi.register_bsdf("classicphong", lambda props: ClassicPhong(props))
-    _REGISTERED.add(mi.variant())
+    _REGISTERED.add(str(mi.variant()))
 
 
 # ---- Scene building ---------------------------------------------------------------
