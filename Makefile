@@ -25,10 +25,11 @@ warm: $(STAMP)
 
 # The tests, on every core: pytest-xdist with TEST_WORKERS worker processes, one test file per
 # unit of work (--dist loadfile: a file's module fixtures, such as test_wheel's built wheel and venvs,
-# are made once; tests/conftest.py hands the longest files out first). TEST_WORKERS=0 runs them in
+# are made once; tests/conftest.py orders the longest files first, and --no-loadscope-reorder keeps that
+# order: xdist would hand out the files with the most tests first). TEST_WORKERS=0 runs them in
 # this process, one after another.
 TEST_WORKERS ?= $(shell nproc 2>/dev/null || echo 2)
-XDIST := $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
+XDIST := $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder)
 # Under coverage.py (branch coverage, [tool.coverage.*] in pyproject.toml; pytest-cov measures the
 # xdist workers): the figure is printed after them; the tracer's numpy reference path (tracer/*.py,
 # not the compiled kernels) must keep COVERAGE_FLOOR percent, the rest is reported without a floor.

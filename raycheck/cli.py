@@ -400,6 +400,7 @@ environment variables (docs/configuration.md; each overrides [tool.raycheck] in 
   RAYCHECK_POVRAY           the POV-Ray 3.7 program (default: povray on PATH)
   RAYCHECK_POVRAY_SANDBOX   auto (default), require, namespace, userns or off
   RAYCHECK_MITSUBA_VARIANT  force a Mitsuba variant, e.g. scalar_rgb (default: llvm_ad_rgb if libLLVM loads)
+  RAYCHECK_MITSUBA_WORKER=fresh  a new Mitsuba worker process per call (default: one kept per process)
   RAYCHECK_THREADS          threads raycheck's own tracer renders with (default: every core)
   RAYCHECK_BACKEND          numba (default) or numpy: the intersection backend of raycheck's own tracer
   RAYCHECK_ALLOW_INCOMPLETE=1  as --allow-incomplete, for suite and compare

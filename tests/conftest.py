@@ -78,10 +78,12 @@ def pov_camera(**kw) -> dict:
     return c
 
 
-# The longest test files first. `make test` runs pytest with xdist workers and --dist loadfile: a
-# file is one unit of work, handed out in collection order, so a long file collected last would run
-# alone at the end while the other worker idles. Measured with `--durations` (CONTRIBUTING.md).
-LONGEST_FIRST = ("test_wheel.py", "test_mutation_sample.py", "test_warm.py", "test_mutations.py",
+# The longest test files first. `make test` runs pytest with xdist workers, --dist loadfile and
+# --no-loadscope-reorder: a file is one unit of work, handed out in collection order, so a long file
+# collected last would run alone at the end while the other worker idles. Measured with
+# `--durations` (CONTRIBUTING.md).
+# xdist starts each worker with two files (the first worker the 1st and 3rd, the second the 2nd and 4th).
+LONGEST_FIRST = ("test_wheel.py", "test_mutation_sample.py", "test_mutations.py", "test_warm.py",
                  "test_suite_files.py", "test_fuzz_suite_files.py", "test_dask.py", "test_executors.py")
 
 
