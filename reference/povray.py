@@ -405,7 +405,8 @@ def _geometry(scene, *, merge: bool = False) -> tuple[str, list[str]]:
 
 
 def trace_oracle(scene, origins, directions, *, timeout: float = DEFAULT_TIMEOUT, no_cache: bool = False,
-                 jobs: int | None = None, memory: int = DEFAULT_MEMORY, objects: list[int] | None = None) -> dict:
+                 jobs: int | None = None, memory: int = DEFAULT_MEMORY, objects: list[int] | None = None,
+                 any_object: bool = False) -> dict:
     """Nearest hits of rays against the scene's top-level objects, by POV-Ray's ``trace()``.
 
     One generated SDL program per batch of rays calls ``trace()`` on every
@@ -426,6 +427,12 @@ def trace_oracle(scene, origins, directions, *, timeout: float = DEFAULT_TIMEOUT
         for the pixel-centre primary rays, row-major from the top row.
     objects : list of int, optional
         Only these top-level objects (indices keep their scene meaning).
+    any_object : bool
+        Trace once per ray against a ``union`` of the objects instead of once per object: the same
+        nearest hit (a POV-Ray union keeps every child's surfaces, unlike ``merge``), found by POV-Ray's
+        own code with its per-child bounding boxes rather than by one block of SDL per object, so a
+        scene of hundreds of objects costs about what one object does. ``object`` is then 0 for every
+        hit (which object was hit is not known). The shadow oracle uses it.
 
     Returns
     -------
@@ -442,7 +449,13 @@ def trace_oracle(scene, origins, directions, *, timeout: float = DEFAULT_TIMEOUT
     which = list(range(len(ids))) if objects is None else [int(i) for i in objects]
     if any(i < 0 or i >= len(ids) for i in which):
         raise UsageError(f"objects: indices must be below {len(ids)}")
-    per_ray = _nearest_sdl(len(which), [ids[i] for i in which]) + "\n" + "\n".join([
+    chosen = [ids[i] for i in which]
+    if any_object and len(chosen) > 1:
+        geometry += "\n#declare RC_ALL = union {\n" + "\n".join(f"  object {{ {i} }}" for i in chosen) + "\n}\n"
+        chosen, which = ["RC_ALL"], [0]
+    elif any_object:
+        which = [0]
+    per_ray = _nearest_sdl(len(chosen), chosen) + "\n" + "\n".join([
         "#if (RC_B >= 0)",
         f'#write(RC_F, str(RC_B,0,0), " ", {_write_vec("RC_P")}, " ", {_write_vec("RC_N")}, "\\n")',
         "#else",
@@ -503,7 +516,7 @@ def shadow_oracle(scene, points, *, timeout: float = DEFAULT_TIMEOUT, no_cache: 
     """Occlusion of the segments from each point to each light, by ``trace()``.
 
     For point p and light q the ray p + t (q - p) is traced against every
-    top-level object (:func:`trace_oracle`); the light is occluded when the
+    top-level object (:func:`trace_oracle`, once per ray against their union); the light is occluded when the
     nearest hit has ``1e-6 < t < 1 - 1e-9`` (the seed's open segment). This
     is geometric occlusion: every object blocks, transparent or not, and
     POV-Ray's own shadow tolerances (1e-3) are not applied. ``trace()``
@@ -533,7 +546,7 @@ def shadow_oracle(scene, points, *, timeout: float = DEFAULT_TIMEOUT, no_cache: 
     for _ in range(5):
         if idx.size == 0:
             break
-        r = trace_oracle(scene, o[idx], d[idx], timeout=timeout, no_cache=no_cache, jobs=jobs)
+        r = trace_oracle(scene, o[idx], d[idx], timeout=timeout, no_cache=no_cache, jobs=jobs, any_object=True)
         # t measured from the original point, in units of d
         t = np.where(r["hit"], np.linalg.norm(r["P"] - orig[idx], axis=1) / np.linalg.norm(d[idx], axis=1), np.inf)
         blocked = r["hit"] & (t > SHADOW_T_MIN) & (t < SHADOW_T_MAX)

@@ -424,3 +424,23 @@ def test_tlist_oracle_top_level_union_has_no_inner_surfaces(povray, rng):
                             [res["intervals"][i] for i in np.flatnonzero(ok)], rtol=1e-9)
     assert agree["agree"], agree
     assert sum(len(a) for a in ana_iv) > 100
+
+
+@pytest.mark.parametrize("name", ["19_csg_drilled_cube", "27_many_objects"])
+def test_trace_against_the_union_is_the_nearest_hit_over_the_objects(povray, name):
+    """The shadow oracle's any_object mode (one trace() per ray against a union of the objects) finds
+    bit for bit the hits that one trace() per object finds (a CSG scene and 301 objects)."""
+    from raycheck.reports.suite import BUILTIN_SUITE
+    from raycheck.tracer import load_scene
+
+    scene = load_scene(BUILTIN_SUITE / f"{name}.yaml")
+    rng = np.random.default_rng(3)
+    o = rng.uniform(-3, 3, (300, 3))
+    o[:, 1] = np.abs(o[:, 1]) + 0.2
+    d = rng.normal(size=(300, 3))
+    each = pv.trace_oracle(scene, o, d, no_cache=True)
+    union = pv.trace_oracle(scene, o, d, no_cache=True, any_object=True)
+    assert 50 < each["hit"].sum() < 300
+    for k in ("hit", "P", "N", "t"):
+        assert np.array_equal(each[k], union[k]), k
+    assert set(np.unique(union["object"])) <= {-1, 0}
