@@ -659,6 +659,10 @@ def _parser() -> argparse.ArgumentParser:
     _multi_tracer_arguments(su)
     _tracer_sandbox_argument(su)
     su.add_argument("--no-cache", action="store_true")
+    su.add_argument("--error-vs-time", action=argparse.BooleanOptionalAction, default=None,
+                    help="measure error against run time for the scenes that ask for it (suite.error_vs_time): "
+                         "it re-times our own renders on every run, for the report's plot, and is on by default "
+                         "only with --report")
     su.add_argument("--maxfail", type=_at_least_one, metavar="N",
                     help="stop starting scenes after N have failed (as pytest's --maxfail); the rest are "
                          "listed as not run")

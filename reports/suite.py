@@ -144,7 +144,10 @@ def _options(a, *, multi: bool = False) -> SuiteOptions:
                         allow_incomplete=getattr(a, "allow_incomplete", False), no_cache=a.no_cache,
                         tracer_cmd=a.tracer, capabilities=getattr(a, "capabilities", None),
                         report_dir=Path(a.report) if getattr(a, "report", None) else None,
-                        quiet=getattr(a, "quiet", False), maxfail=getattr(a, "maxfail", None))
+                        quiet=getattr(a, "quiet", False), maxfail=getattr(a, "maxfail", None),
+                        # A report's plot, not a gate: measured for --report, or when asked for.
+                        error_vs_time=bool(getattr(a, "report", None)) if getattr(a, "error_vs_time", None) is None
+                        else bool(a.error_vs_time))
 
 
 def _clear_images(options):

@@ -294,3 +294,22 @@ def test_a_crashing_tracer_is_error_and_exits_3_with_its_stderr(tmp_path, capsys
     assert main(["suite", str(scene), str(failing), "-q", "--tracer", cmd]) == 1
     out = capsys.readouterr().out
     assert out.startswith("FAIL: 2 scenes: 0 passed, 1 failed, 0 incomplete, 1 errors")
+
+
+def test_error_against_run_time_is_measured_for_a_report_or_on_request(tmp_path, capsys, povray_present):
+    """Error against run time is a report's plot, not a gate: a plain run leaves it out (and says so),
+    --error-vs-time or --report measure it, --no-error-vs-time leaves it out of a report too."""
+    doc = yaml.safe_load((BUILTIN_SUITE / "02_sphere.yaml").read_text())
+    doc["suite"].update(references=["povray"], error_vs_time=True)
+    scene = tmp_path / "02_sphere.yaml"
+    scene.write_text(yaml.safe_dump(doc))
+    runs = {"plain": [], "asked": ["--error-vs-time"], "report": ["--report", str(tmp_path / "rep")],
+            "report_without": ["--report", str(tmp_path / "rep2"), "--no-error-vs-time"]}
+    got = {}
+    for name, extra in runs.items():
+        out = tmp_path / f"{name}.json"
+        assert main(["suite", str(scene), "-q", "--json", str(out), *extra]) == 0, capsys.readouterr()
+        sc = json.loads(out.read_text())["scenes"][0]
+        got[name] = (bool(sc["error_vs_time"]), any(x["what"] == "error against run time" for x in sc["left_out"]))
+    assert got == {"plain": (False, True), "asked": (True, False), "report": (True, False),
+                   "report_without": (False, True)}

@@ -118,6 +118,9 @@ def make_scene_plan(scene, task: SceneTask, *, available: dict) -> ScenePlan:
                             "inside there, so POV-Ray's trace() would report crossings inside the solid"})
     plan.error_vs_time = bool(opts.error_vs_time and (scene.suite or {}).get("error_vs_time")
                               and task.tracer is None and not opts.tracer_cmd)
+    if (scene.suite or {}).get("error_vs_time") and not opts.error_vs_time:
+        left.append({"what": "error against run time",
+                     "why": "a report's plot, measured with --report or --error-vs-time"})
 
     for ref in wanted:
         ok, why = available.get(ref, (False, "not probed"))
