@@ -31,8 +31,6 @@ Mitsuba/Dr.Jit versions and the variant.
 
 from __future__ import annotations
 
-import atexit
-import contextlib
 import glob
 import hashlib
 import importlib.metadata
@@ -44,7 +42,6 @@ import platform
 import re
 import subprocess
 import sys
-import threading
 import time
 import weakref
 from dataclasses import dataclass, field
@@ -54,10 +51,11 @@ import numpy as np
 
 from raycheck.exporters import mitsuba as mx
 from raycheck.tracer import procs
-from raycheck.tracer.errors import ReferenceFailed, ReferenceMissing
+from raycheck.tracer.errors import ReferenceMissing
 from raycheck.tracer.scene import Scene
 
 from . import cache
+from .mitsuba_workers import _SERVERS, _WORKER_LIMITS, SERVER_JOBS, _close_servers, run_job  # noqa: F401 (tests)
 from .render_result import RenderResult
 
 __all__ = [
@@ -313,124 +311,11 @@ def version() -> str:
 
 # ---- Worker ----------------------------------------------------------------------
 
-#: Resource limits of each worker process (the limits table's, see tracer.procs).
-_WORKER_LIMITS = procs.ChildLimits()
-
-
 def _worker_env(llvm_path: str | None) -> dict:
     env = dict(os.environ)
     if llvm_path:
         env["DRJIT_LIBLLVM_PATH"] = llvm_path
     return env
-
-
-#: Calls one persistent worker serves before it is replaced (bounded memory and CPU time: its
-#: RLIMIT_CPU counts every call it served).
-SERVER_JOBS = 64
-
-
-class _Server:
-    """A persistent worker (``_mitsuba_worker --serve``): job folders in on stdin, ``ok``/``error`` out."""
-
-    def __init__(self, env: dict):
-        import tempfile
-
-        self.log = tempfile.TemporaryFile()  # its stderr, read back when it dies
-        self.proc = procs.popen([sys.executable, "-P", "-m", "raycheck.reference._mitsuba_worker", "--serve"],
-                                env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log,
-                                cwd=tempfile.gettempdir(), limits=_WORKER_LIMITS, text=True, bufsize=1)
-        self.jobs = 0
-        self.busy = threading.Lock()
-
-    def call(self, jobdir: Path, timeout: float) -> tuple[str | None, str]:
-        """Run one job; (answer, stderr tail): answer ``"ok"``, ``"error"``, or None when the worker died
-        (its exit status is then ``self.proc.returncode``). Raises TimeoutError (the worker is killed)."""
-        import select
-
-        self.jobs += 1
-        assert self.proc.stdin is not None and self.proc.stdout is not None
-        try:
-            self.proc.stdin.write(f"{jobdir}\n")
-            self.proc.stdin.flush()
-            ready, _, _ = select.select([self.proc.stdout], [], [], timeout)
-        except (OSError, ValueError):  # it is gone already (a closed pipe)
-            ready = [self.proc.stdout]
-        if not ready:
-            self.close()
-            raise TimeoutError
-        try:
-            answer = self.proc.stdout.readline().strip()
-        except (OSError, ValueError):
-            answer = ""
-        if answer in ("ok", "error"):
-            return answer, ""
-        self.close()  # it died: the exit status and what it printed
-        self.log.seek(0)
-        return None, self.log.read()[-20000:].decode(errors="replace")
-
-    def close(self) -> None:
-        procs.release(self.proc)
-        for f in (self.proc.stdin, self.proc.stdout):
-            with contextlib.suppress(Exception):
-                f.close()  # type: ignore[union-attr]
-
-
-_SERVERS: dict[tuple, _Server] = {}
-_SERVERS_LOCK = threading.Lock()
-
-
-def _server_for(env: dict) -> _Server | None:
-    """This process's idle persistent worker for ``env`` (started if there is none), or None when it is
-    busy (the caller runs a one-shot worker) or persistent workers are turned off."""
-    if os.environ.get("RAYCHECK_MITSUBA_WORKER", "").lower() == "fresh":
-        return None
-    key = tuple(sorted(env.items()))
-    with _SERVERS_LOCK:
-        srv = _SERVERS.get(key)
-        if srv is not None and (srv.proc.poll() is not None or srv.jobs >= SERVER_JOBS):
-            if srv.busy.acquire(blocking=False):  # never close it under a call that is running
-                srv.close()
-                srv.busy.release()
-                del _SERVERS[key]
-                srv = None
-            else:
-                return None
-        if srv is None:
-            srv = _SERVERS[key] = _start_server(env)
-        return srv if srv.busy.acquire(blocking=False) else None
-
-
-_STARTER: list = []  # the one long-lived thread that starts persistent workers
-
-
-def _start_server(env: dict) -> _Server:
-    """A new persistent worker, started from a thread that lives as long as this process: the
-    parent-death signal (tracer.procs) fires when the *thread* that started a child exits, and the
-    references' threads end with each scene."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    if not _STARTER:
-        _STARTER.append(ThreadPoolExecutor(1, thread_name_prefix="raycheck-mitsuba-worker"))
-    return _STARTER[0].submit(_Server, env).result()
-
-
-def _forget_after_fork() -> None:
-    # A forked child must not talk to its parent's worker, nor use a starter thread it does not have.
-    _SERVERS.clear()
-    _STARTER.clear()
-
-
-os.register_at_fork(after_in_child=_forget_after_fork)
-
-
-def _close_servers() -> None:
-    with _SERVERS_LOCK:
-        for srv in _SERVERS.values():
-            srv.close()
-        _SERVERS.clear()
-
-
-atexit.register(_close_servers)
 
 
 def _run_worker(op: str, exp: mx.MitsubaExport | None, variant: str, *, options: dict | None = None,
@@ -453,49 +338,11 @@ def _run_worker(op: str, exp: mx.MitsubaExport | None, variant: str, *, options:
         (jobdir / "job.json").write_text(json.dumps(job))
         np.savez(jobdir / "in.npz", **(arrays or {}))
         env = _worker_env(os.environ.get("DRJIT_LIBLLVM_PATH") or find_libllvm()[0])
-        srv = _server_for(env)
-        if srv is not None:
-            served = srv.jobs
-            try:
-                answer, log = srv.call(jobdir.resolve(), timeout)
-            except TimeoutError:
-                raise ReferenceFailed(f"Mitsuba worker ({op}, {variant}) timed out after {timeout:g} s") from None
-            finally:
-                srv.busy.release()
-            if answer == "error":
-                err = (jobdir / "error.txt").read_text() if (jobdir / "error.txt").exists() else ""
-                _failed(op, variant, None, err, env)
-            elif answer is None and not served:
-                _failed(op, variant, srv.proc.returncode, log, env)
-            elif answer is None:
-                # A worker that had served calls died: killed between calls (or by this one, which then
-                # fails again below). This call runs once more in a one-shot worker.
-                srv = None
-        if srv is None:
-            try:
-                # Own process group, parent-death signal and rlimits (tracer.procs).
-                r = procs.run([sys.executable, "-P", "-m", "raycheck.reference._mitsuba_worker", str(jobdir)],
-                              env=env, cwd=str(jobdir), text=True, timeout=timeout, limits=_WORKER_LIMITS)
-            except subprocess.TimeoutExpired:
-                raise ReferenceFailed(f"Mitsuba worker ({op}, {variant}) timed out after {timeout:g} s") from None
-            if r.returncode != 0 or not (jobdir / "out.npz").exists():
-                _failed(op, variant, r.returncode, r.stderr or r.stdout, env)
+        run_job(jobdir, env, op=op, variant=variant, timeout=timeout)
         with np.load(jobdir / "out.npz", allow_pickle=False) as z:
             out = {k: z[k] for k in z.files}
         meta = json.loads((jobdir / "out.json").read_text())
     return out, meta, time.perf_counter() - t0
-
-
-def _failed(op: str, variant: str, returncode: int | None, output: str, env: dict):
-    """Raise the ReferenceFailed of a worker that failed: its first error line and its last lines."""
-    lines = (output or "").strip().splitlines()
-    errors = [l.strip() for l in lines if re.match(r"^\s*\w*(Error|Exception)\b", l)]
-    tail = " | ".join((errors[:1] + lines[-2:]) if errors else lines[-4:])[-800:]
-    why = (f"aborted (SIGABRT, exit status {returncode}; with an llvm variant usually libLLVM failing to "
-           f"compile a kernel: DRJIT_LIBLLVM_PATH={env.get('DRJIT_LIBLLVM_PATH')})"
-           if returncode in (-6, 134) else "raised an exception" if returncode is None
-           else f"failed with exit status {returncode}")
-    raise ReferenceFailed(f"Mitsuba worker ({op}, {variant}) {why}: {tail}")
 
 
 def _llvm_tag(variant: str) -> str:
